@@ -1,0 +1,37 @@
+# Two commands a newcomer types: `make run` (the paper's experiment) and `make test`.
+# Each does its own set-up: virtual environment, install, the plant FMU build.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+OUT    ?= out/paper
+
+.PHONY: run test test-all bench fmu clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+fmu: $(STAMP)
+	$(BIN)/python -m cosim.fmu_build --fmi 2.0
+	$(BIN)/python -m cosim.fmu_build --fmi 3.0
+
+## the paper's experiment on the FMU plant: prints RMS and sparsity, writes $(OUT)/
+run: fmu
+	$(BIN)/cosim run paper --out $(OUT)
+
+## the test suite, slow tests included (what CI runs)
+test: fmu
+	$(BIN)/python -m pytest -q
+
+## only the fast tests
+test-fast: fmu
+	$(BIN)/python -m pytest -q -m "not slow"
+
+bench: fmu
+	$(BIN)/python tools/bench.py
+
+clean:
+	rm -rf build out .pytest_cache

@@ -1,0 +1,156 @@
+"""``cosim`` command line: run the paper's experiment and its analyses.
+
+    cosim run [PRESET | FILE.toml] [--method l1|l2|l2-truncated] [--set key=value ...] [--out DIR]
+    cosim stability [PRESET | FILE.toml] [--set ...] [--out DIR]
+    cosim keys          every configuration key with its default and meaning
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .config import PRESETS, SCHEMA, ConfigError, parse_assignment, resolve
+
+
+def _config_from_args(args) -> "Config":  # noqa: F821 - forward reference for the reader
+    overrides = dict(parse_assignment(s) for s in (args.set or []))
+    if getattr(args, "method", None):
+        overrides["control.method"] = args.method
+    source = args.config
+    if source is not None and (source.endswith(".toml") or Path(source).is_file()):
+        return resolve(preset=None, file=source, overrides=overrides)
+    return resolve(preset=source or "paper", overrides=overrides)
+
+
+def _add_config_args(p: argparse.ArgumentParser):
+    p.add_argument("config", nargs="?", default=None,
+                   help=f"a preset ({', '.join(PRESETS)}; default paper) or a TOML config file")
+    p.add_argument("--set", nargs="+", metavar="KEY=VALUE", action="extend",
+                   help="override any config key, e.g. --set control.mu=0.01 plant.model=exact "
+                        "(values are TOML: numbers, \"strings\", [lists]; `cosim keys` lists the keys)")
+
+
+def cmd_run(args) -> int:
+    from .loop import run
+    from .results import write_run
+    cfg = _config_from_args(args)
+    out = Path(args.out) if args.out else None
+    progress = _progress(cfg["sim.periods"], args.quiet)
+    result = run(cfg, progress=progress.update_to if progress else None)
+    if progress:
+        progress.close()
+    s = result.summary()
+    print(f"cosim run {cfg.source}: method {cfg['control.method']}, plant {cfg['plant.model']}"
+          f"{'' if cfg['plant.model'] == 'exact' else ' (' + cfg['plant.interface'] + ')'}, "
+          f"{result.periods}/{cfg['sim.periods']} periods — verdict {result.verdict}")
+    if result.message:
+        print(f"  {result.message}")
+    if result.periods:
+        print(f"  RMS error           {s['rms_error']:.6g}")
+        print(f"  average sparsity    {s['average_sparsity']:.3f} of {cfg.n_coeffs} "
+              f"(‖θ‖₀ counts {cfg['metrics.nonzero_count']})")
+        print(f"  controller          {s['controller_median_us']:.1f} µs median per period")
+        for line in result.extra.get("report_lines", []):
+            print(f"  {line}")
+    if out:
+        paths = write_run(result, out)
+        print("  wrote " + ", ".join(str(p) for p in paths.values()))
+    return 0 if result.verdict != "failed" else 1
+
+
+def cmd_stability(args) -> int:
+    import numpy as np
+    from .stability import L2LoopMap, critical_mu2, radius_curve
+    cfg = _config_from_args(args)
+    mus = np.logspace(-6, -1, 121)
+    curves, report = {}, {}
+    for grid in ("closed", "open"):
+        loop = L2LoopMap(cfg, grid)
+        crossings = critical_mu2(loop)
+        curves[grid] = radius_curve(loop, mus)
+        report[grid] = crossings
+        where = ", ".join(f"μ₂ = {m:.6g}" for m in crossings) or "none in [1e-8, 1e2]"
+        print(f"grid {grid:6s}: ρ(F) crosses 1 at {where}  (ρ(F) at μ₂ = {cfg['control.mu2']:g}: "
+              f"{loop.spectral_radius(cfg['control.mu2']):.4f})")
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "stability.json").write_text(json.dumps({"crossings": report, "dac": cfg["dac.kind"],
+                                                       "steps_per_period": cfg["sim.steps_per_period"]}, indent=2))
+        _plot_stability(mus, curves, report, out / "stability.png")
+        print(f"wrote {out / 'stability.json'}, {out / 'stability.png'}")
+    return 0
+
+
+def _plot_stability(mus, curves, crossings, path: Path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for grid, rho in curves.items():
+        ax.loglog(mus, rho, label=f"grid {grid}")
+        for m in crossings[grid]:
+            ax.axvline(m, ls=":", color=ax.lines[-1].get_color())
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_xlabel("μ₂")
+    ax.set_ylabel("spectral radius ρ(F)")
+    ax.set_title("L2-optimal loop: x[k+1] = F x[k] + g")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def cmd_keys(args) -> int:
+    width = max(map(len, SCHEMA))
+    for key, spec in SCHEMA.items():
+        print(f"{key:{width}s}  {json.dumps(spec.default):28s}  {spec.help}")
+    return 0
+
+
+def _progress(total: int, quiet: bool):
+    if quiet or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+
+    class Bar(tqdm):
+        def update_to(self, k):
+            self.update(k + 1 - self.n)
+    return Bar(total=total, unit="period", desc="closed loop", leave=False)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cosim", description="Co-simulation of networked feedback control with "
+                                "sparse, compressed control packets (Nagahara et al., compressive sampling).")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="one closed-loop run (default: the paper's experiment)")
+    _add_config_args(r)
+    r.add_argument("--method", choices=["l1", "l2", "l2-truncated"], help="shorthand for --set control.method=...")
+    r.add_argument("--out", metavar="DIR", help="write DIR/summary.json and DIR/periods.csv")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_run)
+    s = sub.add_parser("stability", help="spectral radius of the L2 loop against μ₂, both grids")
+    _add_config_args(s)
+    s.add_argument("--out", metavar="DIR", help="write DIR/stability.json and DIR/stability.png")
+    s.set_defaults(func=cmd_stability)
+    k = sub.add_parser("keys", help="list every configuration key")
+    k.set_defaults(func=cmd_keys)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as e:
+        print(f"cosim: configuration error: {e}", file=sys.stderr)
+        return 2
+    except FileNotFoundError as e:
+        print(f"cosim: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,321 @@
+"""Run configuration: dotted keys, presets, TOML files and ``--set key=value`` overrides.
+
+Every key has a type, a default and a check; an unknown key or a bad value raises ``ConfigError``
+naming the key, the value and what is allowed.  ``resolve`` applies preset → file → overrides and
+validates the whole configuration (including cross-key rules such as K ≤ N) before anything runs,
+so a bad configuration never leaves a half-written run directory behind.
+
+Every choice the paper leaves open is a key (see DESIGN.md): ``basis.grid`` (with or without t = T),
+``control.start`` (cold/warm FISTA), ``control.iterations``, ``control.step`` (the 1/L step),
+``basis.kind`` (complex or real basis), ``metrics.nonzero_count`` (complex entries or real and
+imaginary parts), ``control.cost_scale`` (sum or integral) and ``dac.kind`` (ideal, ZOH, FOH).
+"""
+from __future__ import annotations
+
+import ast
+import difflib
+import math
+import operator
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+
+class ConfigError(ValueError):
+    """A configuration key or value is not acceptable."""
+
+
+# -- value parsers ------------------------------------------------------------------------------
+_OPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv,
+        ast.USub: operator.neg, ast.UAdd: operator.pos, ast.Pow: operator.pow}
+
+
+def _eval_number(text: str) -> float:
+    """A number or a small arithmetic expression in numbers and ``pi`` ("2*pi", "pi/2")."""
+    def ev(node):
+        if isinstance(node, ast.Expression):
+            return ev(node.body)
+        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)):
+            return float(node.value)
+        if isinstance(node, ast.Name) and node.id == "pi":
+            return math.pi
+        if isinstance(node, ast.BinOp) and type(node.op) in _OPS:
+            return _OPS[type(node.op)](ev(node.left), ev(node.right))
+        if isinstance(node, ast.UnaryOp) and type(node.op) in _OPS:
+            return _OPS[type(node.op)](ev(node.operand))
+        raise ValueError(text)
+    return ev(ast.parse(text.strip(), mode="eval"))
+
+
+def _number(key, v):
+    if isinstance(v, bool):
+        raise ConfigError(f"{key} = {v!r}: expected a number")
+    if isinstance(v, str):
+        try:
+            v = _eval_number(v)
+        except (ValueError, SyntaxError, ZeroDivisionError):
+            raise ConfigError(f"{key} = {v!r}: expected a number or an expression in numbers and pi "
+                              f"such as \"2*pi\"") from None
+    if not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ConfigError(f"{key} = {v!r}: expected a finite number")
+    return float(v)
+
+
+def positive(key, v):
+    v = _number(key, v)
+    if v <= 0:
+        raise ConfigError(f"{key} = {v!r}: must be > 0")
+    return v
+
+
+def nonnegative(key, v):
+    v = _number(key, v)
+    if v < 0:
+        raise ConfigError(f"{key} = {v!r}: must be ≥ 0")
+    return v
+
+
+def probability(key, v):
+    v = _number(key, v)
+    if not 0.0 <= v <= 1.0:
+        raise ConfigError(f"{key} = {v!r}: must be a probability in [0, 1]")
+    return v
+
+
+def integer(lo: int, hi: int | None = None):
+    def check(key, v):
+        if isinstance(v, bool) or not isinstance(v, int):
+            if isinstance(v, float) and v.is_integer():
+                v = int(v)
+            else:
+                raise ConfigError(f"{key} = {v!r}: expected an integer")
+        if v < lo or (hi is not None and v > hi):
+            allowed = f"≥ {lo}" if hi is None else f"in [{lo}, {hi}]"
+            raise ConfigError(f"{key} = {v!r}: must be an integer {allowed}")
+        return v
+    return check
+
+
+def choice(*options):
+    def check(key, v):
+        if v not in options:
+            raise ConfigError(f"{key} = {v!r}: must be one of {', '.join(map(repr, options))}")
+        return v
+    return check
+
+
+def text(key, v):
+    if not isinstance(v, str):
+        raise ConfigError(f"{key} = {v!r}: expected a string")
+    return v
+
+
+def boolean(key, v):
+    if not isinstance(v, bool):
+        raise ConfigError(f"{key} = {v!r}: expected true or false")
+    return v
+
+
+def optional(check):
+    def opt(key, v):
+        return None if v is None or v == "" or v == "none" else check(key, v)
+    return opt
+
+
+def vector(key, v):
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        v = [v]
+    if not isinstance(v, list):
+        raise ConfigError(f"{key} = {v!r}: expected a list of numbers")
+    return [_number(f"{key}[{i}]", e) for i, e in enumerate(v)]
+
+
+def matrix(key, v):
+    if not isinstance(v, list) or not v or not all(isinstance(r, list) for r in v):
+        raise ConfigError(f"{key} = {v!r}: expected a square matrix as a list of rows, e.g. [[0, 1], [-50, -15]]")
+    rows = [vector(f"{key}[{i}]", r) for i, r in enumerate(v)]
+    if any(len(r) != len(rows) for r in rows):
+        raise ConfigError(f"{key} = {v!r}: must be square ({len(rows)} rows of {len(rows)} numbers)")
+    return rows
+
+
+def harmonic_terms(key, v):
+    """A list of [amplitude, omega] pairs."""
+    if not isinstance(v, list) or not all(isinstance(t, list) and len(t) == 2 for t in v):
+        raise ConfigError(f"{key} = {v!r}: expected a list of [amplitude, omega] pairs, e.g. [[1.0, 10.0]]")
+    return [[_number(f"{key}[{i}][0]", a), _number(f"{key}[{i}][1]", w)] for i, (a, w) in enumerate(v)]
+
+
+@dataclass(frozen=True)
+class Key:
+    default: Any
+    check: Callable[[str, Any], Any]
+    help: str
+
+
+SCHEMA: dict[str, Key] = {
+    "sim.periods": Key(101, integer(1), "number of control periods k = 0..periods−1"),
+    "sim.period": Key("2*pi", positive, "control period T in seconds (expressions in pi allowed)"),
+    "sim.steps_per_period": Key(800, integer(2), "communication steps L per period (DAC rate L/T); even"),
+    "sim.seed": Key(0, integer(0), "seed of the random sampling (and of the link)"),
+    "sim.divergence_bound": Key(1e6, positive, "‖x[k]‖ above this ends the run as unstable"),
+    "basis.harmonics": Key(50, integer(1), "M: highest harmonic; N = 2M+1 coefficients"),
+    "basis.kind": Key("complex", choice("complex", "real"), "complex exponentials (paper) or real cos/sin"),
+    "basis.grid": Key("open", choice("closed", "open"), "sample grid with t = T (closed, as written) or [0, T)"),
+    "control.method": Key("l1", choice("l1", "l2", "l2-truncated"), "controller: ℓ1 FISTA, L2-optimal, truncated L2"),
+    "control.samples": Key(33, integer(1), "K: random samples per period (K ≤ N)"),
+    "control.mu": Key(0.002, positive, "μ: ℓ1 regularisation"),
+    "control.mu2": Key(0.0005, positive, "μ₂: L2 regularisation"),
+    "control.iterations": Key(10, integer(1), "FISTA iterations per period"),
+    "control.start": Key("warm", choice("cold", "warm"), "FISTA start: zero (cold) or θ[k−1] (warm)"),
+    "control.step": Key("bound", choice("bound", "sampled"),
+                        "FISTA step 1/L: L = 2‖G‖² (bound, valid for every U) or 2‖UG‖² per period (sampled)"),
+    "control.cost_scale": Key("sum", choice("sum", "integral"), "data term as the sum over samples or ≈ the integral"),
+    "control.truncation": Key("shadow", choice("shadow", "history"),
+                              "l2-truncated: s_k from ℓ1 at the same state (shadow) or an ℓ1 run's history"),
+    "reference.offset": Key(0.0, _number, "constant part of r(t)"),
+    "reference.sin": Key([[1.0, 10.0]], harmonic_terms, "[[amplitude, omega], ...] sine terms of r(t)"),
+    "reference.cos": Key([[1.0, 5.0]], harmonic_terms, "[[amplitude, omega], ...] cosine terms of r(t)"),
+    "plant.model": Key("fmu", choice("fmu", "exact"), "FMU stepped by fmpy, or the exact LTI period map"),
+    "plant.fmu": Key("", text, "FMU file; empty = the project's own plant, built from fmus/"),
+    "plant.fmi_version": Key("2.0", choice("2.0", "3.0"), "FMI version of the built-in plant FMU"),
+    "plant.interface": Key("cs", choice("cs", "me"), "Co-Simulation or Model Exchange"),
+    "plant.input": Key("u", text, "name of the FMU's input variable"),
+    "plant.output": Key("y", text, "name of the FMU's output variable"),
+    "plant.A": Key([[0.0, 1.0], [-50.0, -15.0]], matrix, "A (paper: α = 5, β = 10)"),
+    "plant.b": Key([0.0, 1.0], vector, "b"),
+    "plant.c": Key([-5.0, 1.0], vector, "c"),
+    "plant.d": Key(0.0, _number, "feedthrough d"),
+    "plant.x0": Key([0.0, 0.0], vector, "initial state x(0)"),
+    "plant.rtol": Key(1e-10, positive, "Model Exchange: relative tolerance of the integrator"),
+    "plant.atol": Key(1e-12, positive, "Model Exchange: absolute tolerance of the integrator"),
+    "dac.kind": Key("foh", choice("ideal", "zoh", "foh"), "DAC between knots: ideal band-limited u, ZOH or FOH"),
+    "metrics.nonzero_count": Key("parts", choice("complex", "parts"),
+                                 "‖θ‖₀: nonzero complex entries, or nonzero real and imaginary parts"),
+}
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "paper-step": {"reference.offset": 1.0, "reference.sin": [], "reference.cos": []},
+}
+
+
+class Config:
+    """A validated, flat mapping of dotted keys to values."""
+
+    def __init__(self, values: dict[str, Any], source: str = ""):
+        self.values = dict(values)
+        self.source = source
+
+    def __getitem__(self, key: str) -> Any:
+        return self.values[key]
+
+    def section(self, name: str) -> dict[str, Any]:
+        p = name + "."
+        return {k[len(p):]: v for k, v in self.values.items() if k.startswith(p)}
+
+    def nested(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in self.values.items():
+            head, tail = k.split(".", 1)
+            out.setdefault(head, {})[tail] = v
+        return out
+
+    def replace(self, **changes) -> "Config":
+        """A copy with keys changed (``replace(**{"control.method": "l2"})``), validated."""
+        return resolve(overrides={**self.values, **changes}, source=self.source)
+
+    @property
+    def n_coeffs(self) -> int:
+        return 2 * self["basis.harmonics"] + 1
+
+
+def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for k, v in tree.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def parse_assignment(text_: str) -> tuple[str, Any]:
+    """``key=value`` with a TOML value (numbers, strings, lists, booleans); bare words are strings."""
+    if "=" not in text_:
+        raise ConfigError(f"--set {text_!r}: expected key=value, e.g. control.mu=0.01")
+    key, raw = (s.strip() for s in text_.split("=", 1))
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key, value
+
+
+def check_known(key: str):
+    if key not in SCHEMA:
+        close = difflib.get_close_matches(key, list(SCHEMA), n=3)
+        hint = f"; did you mean {', '.join(close)}?" if close else "; `cosim keys` lists them all"
+        raise ConfigError(f"unknown configuration key {key!r}{hint}")
+
+
+def load_file(path: str | Path) -> dict[str, Any]:
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"config file {str(p)!r} does not exist")
+    try:
+        return flatten(tomllib.loads(p.read_text()))
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"config file {str(p)!r} is not valid TOML: {e}") from None
+
+
+def resolve(preset: str | None = "paper", file: str | Path | None = None,
+            overrides: dict[str, Any] | None = None, source: str = "") -> Config:
+    """preset → TOML file → overrides, each key checked, then the cross-key rules."""
+    if preset is not None and preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; presets: {', '.join(PRESETS)} (or give a .toml file)")
+    raw: dict[str, Any] = {k: s.default for k, s in SCHEMA.items()}
+    layers = [PRESETS.get(preset or "paper", {})]
+    if file is not None:
+        layers.append(load_file(file))
+    layers.append(overrides or {})
+    for layer in layers:
+        for key, value in layer.items():
+            check_known(key)
+            raw[key] = value
+    values = {key: SCHEMA[key].check(key, v) for key, v in raw.items()}
+    _cross_checks(values)
+    return Config(values, source=source or (str(file) if file else (preset or "paper")))
+
+
+def _cross_checks(v: dict[str, Any]):
+    n = 2 * v["basis.harmonics"] + 1
+    if v["control.samples"] > n:
+        raise ConfigError(f"control.samples = {v['control.samples']}: K must be ≤ N = 2M+1 = {n} "
+                          f"(basis.harmonics = {v['basis.harmonics']})")
+    if v["sim.steps_per_period"] % 2:
+        raise ConfigError(f"sim.steps_per_period = {v['sim.steps_per_period']}: must be even "
+                          "(the period error integral uses Simpson's rule)")
+    nx = len(v["plant.A"])
+    for key in ("plant.b", "plant.c", "plant.x0"):
+        if len(v[key]) != nx:
+            raise ConfigError(f"{key} = {v[key]!r}: must have {nx} entries, the size of plant.A")
+    omega_max = 2 * math.pi * v["basis.harmonics"] / v["sim.period"]
+    for key in ("reference.sin", "reference.cos"):
+        for i, (_, w) in enumerate(v[key]):
+            if abs(w) > omega_max * (1 + 1e-12):
+                raise ConfigError(f"{key}[{i}] omega = {w}: above the band limit ω_M = 2πM/T = {omega_max:g} "
+                                  "rad/s; the paper assumes r_k ∈ V_M (raise basis.harmonics)")
+    if v["plant.model"] == "fmu":
+        if v["plant.fmu"] and not Path(v["plant.fmu"]).is_file():
+            raise ConfigError(f"plant.fmu = {v['plant.fmu']!r}: no such file (give the path of an .fmu, or "
+                              "leave it empty for the built-in plant)")
+        if v["plant.interface"] == "cs" and v["dac.kind"] == "ideal":
+            raise ConfigError("dac.kind = 'ideal' cannot drive a Co-Simulation FMU (one input value per step): "
+                              "use dac.kind = 'foh' or 'zoh', plant.interface = 'me', or plant.model = 'exact'")
+        if (v["plant.interface"] == "cs" and v["dac.kind"] == "foh" and v["plant.fmi_version"] == "3.0"
+                and not v["plant.fmu"]):
+            raise ConfigError("dac.kind = 'foh' needs input derivatives, which FMI 3.0 Co-Simulation lacks: "
+                              "use dac.kind = 'zoh' with plant.fmi_version = '3.0'")

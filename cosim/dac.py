@@ -1,0 +1,66 @@
+"""The DA converter Ψ: θ̂[k] ↦ u_k(t) on one period (paper eq. Psi).
+
+Three kinds, so the controller's model always matches what the plant is fed:
+
+* ``ideal`` — u_k(t) = Σ_m θ̂_m ψ_m(t) exactly (continuous band-limited input).  Only a plant that
+  evaluates u at arbitrary times can take it (the exact LTI path, or a Model Exchange FMU).
+* ``zoh``   — u held at u_k(iτ) on [iτ, (i+1)τ), τ = T/L.
+* ``foh``   — u linear between u_k(iτ) and u_k((i+1)τ) (a Co-Simulation FMU takes this as the held
+  value plus the FMI 2.0 input derivative).  Since ψ_m is T-periodic, the last segment ends at
+  u_k(T⁻) = u_k(0): the DAC uses only θ̂[k] within period k.
+
+L = ``steps_per_period`` is also the plant's communication step count per period.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from .basis import Basis
+
+DAC_KINDS = ("ideal", "zoh", "foh")
+
+
+@dataclass(frozen=True)
+class Dac:
+    basis: Basis
+    kind: str
+    steps_per_period: int
+
+    @property
+    def step(self) -> float:
+        """τ = T / L."""
+        return self.basis.period / self.steps_per_period
+
+    @cached_property
+    def knot_times(self) -> np.ndarray:
+        """iτ for i = 0..L within the period (from integer counters, never accumulated)."""
+        return np.arange(self.steps_per_period + 1) * self.step
+
+    @cached_property
+    def knot_matrix(self) -> np.ndarray:
+        """Real (L+1)×N matrix: u_k(iτ) = knot_matrix[i] · θ̂ (real coordinates)."""
+        return Basis(self.basis.period, self.basis.harmonics, "real").evaluate(self.knot_times)
+
+    def segments(self, theta_real: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per communication step i = 0..L−1: the value at the step start and the slope.
+
+        ZOH: (u_k(iτ), 0).  FOH: (u_k(iτ), (u_k((i+1)τ) − u_k(iτ))/τ).  For ``ideal`` the same
+        linear interpolant is returned (used only for logging u on the communication grid).
+        """
+        knots = self.knot_matrix @ theta_real
+        values = knots[:-1]
+        if self.kind == "zoh":
+            return values, np.zeros_like(values)
+        return values, np.diff(knots) / self.step
+
+    def input_at(self, theta_real: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """u(t) the plant receives at times t ∈ [0, T) of the period (t = T means T⁻)."""
+        t = np.asarray(t, dtype=float)
+        if self.kind == "ideal":
+            return Basis(self.basis.period, self.basis.harmonics, "real").synthesize(theta_real, t)
+        values, slopes = self.segments(theta_real)
+        i = np.clip(np.floor(t / self.step).astype(int), 0, self.steps_per_period - 1)
+        return values[i] + slopes[i] * (t - i * self.step)
