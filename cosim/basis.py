@@ -24,6 +24,7 @@ from functools import cached_property
 import numpy as np
 
 BASIS_KINDS = ("complex", "real")
+_INV_SQRT2 = 1.0 / np.sqrt(2.0)
 GRID_KINDS = ("closed", "open")
 
 
@@ -93,10 +94,14 @@ def real_to_complex(a: np.ndarray) -> np.ndarray:
     """Real cos/sin coefficients → conjugate-symmetric θ ∈ C^N (inverse of ``complex_to_real``)."""
     a = np.asarray(a, dtype=float)
     M = (a.shape[-1] - 1) // 2
-    pos = np.empty(a.shape[:-1] + (M + 1,), dtype=complex)
-    pos[..., 0] = a[..., 0]
-    pos[..., 1:] = (a[..., 1::2] - 1j * a[..., 2::2]) / np.sqrt(2.0)
-    return np.concatenate([np.conj(pos[..., :0:-1]), pos], axis=-1)
+    out = np.empty(a.shape, dtype=complex)
+    out.real[..., M] = a[..., 0]
+    out.imag[..., M] = 0.0
+    np.multiply(a[..., 1::2], _INV_SQRT2, out=out.real[..., M + 1:])
+    np.multiply(a[..., 2::2], -_INV_SQRT2, out=out.imag[..., M + 1:])
+    out.real[..., :M] = out.real[..., :M:-1]
+    np.negative(out.imag[..., :M:-1], out=out.imag[..., :M])
+    return out
 
 
 def sample_times(period: float, n_coeffs: int, grid: str = "closed") -> np.ndarray:

@@ -25,10 +25,12 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .basis import Basis, real_to_complex, sample_times
+from . import native
 from .fista import fista, lipschitz
 from .lti import PeriodModel
 
 METHODS = ("l1", "l2", "l2-truncated")
+_REFERENCE_BLOCK = 64
 
 
 @dataclass(frozen=True)
@@ -91,13 +93,25 @@ class Controller:
             n = basis.n_coeffs
             # θ₂ = (μ₂I + GᵀG)⁻¹ Gᵀ (r − Hx), solved once for the gain.
             self.K2 = np.linalg.solve(settings.mu2 * np.eye(n) + self.G.T @ self.G, self.G.T)
+        # The C kernel runs the same iteration ~5x faster; numpy is the reference and the fallback.
+        self.solve = native.fista_native if native.available() else fista
         self.last_samples: np.ndarray | None = None
+        self._reference_block = -1
+        self._reference_cache = np.empty((0, basis.n_coeffs))
         self.last_l1_groups: int | None = None
 
     # -- one period ------------------------------------------------------------------------------
     def reference_samples(self, k: int) -> np.ndarray:
-        """r[k]: the reference at kT + t_n (absolute time from integer k)."""
-        return self.reference(k * self.period + self.times)
+        """r[k]: the reference at kT + t_n (absolute time from integer k).
+
+        Evaluated for blocks of periods at once: one vectorised call instead of one per period.
+        """
+        block, row = divmod(k, _REFERENCE_BLOCK)
+        if block != self._reference_block:
+            ks = block * _REFERENCE_BLOCK + np.arange(_REFERENCE_BLOCK)
+            self._reference_cache = self.reference(ks[:, None] * self.period + self.times[None, :])
+            self._reference_block = block
+        return self._reference_cache[row]
 
     def draw_samples(self) -> np.ndarray:
         """i(1) < … < i(K): K distinct grid indices, uniform, redrawn every period."""
@@ -112,7 +126,7 @@ class Controller:
         alpha = self.weight * self.reference_samples(k)[idx] - self.H[idx] @ x
         L = lipschitz(Phi) if s.step == "sampled" else self.L_bound
         theta0 = self.theta_prev if s.start == "warm" else None
-        theta = fista(Phi, alpha, s.mu, s.iterations, L, theta0, groups=self.kind)
+        theta = self.solve(Phi, alpha, s.mu, s.iterations, L, theta0, groups=self.kind)
         self.theta_prev = theta
         return theta
 

@@ -1,0 +1,159 @@
+"""Benchmarks, each reported next to a baseline measured in the same run on the same machine.
+
+    python tools/bench.py [--quick]
+
+1. Controller time per period at paper size (N = 101, K = 33, 10 FISTA iterations, complex basis),
+   median µs, against a plain numpy FISTA that takes the spectral norm by SVD every period.
+   Target: ≤ 50 µs median.
+2. Loop time per FMU communication step (the whole closed loop, controller included, divided by
+   the number of steps) against a bare fmpy loop (setReal, doStep, getReal) on the same FMU.
+   Target: ≤ 1.3× the bare loop.
+3. Sparse codec: encode + frame + parse + decode µs per packet, and the θ payload bits per
+   period at the paper default for each index coding against the bound ⌈log2 C(n,s)⌉ + s·b.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+
+def median_us(fn, repeats: int) -> float:
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter_ns()
+        fn()
+        samples.append(time.perf_counter_ns() - t0)
+    return float(np.median(samples)) / 1e3
+
+
+def plain_numpy_fista(Phi, alpha, mu, iterations, theta0):
+    """The textbook version: L by SVD each period, fresh arrays every iteration."""
+    L = 2.0 * np.linalg.norm(Phi, 2) ** 2
+    theta = theta0.copy()
+    y, t = theta.copy(), 1.0
+    for _ in range(iterations):
+        z = y - (2.0 / L) * (Phi.T @ (Phi @ y - alpha))
+        new = np.empty_like(z)
+        new[0] = np.sign(z[0]) * max(abs(z[0]) - mu / L, 0.0)
+        a, b = z[1::2], z[2::2]
+        norm = np.hypot(a, b)
+        scale = np.where(norm > 0, np.maximum(1.0 - np.sqrt(2.0) * mu / L / np.where(norm > 0, norm, 1.0), 0.0), 0.0)
+        new[1::2], new[2::2] = a * scale, b * scale
+        t_next = (1.0 + np.sqrt(1.0 + 4.0 * t * t)) / 2.0
+        y = new + ((t - 1.0) / t_next) * (new - theta)
+        theta, t = new, t_next
+    return theta
+
+
+def bench_controller(repeats: int):
+    from cosim.config import resolve
+    from cosim.controller import Controller
+    from cosim.loop import build_plant_model, control_settings, reference_function, run
+    from cosim.lti import PeriodModel
+    cfg = resolve("paper", overrides={"plant.model": "exact"})
+    states = run(cfg).x  # a realistic state sequence of the paper run
+    plant, _, dac = build_plant_model(cfg)
+    ctrl = Controller(PeriodModel(plant, dac), control_settings(cfg), reference_function(cfg), seed=0)
+    samples = []
+    for rep in range(max(1, repeats // len(states))):
+        for k, x in enumerate(states):
+            samples.append(median_us(lambda: ctrl.step(k, x), 1))
+    ours = float(np.median(samples))
+    idx = ctrl.draw_samples()
+    Phi, alpha = ctrl.G[idx], ctrl.reference_samples(0)[idx] - ctrl.H[idx] @ states[50]
+    theta0 = np.zeros(Phi.shape[1])
+    base = median_us(lambda: plain_numpy_fista(Phi, alpha, cfg["control.mu"], 10, theta0), repeats)
+    native = "C kernel" if ctrl.solve.__module__.startswith("cosim.native") else "numpy (no C compiler)"
+    print(f"controller per period      {ours:8.1f} µs median  ({native}; target ≤ 50 µs)")
+    print(f"plain numpy FISTA + SVD    {base:8.1f} µs median  → ours is {base / ours:.1f}× faster")
+
+
+def bench_loop(periods: int):
+    import fmpy
+    from fmpy.fmi2 import FMU2Slave
+    from cosim.config import resolve
+    from cosim.fmu_build import build_plant_fmu
+    from cosim.loop import run
+    cfg = resolve("paper", overrides={"sim.periods": periods})
+    L, T = cfg["sim.steps_per_period"], cfg["sim.period"]
+    steps = periods * L
+    t0 = time.perf_counter()
+    run(cfg)
+    ours = (time.perf_counter() - t0) / steps * 1e6
+
+    path = build_plant_fmu("2.0")
+    md = fmpy.read_model_description(str(path))
+    unzip = fmpy.extract(str(path))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier)
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    h = T / L
+    u = np.sin(np.arange(steps) * h)
+    t0 = time.perf_counter()
+    for i in range(steps):
+        fmu.setReal([vr["u"]], [u[i]])
+        fmu.doStep(i * h, h)
+        fmu.getReal([vr["y"]])
+    bare = (time.perf_counter() - t0) / steps * 1e6
+    fmu.terminate()
+    fmu.freeInstance()
+    print(f"closed loop per FMU step   {ours:8.2f} µs  ({steps} steps, FOH: setReal + setRealInputDerivatives "
+          "+ doStep + getReal, controller and metrics included)")
+    print(f"bare fmpy loop per step    {bare:8.2f} µs  (setReal, doStep, getReal) → ratio {ours / bare:.2f} "
+          "(target ≤ 1.3)")
+
+
+def bench_codec(repeats: int):
+    from channel.codec import CodecConfig, decode, encode, entropy_bound_bits, index_bits, index_space
+    from channel.framing import FrameCodec, Reassembler
+    from cosim.config import resolve
+    from cosim.loop import run
+    result = run(resolve("paper", overrides={"plant.model": "exact"}))
+    thetas = result.theta[10:]
+    fc = FrameCodec()
+    for coding, b in (("uniform", 12), ("float32", 32)):
+        cfg = CodecConfig(value_coding=coding, value_bits=b if coding == "uniform" else 12)
+        theta = result.theta[50]
+
+        def round_trip():
+            packet = encode(theta, "complex", cfg)
+            reasm = Reassembler()
+            for frame in fc.control_frames(50, packet):
+                got = reasm.add(fc.parse(frame))
+            decode(got)
+        print(f"codec {coding:8s} round trip {median_us(round_trip, repeats):8.1f} µs per packet "
+              "(encode + frame + parse + decode)")
+    n = index_space(result.config.n_coeffs, "complex")
+    print(f"θ payload bits per period at the paper default (uniform b = 12, mean over k = 10..100, n = {n}):")
+    bound = np.mean([entropy_bound_bits(n, encode(t, "complex", CodecConfig(value_coding="uniform")).n_support, 12)
+                     + _extra_values(t) * 12 for t in thetas])
+    for ic in ("fixed", "bitmap", "enumerative", "auto"):
+        bits = np.mean([encode(t, "complex", CodecConfig(index_coding=ic, value_coding="uniform")).data_bits
+                        for t in thetas])
+        print(f"  {ic:12s} {bits:7.1f} bits   (bound ⌈log2 C(n,s)⌉ + V·b = {bound:.1f}; excess {bits - bound:+.1f})")
+    _ = index_bits
+
+
+def _extra_values(theta) -> int:
+    """Complex pairs carry two values (Re, Im): the values beyond one per transmitted group."""
+    M = (len(theta) - 1) // 2
+    return int(np.count_nonzero(theta[M + 1:]))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="fewer repeats (smoke test)")
+    args = ap.parse_args()
+    repeats = 200 if args.quick else 2000
+    bench_controller(repeats)
+    bench_loop(10 if args.quick else 101)
+    bench_codec(50 if args.quick else 500)
+
+
+if __name__ == "__main__":
+    main()
