@@ -1,0 +1,536 @@
+"""The networked channel: θ[k] crosses the real wire path, and x[k] comes back as a frame.
+
+Control direction (controller → plant), once per period k::
+
+    θ[k] ─► channel.codec.encode ─► FrameCodec.control_frames ─► Link (simulated time)
+         ─► FrameCodec.parse ─► Reassembler ─► channel.codec.decode ─► θ̂[k]  (or the dropout policy)
+
+Timing model (simulated time, t_k = k·T from the integer k, never accumulated):
+
+* The controller computes θ[k] from x[k] at t_k and hands all fragments of its packet to the link at t_k,
+  in order (computation is idealised as instantaneous).
+* The DAC switches only at period boundaries and applies one vector for the whole period [t_k, t_k + T).
+  It applies θ̂[k] if *every* fragment of period k arrived intact by ``t_k + deadline_s``; arrivals up to
+  the deadline are treated as if present at t_k (the switch is idealised: the period is not split).
+  ``deadline_s`` ∈ [0, T]; the default 0 with an ideal link (arrival at exactly t_k) is the paper's
+  no-delay assumption. With a rate-limited link a frame needs at least ``(bytes + 28)·8 / rate_bps``
+  seconds, so it is late unless ``deadline_s`` allows that (plus any queueing behind earlier frames).
+* Otherwise the period applies the dropout policy: ``"zero"`` (θ̂ = 0, u ≡ 0) or ``"hold"`` (the θ̂
+  applied in period k−1, itself possibly held; zeros before anything was applied). A frame of period k
+  that arrives after the deadline is *late*: it is parsed (to keep the signing state honest), counted and
+  discarded, even if period k is not over yet.
+
+Receiver rules (it never raises): a datagram that fails ``FrameCodec.parse``, a fragment the Reassembler
+refuses, a packet ``decode`` refuses (CodecError), a PLANT_STATE on the control link and a fragment that
+claims a period not yet begun are *rejected* with their reason; fragments of an already completed period
+are ignored, so nothing is ever applied twice. A packet that is incomplete at the deadline (a fragment
+lost, late or rejected) is not applied.
+
+Accounting, per datagram the controller sent (``channel.periods[k].frames``): exactly one fate of
+``delivered`` (arrived intact by its deadline and accepted; also when a sibling fragment failed, see the
+period ``status``), ``late``, ``lost`` (by the link: random, burst, queue; or ``in_flight`` — still in
+the link when the totals were taken, i.e. at the end of the run) or ``rejected`` (reason). Extra copies
+made by the link are counted as ``duplicate`` and never enter the balance
+``sent = delivered + late + lost + rejected`` (``totals()["balanced"]``). Datagrams that the controller
+did not send (injected into ``channel.link`` by a test or an attacker) are tallied under ``foreign``.
+
+Sensor direction (plant → controller), :meth:`NetworkChannel.sense`: the sensor sends x[k] as a
+PLANT_STATE frame (float64, exact) at t_k over a second link (ideal by default); the controller uses the
+newest state it has received by ``t_k + state_deadline_s`` (default 0). If x[k]'s frame is lost, late or
+rejected, it keeps using the last state received (a stale x[k'], k' < k; zeros before any state arrived).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from channel.codec import CodecConfig, CodecError, EncodedPacket, decode, encode, index_bits, index_space
+from channel.framing import FrameCodec, FrameError, Reassembler
+from channel.link import Link, LinkConfig
+
+DROPOUT_POLICIES = ("hold", "zero")
+FATES = ("delivered", "late", "lost", "rejected")
+CONTROLLER_ID = (1, 1)   # (system_id, component_id) of the controller's frames
+SENSOR_ID = (2, 1)       # idem, the sensor's
+SIGNING_T0 = 1           # first signing timestamp: deterministic, +1 per frame (FrameCodec)
+
+# -- configuration keys (flat names; the project schema prefixes them with "channel.") -------------------
+CHANNEL_KEYS: dict[str, Any] = {
+    "enabled": False, "rate_bps": None, "delay_s": 0.0, "jitter_s": 0.0, "loss": 0.0, "burst": None,
+    "loss_bad": 1.0, "duplicate": 0.0, "reorder": 0.0, "reorder_delay_s": 0.0, "corrupt": 0.0,
+    "queue_bytes": None, "index_coding": "auto", "value_coding": "float32", "value_bits": 12,
+    "budget_bits": None, "signing_key_file": "", "dropout": "hold", "deadline_s": 0.0,
+}
+
+CHANNEL_HELP: dict[str, str] = {
+    "enabled": "send θ[k] over the simulated network (false = the paper's ideal channel)",
+    "rate_bps": "bottleneck rate in bit/s, counting frame + 28 IP/UDP bytes; none = infinitely fast",
+    "delay_s": "propagation delay in seconds",
+    "jitter_s": "extra delay ~ Uniform[0, jitter_s) seconds (never reorders by itself)",
+    "loss": "loss probability per datagram (in the good state when burst is set)",
+    "burst": "Gilbert-Elliott burst loss [p_good_to_bad, p_bad_to_good]; none = independent loss",
+    "loss_bad": "loss probability in the bad state of the burst model",
+    "duplicate": "probability a datagram is delivered twice (the copy is never applied twice)",
+    "reorder": "probability a datagram is held back by reorder_delay_s",
+    "reorder_delay_s": "how long a reordered datagram is held back, in seconds",
+    "corrupt": "probability per datagram of one flipped bit (caught by the CRC, counted as rejected)",
+    "queue_bytes": "bytes that may wait behind the datagram in service; none = unbounded queue",
+    "index_coding": "support coding: auto, fixed, bitmap or enumerative",
+    "value_coding": "value coding: float32, float16 or uniform",
+    "value_bits": "bits per value b for uniform value coding (2..24)",
+    "budget_bits": "payload bit budget per period (smallest coefficients dropped); none = unlimited",
+    "signing_key_file": "MAVLink 2 signing key file (32 raw bytes or 64 hex chars); empty = unsigned",
+    "dropout": "what the DAC plays when θ[k] did not arrive in time: hold (last θ̂) or zero",
+    "deadline_s": "θ[k] is applied on [kT, (k+1)T) if all its frames arrived by kT + deadline_s (0..T)",
+}
+
+
+def _bad(key: str, value: Any, allowed: str) -> ValueError:
+    return ValueError(f"channel.{key} = {value!r}: must be {allowed}")
+
+
+def _is_none(value: Any) -> bool:
+    return value is None or value == "" or (isinstance(value, str) and value.lower() == "none")
+
+
+def _num(key: str, value: Any, allowed: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise _bad(key, value, allowed)
+    return float(value)
+
+
+def _int(key: str, value: Any, allowed: str) -> int:
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise _bad(key, value, allowed)
+    return value
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """32-byte key from a file holding 32 raw bytes or 64 hex digits (surrounding whitespace allowed)."""
+    p = Path(path)
+    expected = "32 raw bytes or 64 hexadecimal characters"
+    try:
+        raw = p.read_bytes()
+    except OSError as err:
+        raise ValueError(f"channel.signing_key_file = {str(p)!r}: cannot read it ({err.strerror}); "
+                         f"expected a file of {expected}") from None
+    if len(raw) == 32:
+        return raw
+    text = raw.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    raise ValueError(f"channel.signing_key_file = {str(p)!r}: holds {len(raw)} bytes that are not a key; "
+                     f"expected {expected}")
+
+
+def check_channel_key(key: str, value: Any) -> Any:
+    """Validate one channel key (flat name) and return its normalised value; ValueError names key, value
+    and what is allowed. "none"/"" mean None for the optional keys (TOML has no null)."""
+    if key not in CHANNEL_KEYS:
+        raise ValueError(f"unknown channel key {key!r}; keys: {', '.join(CHANNEL_KEYS)}")
+    if key == "enabled":
+        if not isinstance(value, bool):
+            raise _bad(key, value, "true or false")
+        return value
+    if key in ("rate_bps", "budget_bits", "queue_bytes", "burst") and _is_none(value):
+        return None
+    if key == "rate_bps":
+        v = _num(key, value, "a number > 0 (bit/s) or none")
+        if v <= 0:
+            raise _bad(key, value, "a number > 0 (bit/s) or none")
+        return v
+    if key in ("delay_s", "jitter_s", "reorder_delay_s", "deadline_s"):
+        v = _num(key, value, "a finite number of seconds ≥ 0")
+        if v < 0:
+            raise _bad(key, value, "a finite number of seconds ≥ 0")
+        return v
+    if key in ("loss", "loss_bad", "duplicate", "reorder", "corrupt"):
+        v = _num(key, value, "a probability in [0, 1]")
+        if not 0.0 <= v <= 1.0:
+            raise _bad(key, value, "a probability in [0, 1]")
+        return v
+    if key == "burst":
+        allowed = "none or [p_good_to_bad, p_bad_to_good], both in [0, 1]"
+        if not isinstance(value, (list, tuple)) or len(value) != 2:
+            raise _bad(key, value, allowed)
+        ps = tuple(_num(key, p, allowed) for p in value)
+        if not all(0.0 <= p <= 1.0 for p in ps):
+            raise _bad(key, value, allowed)
+        return ps
+    if key in ("queue_bytes", "budget_bits"):
+        allowed = "an integer ≥ 0 or none"
+        v = _int(key, value, allowed)
+        if v < 0:
+            raise _bad(key, value, allowed)
+        return v
+    if key == "index_coding":
+        options = ("auto", "fixed", "bitmap", "enumerative")
+        if value not in options:
+            raise _bad(key, value, "one of " + ", ".join(options))
+        return value
+    if key == "value_coding":
+        options = ("float32", "float16", "uniform")
+        if value not in options:
+            raise _bad(key, value, "one of " + ", ".join(options))
+        return value
+    if key == "value_bits":
+        v = _int(key, value, "an integer in [2, 24]")
+        if not 2 <= v <= 24:
+            raise _bad(key, value, "an integer in [2, 24]")
+        return v
+    if key == "signing_key_file":
+        if not isinstance(value, str):
+            raise _bad(key, value, "a file path (string), or empty for unsigned frames")
+        if value:
+            load_signing_key(value)
+        return value
+    if key == "dropout":
+        if value not in DROPOUT_POLICIES:
+            raise _bad(key, value, "one of " + ", ".join(DROPOUT_POLICIES))
+        return value
+    raise AssertionError(key)  # every key is handled above
+
+
+# -- accounting ----------------------------------------------------------------------------------------
+@dataclass
+class FrameRecord:
+    """One datagram the controller sent; ``fate`` is "pending" until it settles."""
+    id: int                       # Link datagram id
+    k: int
+    frag_index: int
+    n_bytes: int                  # MAVLink frame length
+    fate: str = "pending"         # delivered | late | lost | rejected | pending
+    reason: str | None = None     # rejected: FrameError reason (field) / "codec:<field>" / ...; lost: cause
+    t_arrival: float | None = None
+
+
+@dataclass
+class PeriodRecord:
+    """What period k sent and what the DAC applied."""
+    k: int
+    status: str = "applied"       # applied | incomplete | encode_error   (incomplete → dropout)
+    dropout: bool = False         # the dropout policy was applied in this period
+    payload_bits: int = 0         # EncodedPacket.data_bits
+    payload_bytes: int = 0
+    frame_bytes: int = 0          # sum of MAVLink frame lengths
+    wire_bits: int = 0            # (frame bytes + overhead per datagram) × 8
+    n_frames: int = 0
+    n_nonzero: int = 0            # nonzero groups of θ[k] before coding (complex: pairs m = 0..M)
+    n_values: int = 0             # real values of θ[k] before the budget (complex: 2·pairs − [θ_0 ≠ 0])
+    n_sent: int = 0               # groups in the packet, after the budget
+    dropped: int = 0              # groups the budget dropped
+    value_bits: int = 0           # bits per value actually used (uniform: the budget may lower b)
+    quant_error: float | None = None  # ‖θ̂[k] − θ[k]‖₂ when θ̂[k] was delivered (coding + budget error)
+    applied_error: float = 0.0    # ‖applied − θ[k]‖₂ (the dropout vector when not delivered)
+    error: str | None = None      # encode error message
+    frames: list[FrameRecord] = field(default_factory=list)
+
+
+def _check_deadline(name: str, value: float, period_s: float) -> float:
+    value = float(value)
+    if not (math.isfinite(value) and 0.0 <= value <= period_s):
+        raise ValueError(f"{name} = {value!r}: must be in [0, T = {period_s:g}] seconds")
+    return value
+
+
+class NetworkChannel:
+    """θ[k] → frames → link → θ̂[k], with the timing model and accounting of the module docstring."""
+
+    def __init__(self, n_coeffs: int, basis_kind: str, period_s: float, codec: CodecConfig | None = None,
+                 link: LinkConfig | None = None, state_link: LinkConfig | None = None,
+                 signing_key: bytes | None = None, dropout: str = "hold", deadline_s: float = 0.0,
+                 state_deadline_s: float = 0.0) -> None:
+        if basis_kind not in ("real", "complex"):
+            raise ValueError(f"basis_kind = {basis_kind!r}: must be 'real' or 'complex'")
+        if basis_kind == "complex" and n_coeffs % 2 == 0:
+            raise ValueError(f"n_coeffs = {n_coeffs}: the complex basis needs odd N = 2M+1")
+        if not (math.isfinite(period_s) and period_s > 0):
+            raise ValueError(f"period_s = {period_s!r}: must be > 0")
+        if dropout not in DROPOUT_POLICIES:
+            raise ValueError(f"dropout = {dropout!r}: must be one of {', '.join(DROPOUT_POLICIES)}")
+        self.n_coeffs, self.basis_kind, self.period_s = int(n_coeffs), basis_kind, float(period_s)
+        self.codec = codec or CodecConfig()
+        n = index_space(self.n_coeffs, basis_kind)
+        if self.codec.budget_bits is not None:
+            empty = 0 if self.codec.index_coding == "auto" else index_bits(self.codec.index_coding, n, 0)
+            if self.codec.budget_bits < empty:
+                raise ValueError(f"budget_bits = {self.codec.budget_bits}: even an empty packet needs {empty} "
+                                 f"bits with index_coding={self.codec.index_coding!r} (n = {n})")
+        self.dropout = dropout
+        self.deadline_s = _check_deadline("deadline_s", deadline_s, self.period_s)
+        self.state_deadline_s = _check_deadline("state_deadline_s", state_deadline_s, self.period_s)
+        self.signed = signing_key is not None
+        self.link = Link(link or LinkConfig())
+        self.state_link = Link(state_link or LinkConfig(seed=(link.seed + 1) if link else 1))
+        ts = SIGNING_T0 if signing_key is not None else None
+        self._tx = FrameCodec(*CONTROLLER_ID, signing_key=signing_key, timestamp=ts)
+        self._rx = FrameCodec(*CONTROLLER_ID, signing_key=signing_key)
+        self._sensor_tx = FrameCodec(*SENSOR_ID, signing_key=signing_key, timestamp=ts)
+        self._sensor_rx = FrameCodec(*SENSOR_ID, signing_key=signing_key)
+        self._reassembler = Reassembler()
+        dtype = np.complex128 if basis_kind == "complex" else np.float64
+        self._zero = np.zeros(self.n_coeffs, dtype=dtype)
+        self._last_applied = self._zero
+        self._k = -1                                   # period being decided
+        self._complete: dict[int, np.ndarray] = {}     # decoded θ̂ of the current period
+        self._rx_frag_ids: dict[int, list[int]] = {}   # datagram ids of the fragments reassembled per k
+        self._frames: dict[int, FrameRecord] = {}      # by Link id
+        self._pending: set[int] = set()
+        self.periods: list[PeriodRecord] = []
+        self.duplicates: dict[str, int] = {}           # link copies: receiver outcome -> count
+        self.foreign: dict[str, int] = {}              # datagrams not sent by the controller
+        # sensor direction
+        self._sense_k = -1
+        self._x_last: np.ndarray | None = None
+        self._x_last_k: int | None = None
+        self.state_counts = dict.fromkeys(("sent", "fresh", "stale", "rejected", "duplicate"), 0)
+        self.state_rejected: dict[str, int] = {}
+        self.state_age: list[int | None] = []          # k − k' of the state used in period k (None: none yet)
+
+    # -------------------------------------------------------------------------------- construction
+    @classmethod
+    def from_config(cls, section: dict[str, Any], n_coeffs: int, basis_kind: str, period_s: float,
+                    seed: int) -> NetworkChannel:
+        """Build from the flat ``channel.*`` keys (``CHANNEL_KEYS``; missing keys take the defaults).
+
+        ``enabled`` is for the caller (whether to use a network channel at all); the channel is built
+        either way. The control link is seeded with ``seed``, the (ideal) state link with ``seed + 1``.
+        """
+        v = {k: check_channel_key(k, d) for k, d in CHANNEL_KEYS.items()}
+        for key, value in section.items():
+            v[key] = check_channel_key(key, value)
+        if v["deadline_s"] > period_s:
+            raise _bad("deadline_s", v["deadline_s"], f"in [0, T = {period_s:g}] seconds")
+        link = LinkConfig(rate_bps=v["rate_bps"], queue_bytes=v["queue_bytes"], delay_s=v["delay_s"],
+                          jitter_s=v["jitter_s"], loss=v["loss"], burst=v["burst"], loss_bad=v["loss_bad"],
+                          duplicate=v["duplicate"], reorder=v["reorder"], reorder_delay_s=v["reorder_delay_s"],
+                          corrupt=v["corrupt"], seed=int(seed))
+        try:
+            codec = CodecConfig(v["index_coding"], v["value_coding"], v["value_bits"], v["budget_bits"])
+        except ValueError as err:
+            raise ValueError(f"channel.{err}") from None
+        key = load_signing_key(v["signing_key_file"]) if v["signing_key_file"] else None
+        return cls(n_coeffs, basis_kind, period_s, codec=codec, link=link, state_link=LinkConfig(seed=int(seed) + 1),
+                   signing_key=key, dropout=v["dropout"], deadline_s=v["deadline_s"])
+
+    # -------------------------------------------------------------------------------- control path
+    def transfer(self, k: int, theta: np.ndarray) -> np.ndarray:
+        """Send θ[k] at kT, receive until kT + deadline_s, return the vector the DAC plays in period k."""
+        if k <= self._k:
+            raise ValueError(f"transfer(k={k}) after period {self._k}: periods must increase")
+        self._k = k
+        t_k = k * self.period_s
+        rec = PeriodRecord(k=k)
+        theta = np.asarray(theta)
+        try:
+            packet = encode(theta, self.basis_kind, self.codec)
+        except ValueError as err:
+            packet = None
+            rec.status, rec.error = "encode_error", str(err)
+        if packet is not None:
+            self._send(t_k, k, packet, theta, rec)
+        # min(): with deadline_s = T the horizon must not pass the next send time (k+1)T by rounding
+        for d in self.link.deliver_until(min(t_k + self.deadline_s, (k + 1) * self.period_s)):
+            self._receive(d)
+        self._settle_lost()
+
+        theta_hat = self._complete.pop(k, None)
+        self._complete.clear()
+        if theta_hat is not None:
+            rec.quant_error = float(np.linalg.norm(theta_hat - theta))
+            applied = theta_hat
+        else:
+            if rec.status == "applied":
+                rec.status = "incomplete"
+            rec.dropout = True
+            applied = self._zero if self.dropout == "zero" else self._last_applied
+        if np.all(np.isfinite(theta)) and theta.shape == applied.shape:
+            rec.applied_error = float(np.linalg.norm(applied - theta))
+        else:
+            rec.applied_error = math.nan
+        self._last_applied = applied
+        self.periods.append(rec)
+        return applied.copy()
+
+    def _send(self, t_k: float, k: int, packet: EncodedPacket, theta: np.ndarray, rec: PeriodRecord) -> None:
+        half = theta if self.basis_kind == "real" else theta[self.n_coeffs // 2:]
+        rec.n_nonzero = int(np.count_nonzero(half))
+        rec.n_values = rec.n_nonzero if self.basis_kind == "real" else 2 * rec.n_nonzero - int(half[0] != 0)
+        rec.n_sent = packet.n_support
+        rec.dropped = rec.n_nonzero - rec.n_sent
+        rec.value_bits = packet.value_bits
+        rec.payload_bits, rec.payload_bytes = packet.data_bits, len(packet.data)
+        frames = self._tx.control_frames(k, packet)
+        overhead = self.link.cfg.overhead_bytes
+        for i, frame in enumerate(frames):
+            id_ = self.link.send(t_k, frame, tag=("control", k, i))
+            fr = FrameRecord(id=id_, k=k, frag_index=i, n_bytes=len(frame))
+            self._frames[id_] = fr
+            self._pending.add(id_)
+            rec.frames.append(fr)
+        rec.n_frames = len(frames)
+        rec.frame_bytes = sum(len(f) for f in frames)
+        rec.wire_bits = 8 * (rec.frame_bytes + overhead * len(frames))
+
+    def _receive(self, d) -> None:
+        """Receiver logic for one datagram copy (never raises); accounting by the link's id."""
+        outcome, reason = self._accept(d)
+        if d.duplicate:
+            key = outcome if reason is None else f"{outcome}:{reason}"
+            self.duplicates[key] = self.duplicates.get(key, 0) + 1
+            return
+        fr = self._frames.get(d.id)
+        if fr is None:
+            key = outcome if reason is None else f"{outcome}:{reason}"
+            self.foreign[key] = self.foreign.get(key, 0) + 1
+            return
+        # "ignored" (its period is already complete): it arrived in time and was accepted, but not needed
+        self._set_fate(fr, "delivered" if outcome == "ignored" else outcome, reason, d.t_arrival)
+
+    def _accept(self, d) -> tuple[str, str | None]:
+        """(outcome, reason): outcome delivered | late | rejected | ignored (already complete)."""
+        try:
+            frame = self._rx.parse(d.data)
+        except FrameError as err:
+            return "rejected", f"{err.reason.value}({err.field})"
+        if frame.message != "SPARSE_CONTROL":
+            return "rejected", "unexpected_message"
+        if frame.k > self._k:
+            return "rejected", "future_period"
+        if frame.k < self._k:
+            return "late", None
+        if frame.k in self._complete:
+            return "ignored", None
+        try:
+            packet = self._reassembler.add(frame)
+        except FrameError as err:
+            return "rejected", f"{err.reason.value}({err.field})"
+        self._rx_frag_ids.setdefault(frame.k, []).append(d.id)
+        if packet is None:
+            return "delivered", None
+        ids = self._rx_frag_ids.pop(frame.k, [])
+        try:
+            theta_hat = decode(packet)
+            if theta_hat.size != self.n_coeffs or packet.basis != self.basis_kind:
+                raise CodecError("n_coeffs", f"packet has N={theta_hat.size} ({packet.basis}), expected "
+                                             f"N={self.n_coeffs} ({self.basis_kind})")
+        except CodecError as err:
+            for other in ids:                      # the whole packet is unusable
+                fr = self._frames.get(other)
+                if fr is not None and other != d.id:
+                    self._set_fate(fr, "rejected", f"codec({err.field})", fr.t_arrival)
+            return "rejected", f"codec({err.field})"
+        self._complete[frame.k] = theta_hat
+        return "delivered", None
+
+    def _set_fate(self, fr: FrameRecord, fate: str, reason: str | None, t: float | None) -> None:
+        fr.fate, fr.reason, fr.t_arrival = fate, reason, t
+        self._pending.discard(fr.id)
+
+    def _settle_lost(self) -> None:
+        for id_ in list(self._pending):
+            f = self.link.fate(id_)
+            if f.state == "lost":
+                self._set_fate(self._frames[id_], "lost", f.cause, None)
+
+    # -------------------------------------------------------------------------------- sensor path
+    def sense(self, k: int, x: np.ndarray) -> np.ndarray:
+        """Send x[k] at kT over the state link; return the newest state received by kT + state_deadline_s
+        (x[k] itself over an ideal link; a stale x[k'] if x[k] is lost, late or rejected; zeros if none yet)."""
+        if k <= self._sense_k:
+            raise ValueError(f"sense(k={k}) after period {self._sense_k}: periods must increase")
+        self._sense_k = k
+        x = np.asarray(x, dtype=np.float64).ravel()
+        t_k = k * self.period_s
+        self.state_link.send(t_k, self._sensor_tx.state_frame(k, x), tag=("state", k))
+        self.state_counts["sent"] += 1
+        for d in self.state_link.deliver_until(min(t_k + self.state_deadline_s, (k + 1) * self.period_s)):
+            if d.duplicate:
+                self.state_counts["duplicate"] += 1
+            try:
+                frame = self._sensor_rx.parse(d.data)
+                if frame.message != "PLANT_STATE" or frame.k > k:
+                    raise ValueError("unexpected_message" if frame.message != "PLANT_STATE" else "future_period")
+            except (FrameError, ValueError) as err:
+                if not d.duplicate:
+                    self.state_counts["rejected"] += 1
+                    r = f"{err.reason.value}({err.field})" if isinstance(err, FrameError) else str(err)
+                    self.state_rejected[r] = self.state_rejected.get(r, 0) + 1
+                continue
+            if d.duplicate:
+                continue
+            self.state_counts["fresh" if frame.k == k else "stale"] += 1
+            if self._x_last_k is None or frame.k > self._x_last_k:
+                self._x_last, self._x_last_k = np.array(frame.x, dtype=np.float64), frame.k
+        if self._x_last is None:
+            self.state_age.append(None)
+            return np.zeros_like(x)
+        self.state_age.append(k - self._x_last_k)
+        return self._x_last.copy()
+
+    # -------------------------------------------------------------------------------- reports
+    def totals(self) -> dict[str, Any]:
+        """Frame fates of the control direction (pending frames count as lost, cause ``in_flight``)."""
+        self._settle_lost()
+        t: dict[str, Any] = {"sent": len(self._frames), **dict.fromkeys(FATES, 0), "lost_in_flight": 0}
+        lost_by, rejected_by = {}, {}
+        for fr in self._frames.values():
+            fate, reason = fr.fate, fr.reason
+            if fate == "pending":
+                fate, reason = "lost", "in_flight"
+                t["lost_in_flight"] += 1
+            t[fate] += 1
+            if fate == "lost":
+                lost_by[reason] = lost_by.get(reason, 0) + 1
+            elif fate == "rejected":
+                rejected_by[reason] = rejected_by.get(reason, 0) + 1
+        t["lost_by_cause"], t["rejected_by_reason"] = lost_by, rejected_by
+        t["duplicate"] = sum(self.duplicates.values())
+        t["duplicate_outcomes"] = dict(self.duplicates)
+        t["foreign"] = dict(self.foreign)
+        t["balanced"] = t["sent"] == sum(t[f] for f in FATES)
+        statuses: dict[str, int] = {}
+        for p in self.periods:
+            statuses[p.status] = statuses.get(p.status, 0) + 1
+        t["periods"] = len(self.periods)
+        t["periods_by_status"] = statuses
+        t["dropout_periods"] = sum(p.dropout for p in self.periods)
+        return t
+
+    def summary(self, period_s: float | None = None) -> dict[str, Any]:
+        """Bits per period and bit rate, against dense float32 (N·32) and 7-bit-index + float32 pairs."""
+        T = self.period_s if period_s is None else float(period_s)
+        sent = [p for p in self.periods if p.status != "encode_error"]
+        idx_w = (self.n_coeffs - 1).bit_length()        # 7 for N = 101
+        mean = (lambda a: float(np.mean(a)) if len(a) else math.nan)
+        wire = mean([p.wire_bits for p in sent])
+        return {
+            "periods": len(self.periods),
+            "mean_payload_bits": mean([p.payload_bits for p in sent]),
+            "mean_frame_bytes": mean([p.frame_bytes for p in sent]),
+            "mean_wire_bits": wire,
+            "bit_rate_bps": wire / T if sent else math.nan,
+            "dense_float32_bits": 32 * self.n_coeffs,
+            "index_float32_pairs_bits": mean([p.n_values * (idx_w + 32) for p in sent]),
+            "index_bits_per_pair": idx_w,
+            "mean_nonzero_groups": mean([p.n_nonzero for p in sent]),
+            "mean_sent_groups": mean([p.n_sent for p in sent]),
+            "budget_dropped_groups": int(sum(p.dropped for p in sent)),
+            "dropout_periods": int(sum(p.dropout for p in self.periods)),
+            "dropout_policy": self.dropout,
+            "deadline_s": self.deadline_s,
+            "max_quant_error": max((p.quant_error for p in sent if p.quant_error is not None), default=None),
+            "frames": {k: v for k, v in self.totals().items() if k not in ("periods",)},
+            "link": {**asdict(self.link.stats), "lost": self.link.stats.lost},
+            "state": {**self.state_counts, "rejected_by_reason": dict(self.state_rejected),
+                      "link": asdict(self.state_link.stats)},
+        }
