@@ -195,6 +195,24 @@ SCHEMA: dict[str, Key] = {
                                  "‖θ‖₀: nonzero complex entries, or nonzero real and imaginary parts"),
 }
 
+def _channel_check(name: str):
+    def check(key, v):
+        from .network import check_channel_key
+        try:
+            return check_channel_key(name, v)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+    return check
+
+
+def _channel_keys() -> dict[str, Key]:
+    from .network import CHANNEL_HELP, CHANNEL_KEYS
+    defaults = {**CHANNEL_KEYS, "enabled": True}  # the paper default sends real frames over an ideal link
+    return {f"channel.{k}": Key(v, _channel_check(k), CHANNEL_HELP[k]) for k, v in defaults.items()}
+
+
+SCHEMA.update(_channel_keys())
+
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "paper-step": {"reference.offset": 1.0, "reference.sin": [], "reference.cos": []},
@@ -308,6 +326,11 @@ def _cross_checks(v: dict[str, Any]):
             if abs(w) > omega_max * (1 + 1e-12):
                 raise ConfigError(f"{key}[{i}] omega = {w}: above the band limit ω_M = 2πM/T = {omega_max:g} "
                                   "rad/s; the paper assumes r_k ∈ V_M (raise basis.harmonics)")
+    if v["channel.deadline_s"] > v["sim.period"]:
+        raise ConfigError(f"channel.deadline_s = {v['channel.deadline_s']}: must be in [0, T = {v['sim.period']:g}] s")
+    if v["channel.signing_key_file"] and not Path(v["channel.signing_key_file"]).is_file():
+        raise ConfigError(f"channel.signing_key_file = {v['channel.signing_key_file']!r}: no such file "
+                          "(expected 32 raw bytes or 64 hex characters)")
     if v["plant.model"] == "fmu":
         if v["plant.fmu"] and not Path(v["plant.fmu"]).is_file():
             raise ConfigError(f"plant.fmu = {v['plant.fmu']!r}: no such file (give the path of an .fmu, or "

@@ -31,13 +31,26 @@ from .metrics import nonzeros, rms, simpson_weights, to_db
 
 class Channel(Protocol):
     def transfer(self, k: int, theta: np.ndarray) -> np.ndarray: ...
+    def sense(self, k: int, x: np.ndarray) -> np.ndarray: ...
 
 
 class IdealChannel:
-    """The paper's assumption: θ[k] arrives unchanged, without delay or loss."""
+    """The paper's assumption: θ[k] and x[k] arrive unchanged, without delay or loss."""
 
     def transfer(self, k: int, theta: np.ndarray) -> np.ndarray:
         return theta
+
+    def sense(self, k: int, x: np.ndarray) -> np.ndarray:
+        return x
+
+
+def make_channel(cfg: Config) -> Channel:
+    """``channel.enabled``: real frames over the emulated link (``cosim.network``), else ideal."""
+    if not cfg["channel.enabled"]:
+        return IdealChannel()
+    from .network import NetworkChannel
+    section = {k: v for k, v in cfg.section("channel").items() if k != "enabled"}
+    return NetworkChannel.from_config(section, cfg.n_coeffs, cfg["basis.kind"], cfg["sim.period"], cfg["sim.seed"])
 
 
 def reference_function(cfg: Config) -> Callable[[np.ndarray], np.ndarray]:
@@ -168,7 +181,7 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
     reference = reference_function(cfg)
     controller = Controller(PeriodModel(plant_ss, dac), settings, reference, cfg["sim.seed"],
                             truncation_schedule=truncation_schedule)
-    channel = channel or IdealChannel()
+    channel = channel or make_channel(cfg)
     result = Result(config=cfg)
     L, T = dac.steps_per_period, basis.period
     weights = simpson_weights(L, dac.step)
@@ -180,8 +193,9 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
         x = plant.state()
         with np.errstate(over="ignore", invalid="ignore"):
             for k in range(cfg["sim.periods"]):
+                x_seen = channel.sense(k, x)
                 t0 = time.perf_counter_ns()
-                theta = controller.step(k, x)
+                theta = controller.step(k, x_seen)
                 result.controller_us.append((time.perf_counter_ns() - t0) / 1e3)
                 theta_hat = channel.transfer(k, theta)
                 theta_real = complex_to_real(theta_hat) if basis.kind == "complex" else np.asarray(theta_hat)
@@ -214,4 +228,27 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
         plant.close()
     result.x_final = x
     result.wall_s = time.perf_counter() - t_start
+    if hasattr(channel, "summary"):
+        _attach_channel_report(result, channel, T)
     return result
+
+
+def _attach_channel_report(result: Result, channel, period: float) -> None:
+    """Channel accounting into the summary, the per-period table and the printed report."""
+    s = channel.summary(period)
+    result.extra["channel"] = s
+    recs = channel.periods[:result.periods]
+    result.extra["period_columns"] = {
+        "payload_bits": [p.payload_bits for p in recs], "frame_bytes": [p.frame_bytes for p in recs],
+        "wire_bits": [p.wire_bits for p in recs], "groups_sent": [p.n_sent for p in recs],
+        "quant_error": [p.quant_error for p in recs], "status": [p.status for p in recs],
+        "dropout": [int(p.dropout) for p in recs]}
+    f = s["frames"]
+    result.extra["report_lines"] = [
+        f"θ payload           {s['mean_payload_bits']:.1f} bits/period mean, {s['mean_frame_bytes']:.1f} "
+        f"MAVLink bytes/period, {s['mean_wire_bits']:.0f} bits/period on the wire with IP/UDP headers",
+        f"bit rate            {s['bit_rate_bps']:.1f} bit/s  (dense float32: {s['dense_float32_bits']} bits/period; "
+        f"7-bit index + float32: {s['index_float32_pairs_bits']:.0f})",
+        f"frames              sent {f['sent']} = delivered {f['delivered']} + late {f['late']} + lost {f['lost']}"
+        f" + rejected {f['rejected']}; duplicates {f['duplicate']}; dropout periods {s['dropout_periods']}",
+    ]
