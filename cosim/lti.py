@@ -106,13 +106,20 @@ class PeriodModel:
     # -- ideal DAC: closed form -------------------------------------------------------------------
     @cached_property
     def _resolvent_b(self) -> np.ndarray:
-        """w_m = (jω_m I − A)⁻¹ b for m = 0..M, shape ν × (M+1); NaN columns where resonant."""
-        n = self.plant.n_states
+        """w_m = (jω_m I − A)⁻¹ b for m = 0..M, shape ν × (M+1); NaN columns near resonance.
+
+        The closed form subtracts e^{jωt}w and e^{At}w, so it loses about log10(1/δ) digits when jω is
+        a relative distance δ = min|jω − λ(A)| / max(1, |ω|, ‖A‖) from an eigenvalue; below
+        δ = 1e-4 (≥ 1e-12 relative error otherwise) those harmonics use the augmented exponential.
+        """
+        A, n = self.plant.A, self.plant.n_states
+        eig = np.linalg.eigvals(A)
+        scale_A = np.linalg.norm(A, 2)
         W = np.full((n, self.basis.harmonics + 1), np.nan, dtype=complex)
         for m, w in enumerate(self.basis.omegas):
-            R = 1j * w * np.eye(n) - self.plant.A
-            if np.linalg.cond(R) < 1e10:
-                W[:, m] = np.linalg.solve(R, self.plant.b)
+            delta = np.min(np.abs(1j * w - eig)) / max(1.0, abs(w), scale_A)
+            if delta > 1e-4:
+                W[:, m] = np.linalg.solve(1j * w * np.eye(n) - A, self.plant.b)
         return W
 
     def _ideal_state_half(self, t: float) -> np.ndarray:
