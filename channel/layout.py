@@ -10,9 +10,11 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
+from channel.codec import BASES, INDEX_CODINGS, VALUE_CODINGS
 from channel.dialect import cosim_ncs as mav
 
 _MESSAGES = {cls.id: cls for cls in (mav.MAVLink_sparse_control_message, mav.MAVLink_plant_state_message)}
+_ENUMS = {"basis": BASES, "index_coding": INDEX_CODINGS, "value_coding": VALUE_CODINGS}
 _SIZES = {"B": 1, "b": 1, "H": 2, "h": 2, "I": 4, "i": 4, "f": 4, "d": 8, "Q": 8, "q": 8}
 
 
@@ -52,6 +54,8 @@ def frame_layout(frame: bytes) -> list[FieldSpan]:
             else:
                 shown = min(size, len(payload) - offset)
                 text = str(vals[0]) if count == 1 else _array_text(vals, shown // _SIZES[code])
+                if name in _ENUMS and vals[0] < len(_ENUMS[name]):
+                    text += f" ({_ENUMS[name][vals[0]]})"
                 spans.append(FieldSpan(10 + offset, shown, name, text + (" …truncated" if shown < size else "")))
             offset += size
     else:

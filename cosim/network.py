@@ -322,6 +322,11 @@ class NetworkChannel:
         return cls(n_coeffs, basis_kind, period_s, codec=codec, link=link, state_link=LinkConfig(seed=int(seed) + 1),
                    signing_key=key, dropout=v["dropout"], deadline_s=v["deadline_s"])
 
+    @property
+    def transmitter(self) -> FrameCodec:
+        """The controller side's frame builder (its signing key and timestamps)."""
+        return self._tx
+
     # -------------------------------------------------------------------------------- control path
     def transfer(self, k: int, theta: np.ndarray) -> np.ndarray:
         """Send θ[k] at kT, receive until kT + deadline_s, return the vector the DAC plays in period k."""

@@ -1,0 +1,81 @@
+"""The command line as a user types it: run, errors that write nothing, frame layout, stability."""
+import json
+
+import numpy as np
+import pytest
+
+from channel.codec import CodecConfig, encode
+from channel.framing import FrameCodec
+from channel.layout import frame_layout
+from cosim.cli import main
+
+
+def test_run_writes_summary_and_table(tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = main(["run", "--quiet", "--set", "plant.model=exact", "sim.periods=12", "--out", str(out)])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["verdict"] == "ok" and summary["periods_completed"] == 12
+    lines = (out / "periods.csv").read_text().splitlines()
+    assert len(lines) == 13 and lines[0].startswith("k,error_l2,error_db,nonzeros")
+    printed = capsys.readouterr().out
+    assert "RMS error" in printed and "bits/period" in printed and "bit rate" in printed
+    # the printed frame accounting balances
+    assert summary["channel"]["frames"]["balanced"] is True
+
+
+@pytest.mark.parametrize("setting, words", [
+    ("control.mu=0", ["control.mu", "must be > 0"]),
+    ("control.samples=102", ["control.samples", "K must be ≤ N"]),
+    ("basis.harmonics=50.5", ["basis.harmonics", "integer"]),
+    ("plant.fmu=\"/no/such.fmu\"", ["plant.fmu", "no such file"]),
+    ("contrl.mu=1", ["unknown configuration key", "control.mu"]),
+])
+def test_bad_config_is_an_error_that_writes_nothing(tmp_path, capsys, setting, words):
+    out = tmp_path / "never"
+    assert main(["run", "--quiet", "--set", setting, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert all(w in err for w in words), err
+    assert not out.exists()
+
+
+def test_unstable_run_reports_verdict_and_keeps_periods(tmp_path):
+    out = tmp_path / "l2"
+    rc = main(["run", "--quiet", "--method", "l2", "--set", "plant.model=exact", "control.mu2=1e-5",
+               "--out", str(out)])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["verdict"] == "unstable"
+    rows = (out / "periods.csv").read_text().splitlines()[1:]
+    assert len(rows) == summary["periods_completed"] > 0
+    assert "nan" not in (out / "periods.csv").read_text().lower()
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_frame_layout_covers_every_byte(signed):
+    theta = np.zeros(101)
+    theta[[3, 17, 40]] = [1.5, -2.0, 0.25]
+    packet = encode(theta, "real", CodecConfig(value_coding="uniform"))
+    frame = FrameCodec(signing_key=bytes(range(32)) if signed else None).control_frames(7, packet)[0]
+    spans = [s for s in frame_layout(frame) if s.size]
+    assert spans[0].offset == 0
+    assert all(a.offset + a.size == b.offset for a, b in zip(spans, spans[1:]))
+    assert spans[-1].offset + spans[-1].size == len(frame)
+    fields = {s.name: s.value for s in frame_layout(frame)}
+    assert fields["k"] == "7" and fields["n_support"] == "3"
+
+
+def test_frame_command_prints_layout(capsys):
+    theta = [0.0] * 101
+    theta[5] = 1.0
+    assert main(["frame", "--theta", json.dumps(theta)]) == 0
+    out = capsys.readouterr().out
+    assert "SPARSE_CONTROL" in out and "checksum" in out and "1 of 101 groups sent" in out
+
+
+def test_stability_command(tmp_path, capsys):
+    assert main(["stability", "--set", "plant.model=exact", "--out", str(tmp_path)]) == 0
+    data = json.loads((tmp_path / "stability.json").read_text())
+    assert set(data["crossings"]) == {"closed", "open"}
+    assert (tmp_path / "stability.png").stat().st_size > 1000
+    assert "crosses 1" in capsys.readouterr().out
