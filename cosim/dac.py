@@ -56,11 +56,22 @@ class Dac:
             return values, np.zeros_like(values)
         return values, np.diff(knots) / self.step
 
+    def segment_of(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(i, δ) with t = iτ + δ, δ ∈ (0, τ]: a knot belongs to the segment it ends (left limit).
+
+        Only t = 0 starts segment 0 (δ = 0).  With this convention every recorded sample
+        y(iτ), i ≥ 1, is the value at the end of a step — what a Co-Simulation FMU reports after
+        doStep — so a ZOH DAC with feedthrough d ≠ 0 gives the same y on every plant path.
+        """
+        t = np.asarray(t, dtype=float)
+        i = np.clip(np.ceil(t / self.step - 1e-9).astype(int) - 1, 0, self.steps_per_period - 1)
+        return i, t - i * self.step
+
     def input_at(self, theta_real: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """u(t) the plant receives at times t ∈ [0, T) of the period (t = T means T⁻)."""
+        """u(t) the plant receives at times t ∈ [0, T] of the period (left limits at knots, see segment_of)."""
         t = np.asarray(t, dtype=float)
         if self.kind == "ideal":
             return Basis(self.basis.period, self.basis.harmonics, "real").synthesize(theta_real, t)
         values, slopes = self.segments(theta_real)
-        i = np.clip(np.floor(t / self.step).astype(int), 0, self.steps_per_period - 1)
-        return values[i] + slopes[i] * (t - i * self.step)
+        i, delta = self.segment_of(t)
+        return values[i] + slopes[i] * delta

@@ -151,13 +151,15 @@ class PeriodModel:
         return values, slopes, X
 
     def _hold_state_half(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """(x(t), u(t)) from zero state for each ψ_m under the hold DAC; t = T is the left limit."""
+        """(x(t), u(t)) from zero state for each ψ_m under the hold DAC (left limits at knots)."""
         values, slopes, X = self._hold_knots
-        L, tau = self.dac.steps_per_period, self.dac.step
-        i = min(int(np.floor(t / tau + 1e-9)), L - 1)
-        delta = t - i * tau
+        tau = self.dac.step
+        seg, off = self.dac.segment_of(np.array([t]))
+        i, delta = int(seg[0]), float(off[0])
         if abs(delta) < 1e-12 * tau:
             return X[i], values[i]
+        if abs(delta - tau) < 1e-12 * tau:
+            return X[i + 1], values[i] + slopes[i] * tau
         Ad, g0, g1 = self.plant.segment_exp(delta)
         x = Ad @ X[i] + np.outer(g0, values[i]) + np.outer(g1, slopes[i])
         return x, values[i] + slopes[i] * delta

@@ -1,8 +1,11 @@
 """Performance metrics of the paper's Section 5.
 
 * ‖e_k‖₂² = ∫₀ᵀ |y_k(t) − r_k(t)|² dt, by composite Simpson on the L+1 communication points of the
-  period (L even).  For the paper's plant at L = 400 the quadrature error of this integral is below
-  1e-4 relative (tests/test_metrics.py measures it against a 16× finer grid).
+  period (L even).  For the paper's run at the default L = 800 the quadrature error of this
+  integral is below 1e-4 relative (8.6e-5 worst period; it falls as L⁻⁴; at L = 400 it is 1.4e-3).
+  tests/test_loop.py measures it against a 16× finer grid.  At a knot iτ, i ≥ 1, y is the left
+  limit (the value at the end of the step), so a discontinuous y (ZOH with d ≠ 0) integrates alike
+  on every plant path.
 * RMS(e) = sqrt( (1/T_f) Σ_k ‖e_k‖₂² ),  T_f = T × (number of periods).
 * ‖e_k‖ in dB = 20 log10 ‖e_k‖₂.
 * ‖θ[k]‖₀ by convention ``complex`` (nonzero complex entries θ_m, m = −M..M; in the real basis the
