@@ -2,6 +2,9 @@
 
     cosim run [PRESET | FILE.toml] [--method l1|l2|l2-truncated] [--set key=value ...] [--out DIR]
     cosim stability [PRESET | FILE.toml] [--set ...] [--out DIR]
+    cosim frame [PRESET | FILE.toml] [--k 50 | --theta JSON]   the wire layout of θ[k]'s frames
+    cosim hil [PRESET | FILE.toml] [--time-scale S]    controller and plant as processes over UDP
+    cosim node plant|controller ...                    one node of a HIL run
     cosim keys          every configuration key with its default and meaning
 """
 from __future__ import annotations
@@ -177,6 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.set_defaults(func=cmd_frame)
     k = sub.add_parser("keys", help="list every configuration key")
     k.set_defaults(func=cmd_keys)
+    from . import hil
+    hil.register(sub)
     return p
 
 
