@@ -1,6 +1,7 @@
 """``cosim`` command line: run the paper's experiment and its analyses.
 
-    cosim run [PRESET | FILE.toml] [--method l1|l2|l2-truncated] [--set key=value ...] [--out DIR]
+    cosim run [PRESET | FILE.toml] [--method l1|l2|l2-truncated] [--set key=value ...] [--out DIR] [--view]
+    cosim view DIR      open the rerun viewer on a finished run
     cosim stability [PRESET | FILE.toml] [--set ...] [--out DIR]
     cosim frame [PRESET | FILE.toml] [--k 50 | --theta JSON]   the wire layout of θ[k]'s frames
     cosim hil [PRESET | FILE.toml] [--time-scale S]    controller and plant as processes over UDP
@@ -36,14 +37,27 @@ def _add_config_args(p: argparse.ArgumentParser):
 
 
 def cmd_run(args) -> int:
-    from .loop import run
+    from .loop import make_channel, run
     from .results import write_run
     cfg = _config_from_args(args)
-    out = Path(args.out) if args.out else None
+    out = Path(args.out) if args.out else Path("out") / Path(cfg.source).stem
+    channel = make_channel(cfg)
     progress = _progress(cfg["sim.periods"], args.quiet)
-    result = run(cfg, progress=progress.update_to if progress else None)
-    if progress:
-        progress.close()
+    recorder = None
+    if not args.no_rerun:
+        from .recorder import Recorder
+        out.mkdir(parents=True, exist_ok=True)
+        recorder = Recorder(out / "run.rrd", cfg, channel=channel)
+    try:
+        result = run(cfg, channel=channel, progress=progress.update_to if progress else None,
+                     on_period=recorder.period if recorder else None)
+        if recorder:
+            recorder.finish(result, channel)
+    finally:
+        if recorder:
+            recorder.close()
+        if progress:
+            progress.close()
     s = result.summary()
     print(f"cosim run {cfg.source}: method {cfg['control.method']}, plant {cfg['plant.model']}"
           f"{'' if cfg['plant.model'] == 'exact' else ' (' + cfg['plant.interface'] + ')'}, "
@@ -57,10 +71,25 @@ def cmd_run(args) -> int:
         print(f"  controller          {s['controller_median_us']:.1f} µs median per period")
         for line in result.extra.get("report_lines", []):
             print(f"  {line}")
-    if out:
-        paths = write_run(result, out)
-        print("  wrote " + ", ".join(str(p) for p in paths.values()))
+    paths = write_run(result, out)
+    if recorder:
+        paths["recording"] = out / "run.rrd"
+    print("  wrote " + ", ".join(str(p) for p in paths.values()))
+    if args.view and recorder:
+        from .recorder import view
+        view(paths["recording"])
     return 0 if result.verdict != "failed" else 1
+
+
+def cmd_view(args) -> int:
+    from .recorder import view
+    path = Path(args.dir)
+    rrd = path if path.suffix == ".rrd" else path / "run.rrd"
+    if not rrd.is_file():
+        print(f"cosim view: no recording at {rrd} (run `cosim run --out {path}` first)", file=sys.stderr)
+        return 2
+    view(rrd, wait=True)
+    return 0
 
 
 def cmd_stability(args) -> int:
@@ -166,9 +195,15 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="one closed-loop run (default: the paper's experiment)")
     _add_config_args(r)
     r.add_argument("--method", choices=["l1", "l2", "l2-truncated"], help="shorthand for --set control.method=...")
-    r.add_argument("--out", metavar="DIR", help="write DIR/summary.json and DIR/periods.csv")
+    r.add_argument("--out", metavar="DIR", help="write DIR/summary.json, DIR/periods.csv and DIR/run.rrd "
+                                                "(default out/<preset or file name>)")
+    r.add_argument("--no-rerun", action="store_true", help="do not write the rerun recording run.rrd")
+    r.add_argument("--view", action="store_true", help="open the rerun viewer on the recording afterwards")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
+    v = sub.add_parser("view", help="open the rerun viewer on a finished run (DIR or DIR/run.rrd)")
+    v.add_argument("dir", metavar="DIR")
+    v.set_defaults(func=cmd_view)
     s = sub.add_parser("stability", help="spectral radius of the L2 loop against μ₂, both grids")
     _add_config_args(s)
     s.add_argument("--out", metavar="DIR", help="write DIR/stability.json and DIR/stability.png")
