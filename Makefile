@@ -24,11 +24,11 @@ run: fmu
 
 ## the test suite, slow tests included (what CI runs)
 test: fmu
-	$(BIN)/python -m pytest -q
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q
 
 ## only the fast tests
 test-fast: fmu
-	$(BIN)/python -m pytest -q -m "not slow"
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q -m "not slow"
 
 bench: fmu
 	$(BIN)/python tools/bench.py

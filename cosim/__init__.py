@@ -6,7 +6,14 @@ Library use mirrors the CLI::
     result = run(resolve("paper", overrides={"plant.model": "exact"}))
     print(result.rms, result.average_sparsity)
 """
-from .config import ConfigError, resolve
-from .loop import Result, run
+import os
+
+# The loop makes thousands of tiny LAPACK calls (2×2 expm, 101×101 solves); a multi-threaded
+# OpenBLAS only adds thread hand-offs to each (a run took 2 s instead of 0.1 s on a busy 2-core
+# machine).  This takes effect when cosim is imported before numpy, as the CLI does.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from .config import ConfigError, resolve  # noqa: E402
+from .loop import Result, run  # noqa: E402
 
 __all__ = ["ConfigError", "Result", "resolve", "run"]

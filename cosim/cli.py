@@ -6,6 +6,8 @@
     cosim frame [PRESET | FILE.toml] [--k 50 | --theta JSON]   the wire layout of θ[k]'s frames
     cosim hil [PRESET | FILE.toml] [--time-scale S]    controller and plant as processes over UDP
     cosim node plant|controller ...                    one node of a HIL run
+    cosim figures --out DIR [--fmu]                     the paper's Figs. 2-4 (PNG + CSV)
+    cosim reproduce [--out docs/reproduction.md]       check each numerical claim of the paper
     cosim keys          every configuration key with its default and meaning
 """
 from __future__ import annotations
@@ -215,7 +217,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.set_defaults(func=cmd_frame)
     k = sub.add_parser("keys", help="list every configuration key")
     k.set_defaults(func=cmd_keys)
-    from . import hil
+    from . import figures, hil, reproduce
+    figures.register(sub)
+    reproduce.register(sub)
     hil.register(sub)
     return p
 
