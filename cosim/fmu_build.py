@@ -280,6 +280,78 @@ def _model_description_3(nx: int, guid: str, model_id: str) -> str:
 """
 
 
+
+# ---- any FMU from a source directory ------------------------------------------------------------
+
+SATURATED_PLANT_DIR = REPO / "fmus" / "saturated_plant"
+
+
+def build_fmu(source_dir: Path, out_dir: Path | None = None, force: bool = False,
+              defines: dict[str, str] | None = None) -> Path:
+    """Compile every ``*.c`` in ``source_dir`` against fmpy's FMI headers and zip it with the
+    directory's ``modelDescription.xml`` (``{GUID}`` in it is replaced by a hash of the inputs).
+
+    FMI version and model identifier are read from the model description; built FMUs are cached
+    like ``build_plant_fmu``'s.  Example: ``build_fmu(SATURATED_PLANT_DIR)``.
+    """
+    import xml.etree.ElementTree as ET
+
+    source_dir = Path(source_dir)
+    template = source_dir / "modelDescription.xml"
+    if not template.is_file():
+        raise FmuBuildError(f"{source_dir}: no modelDescription.xml")
+    sources = sorted(source_dir.glob("*.c"))
+    if not sources:
+        raise FmuBuildError(f"{source_dir}: no C sources (*.c)")
+    compiler = _find_compiler()
+    headers = _fmi_headers()
+    defines = dict(defines or {})
+    digest = hashlib.sha256()
+    for path in (template, *sorted(source_dir.glob("*.h")), *sources):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    digest.update(repr((compiler, CFLAGS, LDLIBS, sorted(defines.items()))).encode())
+    key = digest.hexdigest()
+    guid = "{" + str(uuid.UUID(hex=key[:32])) + "}"
+    xml = template.read_text().replace("{GUID}", guid)
+    root = ET.fromstring(xml.encode())
+    version = root.get("fmiVersion", "")
+    kinds = [e for e in root if e.tag in ("CoSimulation", "ModelExchange")]
+    ids = {e.get("modelIdentifier") for e in kinds}
+    if not kinds or len(ids) != 1:
+        raise FmuBuildError(f"{template}: expected CoSimulation/ModelExchange with one modelIdentifier, got {ids}")
+    model_id = ids.pop()
+    out_dir = Path(out_dir) if out_dir is not None else DEFAULT_OUT_DIR
+    fmu_path = out_dir / f"{model_id}_fmi{version[:1]}_{key[:12]}.fmu"
+    if fmu_path.exists() and not force:
+        return fmu_path
+
+    import fmpy
+    platform_dir = fmpy.platform if version.startswith("2") else fmpy.platform_tuple
+    library = f"{model_id}{fmpy.sharedLibraryExtension}"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        lib_path = Path(tmp) / library
+        cmd = [*compiler, *CFLAGS, *(f"-D{k}={v}" for k, v in defines.items()), f"-I{headers}",
+               f"-I{source_dir}", *map(str, sources), "-o", str(lib_path), *LDLIBS]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise FmuBuildError(f"compiling {source_dir.name} failed (exit {proc.returncode}):\n"
+                                f"$ {shlex.join(cmd)}\n{proc.stderr}")
+        fd, tmp_zip = tempfile.mkstemp(dir=out_dir, prefix=fmu_path.stem, suffix=".part")
+        os.close(fd)
+        try:
+            with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as zf:
+                zf.writestr("modelDescription.xml", xml)
+                zf.write(lib_path, f"binaries/{platform_dir}/{library}")
+                for src in (*sources, *sorted(source_dir.glob("*.h"))):
+                    zf.write(src, f"sources/{src.name}")
+            os.replace(tmp_zip, fmu_path)
+        except BaseException:
+            Path(tmp_zip).unlink(missing_ok=True)
+            raise
+    return fmu_path
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m cosim.fmu_build", description=__doc__.splitlines()[0])
     parser.add_argument("--fmi", choices=sorted(_API_SOURCE), default="2.0", help="FMI version (default 2.0)")
