@@ -31,7 +31,6 @@ import enum
 import hashlib
 import hmac
 import os
-import struct
 import sys
 import time
 from dataclasses import dataclass
@@ -39,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from channel import codec
-from channel.codec import CodecError, EncodedPacket
+from channel.codec import EncodedPacket
 from channel.dialect import cosim_ncs as mav
 
 CHUNK_BYTES = 235                  # = len(SPARSE_CONTROL.data); 20 header bytes + 235 = 255

@@ -8,6 +8,7 @@
     cosim node plant|controller ...                    one node of a HIL run
     cosim figures --out DIR [--fmu]                     the paper's Figs. 2-4 (PNG + CSV)
     cosim reproduce [--out docs/reproduction.md]       check each numerical claim of the paper
+    cosim probe FILE.fmu [--identify]                  an FMU's interface (and identified model)
     cosim keys          every configuration key with its default and meaning
 """
 from __future__ import annotations
@@ -17,10 +18,10 @@ import json
 import sys
 from pathlib import Path
 
-from .config import PRESETS, SCHEMA, ConfigError, parse_assignment, resolve
+from .config import PRESETS, SCHEMA, Config, ConfigError, parse_assignment, resolve
 
 
-def _config_from_args(args) -> "Config":  # noqa: F821 - forward reference for the reader
+def _config_from_args(args) -> Config:
     overrides = dict(parse_assignment(s) for s in (args.set or []))
     if getattr(args, "method", None):
         overrides["control.method"] = args.method
@@ -217,7 +218,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.set_defaults(func=cmd_frame)
     k = sub.add_parser("keys", help="list every configuration key")
     k.set_defaults(func=cmd_keys)
-    from . import figures, hil, reproduce
+    from . import figures, hil, probe, reproduce
+    probe.register(sub)
     figures.register(sub)
     reproduce.register(sub)
     hil.register(sub)
@@ -225,13 +227,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .fmu_build import FmuBuildError
+    from .fmu_plant import FmuSetupError
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except ConfigError as e:
         print(f"cosim: configuration error: {e}", file=sys.stderr)
         return 2
-    except FileNotFoundError as e:
+    except (FileNotFoundError, FmuSetupError, FmuBuildError) as e:
         print(f"cosim: {e}", file=sys.stderr)
         return 2
 

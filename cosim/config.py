@@ -140,6 +140,33 @@ def matrix(key, v):
     return rows
 
 
+def _names(key, v):
+    if not isinstance(v, list) or not all(isinstance(e, str) for e in v):
+        raise ConfigError(f"{key} = {v!r}: expected a list of variable names, e.g. [\"x[1]\", \"x[2]\"]")
+    return v
+
+
+def _parameter_value(key, v):
+    """plant.parameters.NAME: a number, a boolean or a (nested) list of numbers (FMI 3.0 arrays)."""
+    if isinstance(v, bool):
+        return v
+    if isinstance(v, list):
+        flat = []
+        def walk(e, path):
+            if isinstance(e, list):
+                for i, x in enumerate(e):
+                    walk(x, f"{path}[{i}]")
+            else:
+                flat.append(_number(path, e))
+        walk(v, key)
+        return v if flat else []
+    return _number(key, v)
+
+
+#: dotted keys under these prefixes are free-form (the FMU's own variable names)
+DYNAMIC_PREFIXES = {"plant.parameters.": _parameter_value}
+
+
 def harmonic_terms(key, v):
     """A list of [amplitude, omega] pairs."""
     if not isinstance(v, list) or not all(isinstance(t, list) and len(t) == 2 for t in v):
@@ -188,12 +215,34 @@ SCHEMA: dict[str, Key] = {
     "plant.c": Key([-5.0, 1.0], vector, "c"),
     "plant.d": Key(0.0, _number, "feedthrough d"),
     "plant.x0": Key([0.0, 0.0], vector, "initial state x(0)"),
+    "plant.states": Key([], lambda k, v: _names(k, v),
+                        "state variables the sensor reads (default: the FMU's derivative-linked states)"),
+    "plant.model_source": Key("auto", choice("auto", "config", "identify"),
+                              "controller model: (A, b, c, d) from config, identified from the FMU, or auto "
+                              "(config for the built-in plant, identify for plant.fmu)"),
     "plant.rtol": Key(1e-10, positive, "Model Exchange: relative tolerance of the integrator"),
     "plant.atol": Key(1e-12, positive, "Model Exchange: absolute tolerance of the integrator"),
     "dac.kind": Key("foh", choice("ideal", "zoh", "foh"), "DAC between knots: ideal band-limited u, ZOH or FOH"),
     "metrics.nonzero_count": Key("parts", choice("complex", "parts"),
                                  "‖θ‖₀: nonzero complex entries, or nonzero real and imaginary parts"),
+    # hardware-in-the-loop runs (cosim hil / cosim node)
+    "hil.time_scale": Key(1.0, positive, "HIL pacing: simulated seconds per wall-clock second (1 = real time, "
+                                         "100 = a hundred times faster)"),
+    "hil.deadline_s": Key(0.01, nonnegative, "HIL wall-clock allowance added to channel.deadline_s/time_scale "
+                                             "for compute, OS and forwarder (the total is capped at T/time_scale)"),
+    "hil.plant_port": Key(0, integer(0, 65535), "UDP port on 127.0.0.1 where the plant receives SPARSE_CONTROL "
+                                                "(0 = ephemeral)"),
+    "hil.controller_port": Key(0, integer(0, 65535), "UDP port on 127.0.0.1 where the controller receives "
+                                                     "PLANT_STATE (0 = ephemeral)"),
+    "hil.link_port": Key(0, integer(0, 65535), "UDP port on 127.0.0.1 of the link forwarder (controller → plant; "
+                                               "0 = ephemeral)"),
+    "hil.state_link": Key("direct", choice("direct", "forwarder"), "PLANT_STATE path: direct, or through a second "
+                                                                   "(ideal) forwarder"),
+    "hil.peer_lost_periods": Key(3, integer(1), "periods without frames after which a node reports its peer lost"),
+    "hil.startup_timeout_s": Key(30.0, positive, "wall seconds allowed for a node to start (build the FMU, "
+                                                 "import) before cosim hil gives up"),
 }
+
 
 def _channel_check(name: str):
     def check(key, v):
@@ -272,8 +321,15 @@ def parse_assignment(text_: str) -> tuple[str, Any]:
     return key, value
 
 
+def _dynamic_key(key: str) -> Key | None:
+    for prefix, check in DYNAMIC_PREFIXES.items():
+        if key.startswith(prefix) and len(key) > len(prefix):
+            return Key(None, check, f"FMU variable {key[len(prefix):]!r}")
+    return None
+
+
 def check_known(key: str):
-    if key not in SCHEMA:
+    if key not in SCHEMA and _dynamic_key(key) is None:
         close = difflib.get_close_matches(key, list(SCHEMA), n=3)
         hint = f"; did you mean {', '.join(close)}?" if close else "; `cosim keys` lists them all"
         raise ConfigError(f"unknown configuration key {key!r}{hint}")
@@ -303,7 +359,7 @@ def resolve(preset: str | None = "paper", file: str | Path | None = None,
         for key, value in layer.items():
             check_known(key)
             raw[key] = value
-    values = {key: SCHEMA[key].check(key, v) for key, v in raw.items()}
+    values = {key: (SCHEMA.get(key) or _dynamic_key(key)).check(key, v) for key, v in raw.items()}
     _cross_checks(values)
     return Config(values, source=source or (str(file) if file else (preset or "paper")))
 

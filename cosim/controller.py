@@ -12,7 +12,8 @@ Every period, from the sampled state x[k] and the reference samples r[k] = [r_k(
   conjugate pair or θ₀ in the complex one: the units the channel sends).
 
 Cost scaling: ``sum`` uses the sum over samples as written; ``integral`` weights each sample by
-T/K so the data term approximates ∫₀ᵀ |y_k − r_k|² dt (the continuous cost of Problem 1).
+T/K (ℓ1, K random samples) or T/N (L2, all N grid points) so the data term approximates
+∫₀ᵀ |y_k − r_k|² dt (the continuous cost of Problem 1).
 
 All computation is in the real cos/sin coordinates (``basis``), where the complex basis's
 conjugate symmetry is built in; θ is handed out in the configured basis.
@@ -24,7 +25,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .basis import Basis, real_to_complex, sample_times
+from .basis import real_to_complex, sample_times
 from . import native
 from .fista import fista, lipschitz
 from .lti import PeriodModel
@@ -68,6 +69,12 @@ def truncate_groups(theta_real: np.ndarray, kind: str, keep: int) -> np.ndarray:
     return out
 
 
+def l2_gain(G: np.ndarray, mu2: float, weight: float = 1.0) -> np.ndarray:
+    """K₂ = (μ₂ I + w GᵀG)⁻¹ w Gᵀ, so θ₂ = K₂ (r − Hx) (eq. l2opt; w = 1 as written)."""
+    n = G.shape[1]
+    return np.linalg.solve(mu2 * np.eye(n) + weight * (G.T @ G), weight * G.T)
+
+
 class Controller:
     """K of the paper.  Call ``step(k, x)`` once per period; returns θ[k] in the basis coordinates."""
 
@@ -80,19 +87,26 @@ class Controller:
         self.period = basis.period
         self.reference = reference
         self.times = sample_times(basis.period, basis.n_coeffs, settings.grid)
-        real_model = PeriodModel(model.plant, replace(model.dac, basis=replace(basis, kind="real")))
-        weight = np.sqrt(basis.period / settings.samples) if settings.cost_scale == "integral" else 1.0
-        self.G = weight * real_model.G(self.times)
-        self.H = weight * real_model.H(self.times)
-        self.weight = weight
+        # PeriodModel (closed form from (A, b, c, d)) or identify.IdentifiedModel (plant is None)
+        real_model = (model.real_coordinates() if model.plant is None else
+                      PeriodModel(model.plant, replace(model.dac, basis=replace(basis, kind="real"))))
+        G, H = real_model.G(self.times), real_model.H(self.times)
+        n = basis.n_coeffs
+        # Data-term weights √w: ℓ1 uses K samples (w = T/K), L2 all N grid points (w = T/N).
+        integral = settings.cost_scale == "integral"
+        w_l1 = np.sqrt(basis.period / settings.samples) if integral else 1.0
+        w_l2 = np.sqrt(basis.period / n) if integral else 1.0
+        self.weight = w_l1 if settings.method == "l1" else w_l2
+        self.G, self.H = w_l1 * G, w_l1 * H          # the ℓ1 problem's rows, weighted
+        self.w_l1 = w_l1
         self.rng = np.random.default_rng(seed)
         self.L_bound = lipschitz(self.G)
-        self.theta_prev = np.zeros(basis.n_coeffs)
+        self.theta_prev = np.zeros(n)
         self.schedule = truncation_schedule
         if settings.method != "l1":
-            n = basis.n_coeffs
-            # θ₂ = (μ₂I + GᵀG)⁻¹ Gᵀ (r − Hx), solved once for the gain.
-            self.K2 = np.linalg.solve(settings.mu2 * np.eye(n) + self.G.T @ self.G, self.G.T)
+            # θ₂ = (μ₂I + w GᵀG)⁻¹ w Gᵀ (r − Hx), solved once for the gain K₂.
+            self.K2 = l2_gain(G, settings.mu2, w_l2 ** 2)
+            self.H_l2 = H
         # The C kernel runs the same iteration ~5x faster; numpy is the reference and the fallback.
         self.solve = native.fista_native if native.available() else fista
         self.last_samples: np.ndarray | None = None
@@ -123,7 +137,7 @@ class Controller:
         idx = self.draw_samples()
         self.last_samples = idx
         Phi = self.G[idx]
-        alpha = self.weight * self.reference_samples(k)[idx] - self.H[idx] @ x
+        alpha = self.w_l1 * self.reference_samples(k)[idx] - self.H[idx] @ x
         L = lipschitz(Phi) if s.step == "sampled" else self.L_bound
         theta0 = self.theta_prev if s.start == "warm" else None
         theta = self.solve(Phi, alpha, s.mu, s.iterations, L, theta0, groups=self.kind)
@@ -131,7 +145,7 @@ class Controller:
         return theta
 
     def l2(self, k: int, x: np.ndarray) -> np.ndarray:
-        return self.K2 @ (self.weight * self.reference_samples(k) - self.H @ x)
+        return self.K2 @ (self.reference_samples(k) - self.H_l2 @ x)
 
     def step_real(self, k: int, x: np.ndarray) -> np.ndarray:
         """θ[k] in real cos/sin coordinates."""

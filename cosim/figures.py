@@ -165,7 +165,6 @@ def truncated_kept(theta: np.ndarray, kind: str, keep: int) -> np.ndarray:
     kept_real = truncate_groups(real, kind, keep)
     if kind == "real":
         return kept_real != 0
-    M = (len(theta) - 1) // 2
     g = np.concatenate([[kept_real[0] != 0], (kept_real[1::2] != 0) | (kept_real[2::2] != 0)])  # m = 0..M
     return np.concatenate([g[:0:-1], g])  # positions m + M, m = −M..M
 

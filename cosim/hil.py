@@ -48,59 +48,32 @@ from typing import Any
 
 import numpy as np
 
-from .config import SCHEMA, Config, ConfigError, Key, choice, integer, nonnegative, parse_assignment, positive, resolve
+from .config import SCHEMA, Config, ConfigError, Key, parse_assignment, resolve
 from .loop import Result
 
 HOST = "127.0.0.1"
 
-# -- configuration keys (the integrator merges these into cosim.config.SCHEMA) ---------------------------
-HIL_KEYS: dict[str, Key] = {
-    "hil.time_scale": Key(1.0, positive, "HIL pacing: simulated seconds per wall-clock second (1 = real time, "
-                                         "100 = a hundred times faster)"),
-    "hil.deadline_s": Key(0.01, nonnegative, "HIL wall-clock allowance added to channel.deadline_s/time_scale "
-                                             "for compute, OS and forwarder (the total is capped at T/time_scale)"),
-    "hil.plant_port": Key(0, integer(0, 65535), "UDP port on 127.0.0.1 where the plant receives SPARSE_CONTROL "
-                                                "(0 = ephemeral)"),
-    "hil.controller_port": Key(0, integer(0, 65535), "UDP port on 127.0.0.1 where the controller receives "
-                                                     "PLANT_STATE (0 = ephemeral)"),
-    "hil.link_port": Key(0, integer(0, 65535), "UDP port on 127.0.0.1 of the link forwarder (controller → plant; "
-                                               "0 = ephemeral)"),
-    "hil.state_link": Key("direct", choice("direct", "forwarder"), "PLANT_STATE path: direct, or through a second "
-                                                                   "(ideal) forwarder"),
-    "hil.peer_lost_periods": Key(3, integer(1), "periods without frames after which a node reports its peer lost"),
-    "hil.startup_timeout_s": Key(30.0, positive, "wall seconds allowed for a node to start (build the FMU, "
-                                                 "import) before cosim hil gives up"),
-}
+# -- configuration keys: the hil.* entries of cosim.config.SCHEMA --------------------------------------
+HIL_KEYS: dict[str, Key] = {k: v for k, v in SCHEMA.items() if k.startswith("hil.")}
 
 
-def hil_settings(cfg: Config, overrides: dict[str, Any], flags: dict[str, Any]) -> dict[str, Any]:
-    """hil.* values: command-line flag > ``--set hil.*`` > config (once merged into the schema) > default."""
+def hil_settings(cfg: Config, flags: dict[str, Any]) -> dict[str, Any]:
+    """hil.* values: command-line flag > config (file or ``--set hil.*``) > default."""
     out = {}
     for key, spec in HIL_KEYS.items():
-        v = cfg.values.get(key, spec.default)
-        if key in overrides:
-            v = overrides[key]
-        if flags.get(key) is not None:
-            v = flags[key]
-        out[key.split(".", 1)[1]] = spec.check(key, v)
+        flag = flags.get(key)
+        out[key.split(".", 1)[1]] = cfg[key] if flag is None else spec.check(key, flag)
     return out
 
 
-def _config(args) -> tuple[Config, dict[str, Any]]:
-    """Resolve the run config like ``cosim run``; hil.* assignments are split off (not yet in SCHEMA)."""
-    overrides = dict(parse_assignment(s) for s in (args.set or []))
-    hil = {k: v for k, v in overrides.items() if k.startswith("hil.") and k not in SCHEMA}
-    for k in hil:
-        if k not in HIL_KEYS:
-            raise ConfigError(f"unknown configuration key {k!r}; hil keys: {', '.join(HIL_KEYS)}")
-        overrides.pop(k)
+def _config(args) -> Config:
+    """Resolve the run config like ``cosim run`` (or from the flat JSON ``cosim hil`` hands a node)."""
     if getattr(args, "config_json", None):
+        overrides = dict(parse_assignment(s) for s in (args.set or []))
         values = json.loads(Path(args.config_json).read_text())
-        return resolve(preset=None, overrides={**values, **overrides}, source=args.config_json), hil
-    source = args.config
-    if source is not None and (source.endswith(".toml") or Path(source).is_file()):
-        return resolve(preset=None, file=source, overrides=overrides), hil
-    return resolve(preset=source or "paper", overrides=overrides), hil
+        return resolve(preset=None, overrides={**values, **overrides}, source=args.config_json)
+    from .cli import _config_from_args
+    return _config_from_args(args)
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
@@ -125,8 +98,8 @@ def cmd_node(args) -> int:
     from .hil_nodes import ControllerNode, PlantNode, Records, StopFlag, parse_address
     stop = StopFlag(watch_parent=args.exit_with_parent).install()
     try:
-        cfg, hil_over = _config(args)
-        hs = hil_settings(cfg, hil_over, {"hil.time_scale": args.time_scale,
+        cfg = _config(args)
+        hs = hil_settings(cfg, {"hil.time_scale": args.time_scale,
                                           "hil.deadline_s": getattr(args, "deadline", None)})
         sock = _node_socket(args, f"cosim node {args.role}")
         records = Records(args.records)
@@ -413,8 +386,8 @@ def _raise_interrupt(signum, frame):
 
 def cmd_hil(args) -> int:
     try:
-        cfg, hil_over = _config(args)
-        hs = hil_settings(cfg, hil_over, {"hil.time_scale": args.time_scale, "hil.deadline_s": args.deadline,
+        cfg = _config(args)
+        hs = hil_settings(cfg, {"hil.time_scale": args.time_scale, "hil.deadline_s": args.deadline,
                                           "hil.plant_port": args.plant_port, "hil.controller_port":
                                           args.controller_port, "hil.link_port": args.link_port,
                                           "hil.state_link": args.state_link})

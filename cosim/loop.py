@@ -25,7 +25,7 @@ from .controller import ControlSettings, Controller, group_sizes
 from .dac import Dac
 from .exact_plant import ExactPlant
 from .fmu_plant import DacOutput, FmuError, PeriodTrace
-from .lti import PeriodModel, StateSpace
+from .lti import StateSpace
 from .metrics import nonzeros, rms, simpson_weights, to_db
 
 
@@ -93,19 +93,24 @@ def builtin_plant_parameters(cfg: Config) -> dict[str, float]:
 
 
 def make_plant(cfg: Config, plant: StateSpace, dac: Dac):
-    """The plant node: exact LTI map, or the FMU (built-in plant built on demand)."""
+    """The plant node: exact LTI map, or the FMU (built-in plant built on demand).
+
+    ``plant.parameters.NAME`` set the FMU's parameters by name (over the built-in plant's A, b, c, d,
+    x0); ``plant.states`` names the variables the sensor reads.
+    """
     if cfg["plant.model"] == "exact":
         return ExactPlant(plant, dac, np.array(cfg["plant.x0"]))
     from .fmu_plant import FmuPlant
     path = cfg["plant.fmu"]
-    params: dict[str, float] = {}
+    params: dict[str, Any] = {}
     if not path:
         from .fmu_build import build_plant_fmu
         path = build_plant_fmu(fmi_version=cfg["plant.fmi_version"], nx=plant.n_states)
         params = builtin_plant_parameters(cfg)
+    params.update(cfg.section("plant.parameters"))
     return FmuPlant(path, dac, interface=cfg["plant.interface"], input_name=cfg["plant.input"],
                     output_name=cfg["plant.output"], parameters=params,
-                    rtol=cfg["plant.rtol"], atol=cfg["plant.atol"])
+                    rtol=cfg["plant.rtol"], atol=cfg["plant.atol"], states=cfg["plant.states"] or None)
 
 
 @dataclass
@@ -179,10 +184,19 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
         l1 = run(cfg.replace(**{"control.method": "l1"}))
         truncation_schedule = l1.groups
     reference = reference_function(cfg)
-    controller = Controller(PeriodModel(plant_ss, dac), settings, reference, cfg["sim.seed"],
+    result = Result(config=cfg)
+    from .identify import controller_model  # (A, b, c, d) from config, or G, H identified from the FMU
+    try:
+        model = controller_model(cfg, plant_ss, dac, lambda: make_plant(cfg, plant_ss, dac))
+    except FmuError as err:
+        result.verdict, result.message = "failed", f"while identifying the plant model: {err}"
+        result.wall_s = time.perf_counter() - t_start
+        return result
+    if getattr(model, "report", None):
+        result.extra["identification"] = model.report
+    controller = Controller(model, settings, reference, cfg["sim.seed"],
                             truncation_schedule=truncation_schedule)
     channel = channel or make_channel(cfg)
-    result = Result(config=cfg)
     L, T = dac.steps_per_period, basis.period
     weights = simpson_weights(L, dac.step)
     grid = dac.knot_times
@@ -196,7 +210,7 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
                 x_seen = channel.sense(k, x)
                 t0 = time.perf_counter_ns()
                 theta = controller.step(k, x_seen)
-                result.controller_us.append((time.perf_counter_ns() - t0) / 1e3)
+                controller_us = (time.perf_counter_ns() - t0) / 1e3
                 theta_hat = channel.transfer(k, theta)
                 theta_real = complex_to_real(theta_hat) if basis.kind == "complex" else np.asarray(theta_hat)
                 values, slopes = dac.segments(theta_real)
@@ -212,8 +226,10 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
                 result.theta.append(theta)
                 result.theta_hat.append(theta_hat)
                 result.x.append(x)
+                result.controller_us.append(controller_us)
                 result.nonzeros.append(nonzeros(theta, count))
-                result.groups.append(int(np.count_nonzero(group_sizes(complex_to_real(theta) if basis.kind == "complex" else theta, basis.kind))))
+                theta_cmd = complex_to_real(theta) if basis.kind == "complex" else theta
+                result.groups.append(int(np.count_nonzero(group_sizes(theta_cmd, basis.kind))))
                 result.error_sq.append(float(weights @ (e * e)))
                 result.traces.append(trace)
                 x = x_next

@@ -303,7 +303,6 @@ def _list(names: list[str]) -> str:
 
 def render(rep: Report) -> str:
     R = rep.readings
-    pre = rep.cells[R[0]]
     cfg0 = rep.configs[R[0]]
     L: list[str] = []
     L.append("# Reproduction of the paper's numerical claims")
@@ -492,7 +491,6 @@ def _paragraphs(rep: Report) -> list[str]:
          "as 8 numbers. Under the closed grid the L2 loop at 0.0005 is unstable (claim 4), so the claim fails "
          "there for a different reason.")
 
-    v6 = {r: _v(rep, r, "6a") for r in R}
     para("6. ℓ1 beats truncated L2 at the same data size.",
          f"Criterion: the seed-mean RMS(e) (6a, 6c) or mean ‖e_k‖ in dB over k (6b) of ℓ1 is lower than that of "
          f"the truncated L2 loop, which keeps in each period the largest groups (conjugate pairs) of θ₂[k], as "

@@ -17,6 +17,7 @@ import numpy as np
 
 from .basis import sample_times
 from .config import Config
+from .controller import l2_gain
 from .lti import PeriodModel
 
 
@@ -28,14 +29,13 @@ class L2LoopMap:
         plant, basis, dac = build_plant_model(cfg)
         model = PeriodModel(plant, replace(dac, basis=replace(basis, kind="real")))
         times = sample_times(basis.period, basis.n_coeffs, grid or cfg["basis.grid"])
-        w = np.sqrt(basis.period / cfg["control.samples"]) if cfg["control.cost_scale"] == "integral" else 1.0
-        self.G, self.H = w * model.G(times), w * model.H(times)
+        # the L2 controller's data-term weight (cosim.controller): T/N per grid point for "integral"
+        self.weight = basis.period / basis.n_coeffs if cfg["control.cost_scale"] == "integral" else 1.0
+        self.G, self.H = model.G(times), model.H(times)
         self.A_T, self.Gamma_T = model.A_T, model.Gamma_T
-        self.GtG = self.G.T @ self.G
 
     def F(self, mu2: float) -> np.ndarray:
-        n = self.G.shape[1]
-        K2 = np.linalg.solve(mu2 * np.eye(n) + self.GtG, self.G.T)
+        K2 = l2_gain(self.G, mu2, self.weight)
         return self.A_T - self.Gamma_T @ (K2 @ self.H)
 
     def spectral_radius(self, mu2: float) -> float:

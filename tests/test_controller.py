@@ -7,7 +7,6 @@ from the plant maps.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -87,19 +86,15 @@ def test_l2_complex_basis_conjugate_transpose(maps, grid):
 
 
 def test_l2_integral_scaling_weights_the_stacked_system(maps):
-    """cost_scale = 'integral' multiplies G, H and r by w = √(T/K) (as documented in the module)."""
+    """cost_scale = 'integral': the L2 controller (all N points) weights G, H and r by w = √(T/N)."""
     G, H, times = maps["open", "real"]
     K, mu2 = 33, 5e-4
     c = make("real", method="l2", mu2=mu2, samples=K, cost_scale="integral", grid="open")
-    w = math.sqrt(T / K)
+    w = math.sqrt(T / N)
     ref = lstsq_l2(w * G, w * (reference(times) - H @ X), mu2)
     np.testing.assert_allclose(c.step(0, X), ref, rtol=0, atol=1e-9 * np.linalg.norm(ref))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG controller (and stability.L2LoopMap): cost_scale='integral' weights every sample by T/K, "
-    "K = control.samples, also for the L2 controllers, which use all N grid points; their data term is "
-    "then (N/K)·∫|y−r|² (≈3× at K=33, N=101), not the integral the docstring promises (weight T/N)."))
 def test_l2_integral_scaling_approximates_the_integral():
     c = make("real", method="l2", cost_scale="integral", samples=33, grid="open")
     times = sample_times(T, N, "open")

@@ -37,7 +37,7 @@ def cfg_of(**over):
 
 
 def settings(cfg, **over):
-    return hil_settings(cfg, {f"hil.{k}": v for k, v in over.items()}, {})
+    return hil_settings(cfg, {f"hil.{k}": v for k, v in over.items()})
 
 
 def gone(pid: int) -> bool:

@@ -134,10 +134,6 @@ def test_l2_small_mu2_diverges_cleanly(channel):
     assert res.periods == k
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG loop.run: controller_us is appended before the divergence check, so an unstable run records "
-    "one controller time more than completed periods (Result: 'per-period arrays have one row per "
-    "completed period'); the per-period table/columns then disagree in length."))
 def test_unstable_run_per_period_lengths_agree():
     res = run(cfg_of(**{"plant.model": "exact", "control.method": "l2", "control.mu2": 1e-5, **IDEAL}))
     assert res.verdict == "unstable"

@@ -167,7 +167,7 @@ def test_netem_shaped_link_between_namespaces(namespaces, tmp_path):
         ctrl.wait(10)
     finally:
         kill_all(procs)
-    res = assemble(cfg, tmp_path, scale, hil_settings(cfg, {"hil.time_scale": scale}, {}))
+    res = assemble(cfg, tmp_path, scale, hil_settings(cfg, {"hil.time_scale": scale}))
     h = res.extra["hil"]
     assert res.verdict == "ok" and res.periods == periods
     sent, lost = h["frames"]["sent"], h["frames"]["lost"]

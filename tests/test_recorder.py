@@ -83,7 +83,6 @@ def test_row_counts(paper_run):
 def test_signal_and_bar_values_round_trip(paper_run, tmp_path):
     cfg, rec, result, rb = paper_run
     path = rb["path"]
-    L, T = cfg["sim.steps_per_period"], cfg["sim.period"]
     y = column(path, "signals/y", "Scalars:scalars")
     k = 5
     t_s = np.array([r[0] for r in y]) / 1e9
