@@ -160,20 +160,3 @@ def test_link_events_on_a_lossy_link(tmp_path):
     assert rec.n_events == bad + dropouts
     assert rb["entities"]["link/events"]["rows"] == rec.n_events + 1    # + the link description at k = 0
     assert rb["entities"]["signals/events"]["rows"] == rec.n_events
-
-
-def test_overhead_is_measured(tmp_path, capsys):
-    """Logging cost at the paper default on the exact path (reported, not asserted)."""
-    cfg = resolve("paper", overrides={"plant.model": "exact"})
-    run(cfg)
-    t0 = time.perf_counter()
-    run(cfg)
-    bare = time.perf_counter() - t0
-    ch = make_channel(cfg)
-    rec = Recorder(tmp_path / "o.rrd", cfg, channel=ch)
-    result = run(cfg, channel=ch, on_period=rec.period)
-    rec.finish(result, ch)
-    with capsys.disabled():
-        print(f"\nrecorder overhead (exact, {result.periods} periods): {rec.overhead_s * 1e3:.1f} ms "
-              f"= {100 * rec.overhead_s / bare:.0f}% of a {bare * 1e3:.0f} ms run")
-    assert rec.overhead_s > 0

@@ -10,6 +10,8 @@
    Target: ≤ 1.3× the bare loop.
 3. Sparse codec: encode + frame + parse + decode µs per packet, and the θ payload bits per
    period at the paper default for each index coding against the bound ⌈log2 C(n,s)⌉ + s·b.
+4. Recording: the paper-default run (FMU plant) with the rerun recorder against the same run
+   without it.  Target: logging ≤ 20 % of the run time.
 """
 from __future__ import annotations
 
@@ -139,6 +141,33 @@ def bench_codec(repeats: int):
     _ = index_bits
 
 
+def bench_recorder(repeats: int):
+    import tempfile
+    from pathlib import Path
+    from cosim.config import resolve
+    from cosim.loop import make_channel, run
+    from cosim.recorder import Recorder
+    cfg = resolve("paper")
+    run(cfg)  # warm-up: FMU build cache, imports
+    bare, logged, own = [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(repeats):
+            t0 = time.perf_counter()
+            run(cfg)
+            bare.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            channel = make_channel(cfg)
+            rec = Recorder(Path(tmp) / f"run{i}.rrd", cfg, channel=channel)
+            rec.finish(run(cfg, channel=channel, on_period=rec.period), channel)
+            rec.close()
+            logged.append(time.perf_counter() - t0)
+            own.append(rec.overhead_s)
+    b, w = float(np.median(bare)), float(np.median(logged))
+    print(f"paper run (FMU) without recorder {b * 1e3:8.1f} ms median of {repeats}")
+    print(f"paper run (FMU) with run.rrd     {w * 1e3:8.1f} ms median → logging costs {100 * (w - b) / b:.1f} % "
+          f"(recorder's own time {100 * float(np.median(own)) / b:.1f} %; target ≤ 20 %)")
+
+
 def _extra_values(theta) -> int:
     """Complex pairs carry two values (Re, Im): the values beyond one per transmitted group."""
     M = (len(theta) - 1) // 2
@@ -153,6 +182,7 @@ def main():
     bench_controller(repeats)
     bench_loop(10 if args.quick else 101)
     bench_codec(50 if args.quick else 500)
+    bench_recorder(2 if args.quick else 7)
 
 
 if __name__ == "__main__":
