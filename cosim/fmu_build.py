@@ -91,7 +91,6 @@ def build_plant_fmu(fmi_version: str = "2.0", nx: int = 2, out_dir: Path | None 
     if not isinstance(nx, int) or isinstance(nx, bool) or nx < 1:
         raise FmuBuildError(f"nx must be a positive integer, got {nx!r}")
     compiler = _find_compiler()
-    headers = _fmi_headers()
     sources = [SOURCE_DIR / name for name in (*_COMMON_SOURCES, _API_SOURCE[fmi_version])]
 
     digest = hashlib.sha256()
@@ -113,24 +112,35 @@ def build_plant_fmu(fmi_version: str = "2.0", nx: int = 2, out_dir: Path | None 
     library = f"{model_id}{fmpy.sharedLibraryExtension}"
     xml = (_model_description_2 if fmi_version == "2.0" else _model_description_3)(nx, guid, model_id)
 
-    out_dir.mkdir(parents=True, exist_ok=True)
+    defines = {"PLANT_NX": nx, "PLANT_GUID": f'"{guid}"'}
+    return _compile_and_zip(compiler, sources, SOURCE_DIR, defines, xml, library, platform_dir, fmu_path,
+                            "the plant FMU")
+
+
+def _compile_and_zip(compiler: list[str], sources: list[Path], source_dir: Path, defines: dict, xml: str,
+                     library: str, platform_dir: str, fmu_path: Path, label: str) -> Path:
+    """Compile ``sources`` into ``library`` and zip it with ``xml`` and the sources as ``fmu_path``.
+
+    The zip is written next to its target and renamed, so readers never see a half-written FMU.
+    """
+    headers = _fmi_headers()
+    fmu_path.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         lib_path = Path(tmp) / library
-        cmd = [*compiler, *CFLAGS, f"-DPLANT_NX={nx}", f'-DPLANT_GUID="{guid}"', f"-I{headers}",
-               f"-I{SOURCE_DIR}", *(str(s) for s in sources if s.suffix == ".c"), "-o", str(lib_path), *LDLIBS]
+        cmd = [*compiler, *CFLAGS, *(f"-D{k}={v}" for k, v in defines.items()), f"-I{headers}",
+               f"-I{source_dir}", *(str(p) for p in sources if p.suffix == ".c"), "-o", str(lib_path), *LDLIBS]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
-            raise FmuBuildError(f"compiling the plant FMU failed (exit {proc.returncode}):\n"
+            raise FmuBuildError(f"compiling {label} failed (exit {proc.returncode}):\n"
                                 f"$ {shlex.join(cmd)}\n{proc.stderr}")
-        # write next to the target and rename, so readers never see a half-written zip
-        fd, tmp_zip = tempfile.mkstemp(dir=out_dir, prefix=fmu_path.stem, suffix=".part")
+        fd, tmp_zip = tempfile.mkstemp(dir=fmu_path.parent, prefix=fmu_path.stem, suffix=".part")
         os.close(fd)
         try:
             with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as zf:
                 zf.writestr("modelDescription.xml", xml)
                 zf.write(lib_path, f"binaries/{platform_dir}/{library}")
-                for s in sources:
-                    zf.write(s, f"sources/{s.name}")
+                for src in sorted(set(sources) | set(source_dir.glob("*.h"))):
+                    zf.write(src, f"sources/{src.name}")
             os.replace(tmp_zip, fmu_path)
         except BaseException:
             Path(tmp_zip).unlink(missing_ok=True)
@@ -304,7 +314,6 @@ def build_fmu(source_dir: Path, out_dir: Path | None = None, force: bool = False
     if not sources:
         raise FmuBuildError(f"{source_dir}: no C sources (*.c)")
     compiler = _find_compiler()
-    headers = _fmi_headers()
     defines = dict(defines or {})
     digest = hashlib.sha256()
     for path in (template, *sorted(source_dir.glob("*.h")), *sources):
@@ -328,28 +337,8 @@ def build_fmu(source_dir: Path, out_dir: Path | None = None, force: bool = False
     import fmpy
     platform_dir = fmpy.platform if version.startswith("2") else fmpy.platform_tuple
     library = f"{model_id}{fmpy.sharedLibraryExtension}"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        lib_path = Path(tmp) / library
-        cmd = [*compiler, *CFLAGS, *(f"-D{k}={v}" for k, v in defines.items()), f"-I{headers}",
-               f"-I{source_dir}", *map(str, sources), "-o", str(lib_path), *LDLIBS]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise FmuBuildError(f"compiling {source_dir.name} failed (exit {proc.returncode}):\n"
-                                f"$ {shlex.join(cmd)}\n{proc.stderr}")
-        fd, tmp_zip = tempfile.mkstemp(dir=out_dir, prefix=fmu_path.stem, suffix=".part")
-        os.close(fd)
-        try:
-            with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as zf:
-                zf.writestr("modelDescription.xml", xml)
-                zf.write(lib_path, f"binaries/{platform_dir}/{library}")
-                for src in (*sources, *sorted(source_dir.glob("*.h"))):
-                    zf.write(src, f"sources/{src.name}")
-            os.replace(tmp_zip, fmu_path)
-        except BaseException:
-            Path(tmp_zip).unlink(missing_ok=True)
-            raise
-    return fmu_path
+    return _compile_and_zip(compiler, sources, source_dir, defines, xml, library, platform_dir, fmu_path,
+                            source_dir.name)
 
 
 def main(argv: list[str] | None = None) -> int:
