@@ -475,8 +475,8 @@ def _paragraphs(rep: Report) -> list[str]:
          "grid and the cost scaling enter F (the basis, the FISTA start and the counting do not). "
          "The open grid [0, T) gives the paper's boundary; the closed grid (t = T included, as the formula "
          "t_n = (n−1)/f_M is written) moves it about four times higher — with it the paper's own μ₂ = 0.0005 would "
-         "be unstable — and the integral scaling multiplies it by T/K ≈ 0.19 (the data term is weighted by T/K, "
-         "so μ₂ acts as μ₂·K/T does in the sum-scaled problem). "
+         "be unstable — and the integral scaling multiplies it by T/N ≈ 0.062 (the L2 data term over all N "
+         "grid points is weighted by T/N, so μ₂ acts as μ₂·N/T does in the sum-scaled problem). "
          + ("This claim is the strongest evidence that the authors sampled on [0, T) with the cost as a plain sum."
             if rep.cells[P]["4"].holds else ""))
 
