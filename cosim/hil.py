@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from .config import SCHEMA, Config, ConfigError, Key, parse_assignment, resolve
+from .fmu_plant import PeriodTrace
 from .loop import Result
 
 HOST = "127.0.0.1"
@@ -165,8 +166,9 @@ def _stop(procs: list[subprocess.Popen], grace: float = 3.0) -> None:
 
 
 def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = None, quiet: bool = False,
-            stderr=None) -> Result:
-    """Run the two-node loop; returns the assembled Result (also written to ``out``)."""
+            stderr=None, record: bool = True) -> Result:
+    """Run the two-node loop; returns the assembled Result (also written to ``out``, with run.rrd
+    unless ``record`` is false)."""
     from channel.udp_forwarder import PortInUseError, UdpForwarder
     from .hil_nodes import bind_udp
     from .network import NetworkChannel
@@ -263,7 +265,18 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
     result = assemble(cfg, out, scale, hs, info, interrupted)
     result.wall_s = time.perf_counter() - t_start
     write_run(result, out)
+    if record:
+        write_recording(result, out / "run.rrd")
     return result
+
+
+def write_recording(result: Result, path: Path) -> None:
+    """The same kind of rerun recording as ``cosim run``, replayed from the nodes' period records."""
+    from .recorder import Recorder
+    with Recorder(path, result.config) as rec:
+        for k in range(result.periods):
+            rec.period(k, result)
+        rec.finish(result)
 
 
 def _fwd_stats(f) -> dict[str, Any]:
@@ -315,6 +328,7 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
         res.theta_hat.append(unvec(p["theta_hat"]))
         res.x.append(unvec(p["x"]))
         res.error_sq.append(p["error_sq"])
+        res.traces.append(PeriodTrace(y=np.array(p["y"]), u=np.array(p["u"])))
         res.nonzeros.append(c["nonzeros"] if c else 0)
         res.groups.append(c["groups"] if c else 0)
         res.controller_us.append(c["controller_us"] if c else math.nan)
@@ -397,7 +411,7 @@ def cmd_hil(args) -> int:
     out = Path(args.out) if args.out else Path(time.strftime("hil-%Y%m%d-%H%M%S"))
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        result = run_hil(cfg, out, hs, mirror=args.mirror, quiet=args.quiet)
+        result = run_hil(cfg, out, hs, mirror=args.mirror, quiet=args.quiet, record=not args.no_rerun)
     except HilError as e:
         print(f"cosim hil: error: {e}", file=sys.stderr)
         return 2
@@ -411,7 +425,8 @@ def cmd_hil(args) -> int:
         print(f"  average sparsity    {s['average_sparsity']:.3f} of {cfg.n_coeffs}")
     for line in result.extra["report_lines"]:
         print(f"  {line}")
-    print(f"  wrote {out / 'summary.json'}, {out / 'periods.csv'} (records: plant.jsonl, controller.jsonl)")
+    rrd = f", {out / 'run.rrd'}" if (out / 'run.rrd').exists() else ""
+    print(f"  wrote {out / 'summary.json'}, {out / 'periods.csv'}{rrd} (records: plant.jsonl, controller.jsonl)")
     if result.verdict == "interrupted":
         return 130
     return 0 if result.verdict == "ok" and h["periods"] == cfg["sim.periods"] else 1
@@ -450,6 +465,7 @@ def register(subparsers) -> None:
     h.add_argument("--state-link", choices=["direct", "forwarder"], default=None, help="hil.state_link")
     h.add_argument("--mirror", metavar="HOST:PORT", help="copy every frame to a watcher (pymavlink.mavutil)")
     h.add_argument("--out", metavar="DIR", help="run directory (default ./hil-YYYYmmdd-HHMMSS)")
+    h.add_argument("--no-rerun", action="store_true", help="do not write the rerun recording run.rrd")
     h.add_argument("--quiet", action="store_true")
     h.set_defaults(func=cmd_hil, config_json=None)
 

@@ -360,7 +360,7 @@ class PlantNode:
                         latency_s=None if t_done is None else t_done - t_send,
                         slack_s=None if t_done is None else deadline - t_done, advance_s=advance_s,
                         peer_lost=peer_lost, x=vec(x), x_next=vec(x_next), theta_hat=vec(applied),
-                        error_sq=float(weights @ (e * e)))
+                        error_sq=float(weights @ (e * e)), y=trace.y.tolist(), u=trace.u.tolist())
                     x = x_next
         except FmuError as err:
             verdict, message = "failed", str(err)

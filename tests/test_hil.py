@@ -20,6 +20,7 @@ import pytest
 from channel.framing import FrameCodec, install_mavutil_dialect
 from channel.link import LinkConfig
 from channel.udp_forwarder import UdpForwarder
+from cosim.recorder import read_back
 from cosim.config import resolve
 from cosim.hil import HIL_KEYS, assemble, hil_settings, run_hil
 from cosim.hil_nodes import ControlReceiver, read_records
@@ -124,6 +125,13 @@ def test_agrees_with_single_process_run(tmp_path):
     assert s["hil"]["deadline_misses"] == 0 and s["periods_completed"] == 20
     header = (tmp_path / "periods.csv").read_text().splitlines()[0].split(",")
     assert {"latency_ms", "slack_ms", "compute_us", "status"} <= set(header)
+    # the same kind of recording as cosim run: every signal sample of every period, bars per period
+    rb = read_back(tmp_path / "run.rrd")
+    assert rb["blueprint"]
+    assert rb["entities"]["signals/y"]["rows"] == 20 * (cfg["sim.steps_per_period"] + 1)
+    assert rb["entities"]["coefficients/theta"]["rows"] == 20
+    for k in (0, 19):  # the replayed traces are the single-process ones
+        np.testing.assert_array_equal(res.traces[k].y, ref.traces[k].y)
 
 
 def test_fmu_plant_two_processes(tmp_path):
