@@ -1,7 +1,6 @@
 """The rerun recorder: what lands in run.rrd, read back with rerun.chunk.RrdReader (strict mode on)."""
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pyarrow as pa
