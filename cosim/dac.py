@@ -13,8 +13,10 @@ L = ``steps_per_period`` is also the plant's communication step count per period
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Callable
 
 import numpy as np
 
@@ -66,6 +68,23 @@ class Dac:
         t = np.asarray(t, dtype=float)
         i = np.clip(np.ceil(t / self.step - 1e-9).astype(int) - 1, 0, self.steps_per_period - 1)
         return i, t - i * self.step
+
+    def evaluator(self, theta_real: np.ndarray) -> Callable[[float], float]:
+        """u(t) for one scalar t ∈ [0, T]: the values of ``input_at`` without the array overhead,
+        for ODE right-hand sides that ask for one time at a time."""
+        if self.kind == "ideal":
+            T = self.basis.period
+            w = self.basis.omegas[1:]
+            c0 = float(theta_real[0]) / math.sqrt(T)
+            ca, cb = theta_real[1::2] * math.sqrt(2.0 / T), theta_real[2::2] * math.sqrt(2.0 / T)
+            return lambda t: c0 + float(ca @ np.cos(w * t) + cb @ np.sin(w * t))
+        values, slopes = (v.tolist() for v in self.segments(theta_real))
+        tau, last = self.step, self.steps_per_period - 1
+
+        def u(t: float) -> float:
+            i = min(max(math.ceil(t / tau - 1e-9) - 1, 0), last)  # segment_of, for a scalar
+            return values[i] + slopes[i] * (t - i * tau)
+        return u
 
     def input_at(self, theta_real: np.ndarray, t: np.ndarray) -> np.ndarray:
         """u(t) the plant receives at times t ∈ [0, T] of the period (left limits at knots, see segment_of)."""

@@ -559,6 +559,7 @@ class FmuPlant:
         f, c = self.fmu, self.fmu.component
         theta = u.theta_real
         dac = u.dac
+        u_of = dac.evaluator(theta)
         set_time = f.fmi3SetTime if self.fmi3 else f.fmi2SetTime
         set_x = f.fmi3SetContinuousStates if self.fmi3 else f.fmi2SetContinuousStates
         get_x = f.fmi3GetContinuousStates if self.fmi3 else f.fmi2GetContinuousStates
@@ -569,7 +570,7 @@ class FmuPlant:
             x_buf[:] = list(x)
             set_x(c, x_buf, n)
             # left limit at the period end: the DAC of period k only knows θ̂[k]
-            self._u_buf[0] = float(dac.input_at(theta, np.array([min(t - t0, T)]))[0])
+            self._u_buf[0] = u_of(min(t - t0, T))
             self._set_u()
 
         def rhs(t, x):
