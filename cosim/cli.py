@@ -74,6 +74,11 @@ def cmd_run(args) -> int:
         print(f"  controller          {s['controller_median_us']:.1f} µs median per period")
         for line in result.extra.get("report_lines", []):
             print(f"  {line}")
+    ident = s.get("identification")
+    if ident:
+        known = f", G error vs (A, b, c, d) {ident['G_error']:.2g}" if ident.get("G_error") is not None else ""
+        print(f"  identified model    G, H probed from the FMU ({ident['probes']} probe periods): superposition "
+              f"residual {ident['superposition']:.2g}, scaling residual {ident['scaling']:.2g}{known}")
     paths = write_run(result, out)
     if recorder:
         paths["recording"] = out / "run.rrd"
