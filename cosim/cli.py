@@ -243,6 +243,9 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, FmuSetupError, FmuBuildError) as e:
         print(f"cosim: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `cosim ... | head`: the reader left; the run's files are written
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

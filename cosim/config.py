@@ -8,7 +8,7 @@ so a bad configuration never leaves a half-written run directory behind.
 Every choice the paper leaves open is a key (see DESIGN.md): ``basis.grid`` (with or without t = T),
 ``control.start`` (cold/warm FISTA), ``control.iterations``, ``control.step`` (the 1/L step),
 ``basis.kind`` (complex or real basis), ``metrics.nonzero_count`` (complex entries or real and
-imaginary parts), ``control.cost_scale`` (sum or integral) and ``dac.kind`` (ideal, ZOH, FOH).
+imaginary parts), ``control.cost_scale`` (sum, integral or nyquist) and ``dac.kind`` (ideal, ZOH, FOH).
 """
 from __future__ import annotations
 
@@ -198,7 +198,9 @@ SCHEMA: dict[str, Key] = {
     "control.start": Key("warm", choice("cold", "warm"), "FISTA start: zero (cold) or θ[k−1] (warm)"),
     "control.step": Key("bound", choice("bound", "sampled"),
                         "FISTA step 1/L: L = 2‖G‖² (bound, valid for every U) or 2‖UG‖² per period (sampled)"),
-    "control.cost_scale": Key("sum", choice("sum", "integral"), "data term as the sum over samples or ≈ the integral"),
+    "control.cost_scale": Key("nyquist", choice("sum", "integral", "nyquist"),
+                              "data terms: sums as written; ≈ the integral (ℓ1 T/K, L2 T/N per sample); or nyquist "
+                              "(ℓ1 samples weighted by the grid spacing h, L2 as written)"),
     "control.truncation": Key("shadow", choice("shadow", "history"),
                               "l2-truncated: s_k from ℓ1 at the same state (shadow) or an ℓ1 run's history"),
     "reference.offset": Key(0.0, _number, "constant part of r(t)"),

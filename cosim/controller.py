@@ -11,9 +11,11 @@ Every period, from the sampled state x[k] and the reference samples r[k] = [r_k(
   nonzero groups of the ℓ1 vector of that period (a group = one coefficient in the real basis, a
   conjugate pair or θ₀ in the complex one: the units the channel sends).
 
-Cost scaling: ``sum`` uses the sum over samples as written; ``integral`` weights each sample by
-T/K (ℓ1, K random samples) or T/N (L2, all N grid points) so the data term approximates
-∫₀ᵀ |y_k − r_k|² dt (the continuous cost of Problem 1).
+Cost scaling (``data_weights``): ``sum`` uses the sums over samples as written; ``integral`` weights
+each sample by T/K (ℓ1, K random samples) or T/N (L2, all N grid points) so each data term
+approximates ∫₀ᵀ |y_k − r_k|² dt (the continuous cost of Problem 1); ``nyquist`` weights the ℓ1 samples
+by the grid spacing h (J1 as the Riemann sum h Σ of the integral it approximates) and keeps eq.
+(l2opt) as written — equivalent to the written J1 with μ/h in place of μ.
 
 All computation is in the real cos/sin coordinates (``basis``), where the complex basis's
 conjugate symmetry is built in; θ is handed out in the configured basis.
@@ -43,7 +45,7 @@ class ControlSettings:
     iterations: int = 10
     start: str = "cold"           # "cold" | "warm"
     step: str = "sampled"         # Lipschitz constant: "sampled" 2λmax(ΦᵀΦ) | "bound" 2λmax(GᵀG)
-    cost_scale: str = "sum"       # "sum" | "integral"
+    cost_scale: str = "sum"       # "sum" | "integral" | "nyquist"
     grid: str = "closed"          # "closed" | "open"
     truncation: str = "shadow"    # l2-truncated: "shadow" (ℓ1 at the same state) | "history"
 
@@ -67,6 +69,17 @@ def truncate_groups(theta_real: np.ndarray, kind: str, keep: int) -> np.ndarray:
         for g in drop:
             out[[0] if g == 0 else [2 * g - 1, 2 * g]] = 0.0
     return out
+
+
+def data_weights(cost_scale: str, period: float, n_coeffs: int, samples: int, grid: str) -> tuple[float, float]:
+    """Per-sample weights (ℓ1, L2) of the data terms for ``cost_scale`` (module docstring)."""
+    if cost_scale == "sum":
+        return 1.0, 1.0
+    if cost_scale == "integral":
+        return period / samples, period / n_coeffs
+    if cost_scale == "nyquist":
+        return float(sample_times(period, n_coeffs, grid)[1]), 1.0
+    raise ValueError(f"control.cost_scale must be 'sum', 'integral' or 'nyquist', got {cost_scale!r}")
 
 
 def l2_gain(G: np.ndarray, mu2: float, weight: float = 1.0) -> np.ndarray:
@@ -93,9 +106,8 @@ class Controller:
         G, H = real_model.G(self.times), real_model.H(self.times)
         n = basis.n_coeffs
         # Data-term weights √w: ℓ1 uses K samples (w = T/K), L2 all N grid points (w = T/N).
-        integral = settings.cost_scale == "integral"
-        w_l1 = np.sqrt(basis.period / settings.samples) if integral else 1.0
-        w_l2 = np.sqrt(basis.period / n) if integral else 1.0
+        w_l1, w_l2 = (np.sqrt(w) for w in data_weights(settings.cost_scale, basis.period, n,
+                                                           settings.samples, settings.grid))
         self.weight = w_l1 if settings.method == "l1" else w_l2
         self.G, self.H = w_l1 * G, w_l1 * H          # the ℓ1 problem's rows, weighted
         self.w_l1 = w_l1

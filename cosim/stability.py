@@ -17,7 +17,7 @@ import numpy as np
 
 from .basis import sample_times
 from .config import Config
-from .controller import l2_gain
+from .controller import data_weights, l2_gain
 from .lti import PeriodModel
 
 
@@ -29,8 +29,9 @@ class L2LoopMap:
         plant, basis, dac = build_plant_model(cfg)
         model = PeriodModel(plant, replace(dac, basis=replace(basis, kind="real")))
         times = sample_times(basis.period, basis.n_coeffs, grid or cfg["basis.grid"])
-        # the L2 controller's data-term weight (cosim.controller): T/N per grid point for "integral"
-        self.weight = basis.period / basis.n_coeffs if cfg["control.cost_scale"] == "integral" else 1.0
+        # the L2 controller's data-term weight, as cosim.controller uses it
+        self.weight = data_weights(cfg["control.cost_scale"], basis.period, basis.n_coeffs,
+                                   cfg["control.samples"], grid or cfg["basis.grid"])[1]
         self.G, self.H = model.G(times), model.H(times)
         self.A_T, self.Gamma_T = model.A_T, model.Gamma_T
 

@@ -216,3 +216,17 @@ def test_l2_truncated_keeps_as_many_groups_as_l1():
         assert trunc.last_l1_groups == s
         np.testing.assert_allclose(th, truncate_groups(complex_to_real(l2.step(k, x)), kind, s),
                                    rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("cost_scale", ["nyquist", "integral"])
+def test_l1_weighted_cost_is_the_written_problem_with_mu_over_w(maps, cost_scale):
+    """A data-term weight w per sample is J1 as written with μ/w: same θ sequence (FISTA is
+    invariant to scaling the objective, with the step scaled alike)."""
+    G, H, times = maps["open", "real"]
+    w = {"nyquist": T / N, "integral": T / 33}[cost_scale]
+    weighted = make("complex", seed=5, method="l1", samples=33, mu=0.002, cost_scale=cost_scale, grid="open")
+    written = make("complex", seed=5, method="l1", samples=33, mu=0.002 / w, cost_scale="sum", grid="open")
+    for k in range(4):
+        x = X * (k + 1)
+        a, b = weighted.step(k, x), written.step(k, x)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * max(np.linalg.norm(b), 1.0))

@@ -83,18 +83,23 @@ def namespaces():
         sh("ip", "link", "del", DEV_P, check=False)
 
 
+# Arrival times are the kernel's receive timestamps (SO_TIMESTAMPNS), so a busy machine that is slow
+# to run this reader does not distort the measured rate.
 RECEIVER = """
 import json, socket, sys, time
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux; named in the socket module from Python 3.12
+s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
 s.bind((sys.argv[1], int(sys.argv[2])))
 print("READY", flush=True)
 s.settimeout(5.0)
 times = []
 try:
     while True:
-        s.recv(65535)
-        times.append(time.monotonic())
+        _, anc, _, _ = s.recvmsg(65535, 64)
+        stamp = next(c for lvl, typ, c in anc if typ == SO_TIMESTAMPNS)
+        times.append(int.from_bytes(stamp[:8], sys.byteorder) + int.from_bytes(stamp[8:16], sys.byteorder) * 1e-9)
         s.settimeout(0.5)
 except TimeoutError:
     pass

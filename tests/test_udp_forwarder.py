@@ -15,6 +15,8 @@ from channel.link import Link, LinkConfig
 from channel.udp_forwarder import PortInUseError, UdpForwarder, main
 
 LO = "127.0.0.1"
+# kernel receive timestamps; the socket module names the option only from Python 3.12 (Linux: 35)
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None)
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -43,15 +45,26 @@ def wait_for(cond, timeout: float) -> bool:
 
 
 def collect(sock: socket.socket, n: int, timeout: float) -> list[tuple[float, bytes]]:
-    """Up to n datagrams with their monotonic receive times, then a short check that nothing else comes."""
+    """Up to n datagrams with their receive times, then a short check that nothing else comes.
+
+    The times are the kernel's (SO_TIMESTAMPNS, when the socket has it): when the datagram reached the
+    socket, not when this thread got round to reading it, so a busy machine does not bunch them.
+    """
+    if SO_TIMESTAMPNS is not None:
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
     out, deadline = [], time.monotonic() + timeout
     while len(out) < n and time.monotonic() < deadline:
         sock.settimeout(max(0.001, deadline - time.monotonic()))
         try:
-            data = sock.recv(2048)
+            data, anc, _, _ = sock.recvmsg(2048, 64)
         except TimeoutError:
             break
-        out.append((time.monotonic(), data))
+        stamp = next((c for lvl, typ, c in anc if lvl == socket.SOL_SOCKET and typ == SO_TIMESTAMPNS), None)
+        if stamp is not None:
+            sec, nsec = int.from_bytes(stamp[:8], sys.byteorder), int.from_bytes(stamp[8:16], sys.byteorder)
+            out.append((sec + nsec * 1e-9, data))
+        else:
+            out.append((time.monotonic(), data))
     sock.settimeout(0.05)
     with pytest.raises(TimeoutError):
         sock.recv(2048)
@@ -93,9 +106,13 @@ def test_rate_limited_receive_times(sink, client):
     t = [r for r, _ in got]
     span = t[-1] - t[0]
     assert 0.9 * (n - 1) * tx <= span <= (n - 1) * tx + 0.25, span
-    slack = 0.015  # scheduling noise allowed on any pair of receive times
-    assert all(t[j] - t[i] >= (j - i) * tx - slack for i in range(n) for j in range(i + 1, n))
+    # A forwarder that wakes up late sends what is overdue at once, so a pair of receive times may be
+    # closer than the line allows by as much as the forwarder's own measured lateness (bounded below),
+    # plus 15 ms of delivery noise; the simulated-time line itself never exceeds the rate (test_link).
     assert late < 0.1
+    slack = 0.015 + late
+    worst = min(t[j] - t[i] - (j - i) * tx for i in range(n) for j in range(i + 1, n))
+    assert worst >= -slack, (worst, late)
 
 
 @pytest.mark.parametrize("listen, to", [(("0.0.0.0", 0), (LO, 9)), ((LO, 0), ("10.0.0.1", 9)),
