@@ -479,7 +479,8 @@ def _paragraphs(rep: Report) -> list[str]:
          "t_n = (n−1)/f_M is written) moves it about four times higher — with it the paper's own μ₂ = 0.0005 would "
          "be unstable — and the integral scaling multiplies it by T/N ≈ 0.062 (the L2 data term over all N "
          "grid points is weighted by T/N, so μ₂ acts as μ₂·N/T does in the sum-scaled problem). "
-         + ("This claim is the strongest evidence that the authors sampled on [0, T) with the cost as a plain sum."
+         + ("This claim is the strongest evidence that the authors sampled on [0, T) and used eq. (l2opt) as written, "
+            "without a weight on the data term."
             if rep.cells[P]["4"].holds else ""))
 
     v5 = {r: _v(rep, r, "5") for r in R}
