@@ -384,8 +384,9 @@ def _cross_checks(v: dict[str, Any]):
             if abs(w) > omega_max * (1 + 1e-12):
                 raise ConfigError(f"{key}[{i}] omega = {w}: above the band limit ω_M = 2πM/T = {omega_max:g} "
                                   "rad/s; the paper assumes r_k ∈ V_M (raise basis.harmonics)")
-    if v["channel.deadline_s"] > v["sim.period"]:
-        raise ConfigError(f"channel.deadline_s = {v['channel.deadline_s']}: must be in [0, T = {v['sim.period']:g}] s")
+    for key in ("channel.deadline_s", "channel.state_deadline_s"):
+        if v[key] > v["sim.period"]:
+            raise ConfigError(f"{key} = {v[key]}: must be in [0, T = {v['sim.period']:g}] s")
     if v["channel.signing_key_file"] and not Path(v["channel.signing_key_file"]).is_file():
         raise ConfigError(f"channel.signing_key_file = {v['channel.signing_key_file']!r}: no such file "
                           "(expected 32 raw bytes or 64 hex characters)")

@@ -64,6 +64,7 @@ CHANNEL_KEYS: dict[str, Any] = {
     "loss_bad": 1.0, "duplicate": 0.0, "reorder": 0.0, "reorder_delay_s": 0.0, "corrupt": 0.0,
     "queue_bytes": None, "index_coding": "auto", "value_coding": "float32", "value_bits": 12,
     "budget_bits": None, "signing_key_file": "", "dropout": "hold", "deadline_s": 0.0,
+    "state_rate_bps": None, "state_delay_s": 0.0, "state_loss": 0.0, "state_deadline_s": 0.0,
 }
 
 CHANNEL_HELP: dict[str, str] = {
@@ -86,6 +87,10 @@ CHANNEL_HELP: dict[str, str] = {
     "signing_key_file": "MAVLink 2 signing key file (32 raw bytes or 64 hex chars); empty = unsigned",
     "dropout": "what the DAC plays when θ[k] did not arrive in time: hold (last θ̂) or zero",
     "deadline_s": "θ[k] is applied on [kT, (k+1)T) if all its frames arrived by kT + deadline_s (0..T)",
+    "state_rate_bps": "sensor → controller link (PLANT_STATE frames): rate in bit/s; none = infinitely fast",
+    "state_delay_s": "sensor → controller link: propagation delay in seconds",
+    "state_loss": "sensor → controller link: loss probability per frame",
+    "state_deadline_s": "the controller uses x[k] if it arrived by kT + state_deadline_s, else the last x received",
 }
 
 
@@ -141,19 +146,19 @@ def check_channel_key(key: str, value: Any) -> Any:
         if not isinstance(value, bool):
             raise _bad(key, value, "true or false")
         return value
-    if key in ("rate_bps", "budget_bits", "queue_bytes", "burst") and _is_none(value):
+    if key in ("rate_bps", "state_rate_bps", "budget_bits", "queue_bytes", "burst") and _is_none(value):
         return None
-    if key == "rate_bps":
+    if key in ("rate_bps", "state_rate_bps"):
         v = _num(key, value, "a number > 0 (bit/s) or none")
         if v <= 0:
             raise _bad(key, value, "a number > 0 (bit/s) or none")
         return v
-    if key in ("delay_s", "jitter_s", "reorder_delay_s", "deadline_s"):
+    if key in ("delay_s", "jitter_s", "reorder_delay_s", "deadline_s", "state_delay_s", "state_deadline_s"):
         v = _num(key, value, "a finite number of seconds ≥ 0")
         if v < 0:
             raise _bad(key, value, "a finite number of seconds ≥ 0")
         return v
-    if key in ("loss", "loss_bad", "duplicate", "reorder", "corrupt"):
+    if key in ("loss", "loss_bad", "duplicate", "reorder", "corrupt", "state_loss"):
         v = _num(key, value, "a probability in [0, 1]")
         if not 0.0 <= v <= 1.0:
             raise _bad(key, value, "a probability in [0, 1]")
@@ -303,13 +308,15 @@ class NetworkChannel:
         """Build from the flat ``channel.*`` keys (``CHANNEL_KEYS``; missing keys take the defaults).
 
         ``enabled`` is for the caller (whether to use a network channel at all); the channel is built
-        either way. The control link is seeded with ``seed``, the (ideal) state link with ``seed + 1``.
+        either way. The control link is seeded with ``seed``, the state link (``state_*`` keys, ideal by
+        default) with ``seed + 1``.
         """
         v = {k: check_channel_key(k, d) for k, d in CHANNEL_KEYS.items()}
         for key, value in section.items():
             v[key] = check_channel_key(key, value)
-        if v["deadline_s"] > period_s:
-            raise _bad("deadline_s", v["deadline_s"], f"in [0, T = {period_s:g}] seconds")
+        for key in ("deadline_s", "state_deadline_s"):
+            if v[key] > period_s:
+                raise _bad(key, v[key], f"in [0, T = {period_s:g}] seconds")
         link = LinkConfig(rate_bps=v["rate_bps"], queue_bytes=v["queue_bytes"], delay_s=v["delay_s"],
                           jitter_s=v["jitter_s"], loss=v["loss"], burst=v["burst"], loss_bad=v["loss_bad"],
                           duplicate=v["duplicate"], reorder=v["reorder"], reorder_delay_s=v["reorder_delay_s"],
@@ -319,8 +326,11 @@ class NetworkChannel:
         except ValueError as err:
             raise ValueError(f"channel.{err}") from None
         key = load_signing_key(v["signing_key_file"]) if v["signing_key_file"] else None
-        return cls(n_coeffs, basis_kind, period_s, codec=codec, link=link, state_link=LinkConfig(seed=int(seed) + 1),
-                   signing_key=key, dropout=v["dropout"], deadline_s=v["deadline_s"])
+        state_link = LinkConfig(rate_bps=v["state_rate_bps"], delay_s=v["state_delay_s"], loss=v["state_loss"],
+                                seed=int(seed) + 1)
+        return cls(n_coeffs, basis_kind, period_s, codec=codec, link=link, state_link=state_link,
+                   signing_key=key, dropout=v["dropout"], deadline_s=v["deadline_s"],
+                   state_deadline_s=v["state_deadline_s"])
 
     @property
     def transmitter(self) -> FrameCodec:

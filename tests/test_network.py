@@ -350,3 +350,28 @@ def test_signing_key_files(tmp_path):
     assert ch.codec == CodecConfig("auto", "uniform", 10, None) and ch.deadline_s == 0.5
     with pytest.raises(ValueError, match="deadline_s"):
         NetworkChannel.from_config({"deadline_s": 7.0}, N, "complex", T, seed=0)
+
+
+def test_state_link_from_config_loses_states_and_the_controller_keeps_the_last():
+    """channel.state_*: the sensor direction has its own lossy link; a lost x[k] leaves the controller
+    with the last state received (the accounting counts it)."""
+    import cosim.loop as loop
+    from cosim.config import resolve
+    cfg = resolve("paper", overrides={"plant.model": "exact", "sim.periods": 40, "channel.state_loss": 0.3})
+    ch = loop.make_channel(cfg)
+    seen = []
+    orig = ch.sense
+
+    def spy(k, x):
+        got = orig(k, x)
+        seen.append((x.copy(), got.copy()))
+        return got
+    ch.sense = spy
+    res = loop.run(cfg, channel=ch)
+    assert res.periods == 40
+    stale = sum(not np.array_equal(x, got) for x, got in seen)
+    lost = ch.state_link.stats.lost
+    assert lost > 0 and stale > 0
+    # every period whose state frame was lost used an older state (never a made-up one)
+    sent = [x for x, _ in seen]
+    assert all(any(np.array_equal(got, s) for s in sent[:i + 1]) or not got.any() for i, (_, got) in enumerate(seen))
