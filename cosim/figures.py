@@ -244,6 +244,13 @@ def unstable_intervals(mus: np.ndarray, rhos: np.ndarray, crossings: Sequence[fl
     return out
 
 
+def _save(plt, fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def plot_fig2(path: Path, l1_rows, l2_rows, rho: tuple, cfg: Config) -> Path:
     plt = _plt()
     fig, axes = plt.subplots(3, 1, figsize=(6.4, 8.4), sharex=True)
@@ -283,10 +290,7 @@ def plot_fig2(path: Path, l1_rows, l2_rows, rho: tuple, cfg: Config) -> Path:
     ax.set_xlabel("μ (ℓ1) / μ₂ (L2)")
     ax.set_ylabel("RMS(e)")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_fig3(path: Path, rows, cfg: Config) -> Path:
@@ -315,10 +319,7 @@ def plot_fig3(path: Path, rows, cfg: Config) -> Path:
         ax.set_ylabel(f"|θ_{xkey}[{K_COEF}]|")
         ax.set_xlim(x[0] - 1, x[-1] + 1)
     fig.suptitle(f"Fig. 3 (μ = {cfg['control.mu']:g}, μ₂ = {cfg['control.mu2']:g}; ‖θ‖₀ counts {conv})", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_fig4(path: Path, rows, cfg: Config) -> Path:
@@ -335,10 +336,7 @@ def plot_fig4(path: Path, rows, cfg: Config) -> Path:
     axes[1].set_ylabel(f"‖θ[k]‖₀ ({cfg['metrics.nonzero_count']})")
     axes[1].set_xlabel("k")
     axes[1].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 # -- driver ----------------------------------------------------------------------------------------
