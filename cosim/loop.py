@@ -268,3 +268,8 @@ def _attach_channel_report(result: Result, channel, period: float) -> None:
         f"frames              sent {f['sent']} = delivered {f['delivered']} + late {f['late']} + lost {f['lost']}"
         f" + rejected {f['rejected']}; duplicates {f['duplicate']}; dropout periods {s['dropout_periods']}",
     ]
+    if f["sent"] and f["late"] >= f["sent"] / 2:
+        result.extra["report_lines"].append(
+            f"hint                {f['late']} of {f['sent']} frames arrived after channel.deadline_s = "
+            f"{s['deadline_s']:g} s: the link's serialisation and delay need more time; raise "
+            "channel.deadline_s (up to T) or channel.rate_bps")
