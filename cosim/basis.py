@@ -90,6 +90,11 @@ def complex_to_real(theta: np.ndarray) -> np.ndarray:
     return out
 
 
+def real_coordinates(theta: np.ndarray, kind: str) -> np.ndarray:
+    """θ in the real cos/sin coordinates, whichever basis ``kind`` it is given in."""
+    return complex_to_real(theta) if kind == "complex" else np.asarray(theta, dtype=float)
+
+
 def real_to_complex(a: np.ndarray) -> np.ndarray:
     """Real cos/sin coefficients → conjugate-symmetric θ ∈ C^N (inverse of ``complex_to_real``)."""
     a = np.asarray(a, dtype=float)

@@ -34,7 +34,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from .basis import complex_to_real
+from .basis import real_coordinates
 from .config import Config
 from .controller import truncate_groups
 from .metrics import nonzeros, to_db
@@ -161,7 +161,7 @@ def rho_curve(cfg: Config, lo: float, hi: float, n: int = 200) -> tuple[np.ndarr
 
 def truncated_kept(theta: np.ndarray, kind: str, keep: int) -> np.ndarray:
     """Boolean mask of the coefficients of θ kept by ``truncate_groups`` (θ in the basis coordinates)."""
-    real = complex_to_real(theta) if kind == "complex" else np.asarray(theta, dtype=float)
+    real = real_coordinates(theta, kind)
     kept_real = truncate_groups(real, kind, keep)
     if kind == "real":
         return kept_real != 0

@@ -51,12 +51,12 @@ from channel.codec import CodecConfig, CodecError, decode, encode
 from channel.framing import FrameCodec, FrameError, Reassembler
 from channel.udp_forwarder import PortInUseError
 
-from .basis import complex_to_real
+from .basis import real_coordinates
 from .config import Config
 from .controller import Controller, group_sizes
 from .fmu_plant import DacOutput, FmuError
 from .lti import PeriodModel
-from .loop import build_plant_model, control_settings, make_plant, reference_function
+from .loop import build_plant_model, control_settings, diverged, make_plant, reference_function
 from .metrics import nonzeros, simpson_weights
 from .network import CONTROLLER_ID, SENSOR_ID, load_signing_key
 
@@ -339,20 +339,15 @@ class PlantNode:
                         peer_lost = False
                         self.records.write(event="peer_back", k=k)
                         print(f"cosim node plant: controller frames are back at k={k}", file=sys.stderr, flush=True)
-                    theta_real = complex_to_real(applied) if self.basis.kind == "complex" else np.asarray(applied)
-                    values, slopes = self.dac.segments(theta_real)
+                    dac_output = DacOutput.of(self.dac, real_coordinates(applied, self.basis.kind))
                     t_adv = time.monotonic()
-                    trace = self.plant.advance(k, DacOutput(theta_real, values, slopes, self.dac))
+                    trace = self.plant.advance(k, dac_output)
                     x_next = self.plant.state()
                     advance_s = time.monotonic() - t_adv
                     e = trace.y - self.reference(k * T + grid)
-                    diverged = (not (np.all(np.isfinite(x_next)) and np.all(np.isfinite(e)))
-                                or np.linalg.norm(x_next) > bound)
-                    if diverged:
-                        verdict = "unstable"
-                        message = (f"diverged in period k={k}: ‖x[{k + 1}]‖ = {np.linalg.norm(x_next):.3g} "
-                                   f"> sim.divergence_bound = {bound:g}" if np.all(np.isfinite(x_next))
-                                   else f"diverged in period k={k}: the state is no longer finite")
+                    divergence = diverged(k, x_next, e, bound)
+                    if divergence:
+                        verdict, message = "unstable", divergence
                         break
                     self.records.write(
                         k=k, status=status, dropout=status != "applied", t_k=t_k, lag_s=t_send - t_k,
@@ -464,7 +459,7 @@ class ControllerNode:
                 rec.update(status="sent", t_tx=t_tx, n_frames=len(frames),
                            frame_bytes=sum(map(len, frames)), payload_bits=packet.data_bits,
                            groups_sent=packet.n_support)
-            theta_r = complex_to_real(theta) if self.kind == "complex" else theta
+            theta_r = real_coordinates(theta, self.kind)
             rec.update(nonzeros=nonzeros(theta, self.cfg["metrics.nonzero_count"]),
                        groups=int(np.count_nonzero(group_sizes(theta_r, self.kind))))
             self.records.write(**rec)

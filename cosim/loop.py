@@ -19,7 +19,7 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from .basis import Basis, complex_to_real
+from .basis import Basis, real_coordinates
 from .config import Config
 from .controller import ControlSettings, Controller, group_sizes
 from .dac import Dac
@@ -51,6 +51,16 @@ def make_channel(cfg: Config) -> Channel:
     from .network import NetworkChannel
     section = {k: v for k, v in cfg.section("channel").items() if k != "enabled"}
     return NetworkChannel.from_config(section, cfg.n_coeffs, cfg["basis.kind"], cfg["sim.period"], cfg["sim.seed"])
+
+
+def diverged(k: int, x_next: np.ndarray, e: np.ndarray, bound: float) -> str | None:
+    """Why period k ended the run as unstable (state or error not finite, ‖x[k+1]‖ over the bound), or None."""
+    if not np.all(np.isfinite(x_next)):
+        return f"diverged in period k={k}: the state is no longer finite"
+    norm = float(np.linalg.norm(x_next))
+    if not np.all(np.isfinite(e)) or norm > bound:
+        return f"diverged in period k={k}: ‖x[{k + 1}]‖ = {norm:.3g} > sim.divergence_bound = {bound:g}"
+    return None
 
 
 def reference_function(cfg: Config) -> Callable[[np.ndarray], np.ndarray]:
@@ -212,24 +222,20 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
                 theta = controller.step(k, x_seen)
                 controller_us = (time.perf_counter_ns() - t0) / 1e3
                 theta_hat = channel.transfer(k, theta)
-                theta_real = complex_to_real(theta_hat) if basis.kind == "complex" else np.asarray(theta_hat)
-                values, slopes = dac.segments(theta_real)
-                trace = plant.advance(k, DacOutput(theta_real, values, slopes, dac))
+                trace = plant.advance(k, DacOutput.of(dac, real_coordinates(theta_hat, basis.kind)))
                 x_next = plant.state()
                 e = trace.y - reference(k * T + grid)
-                if not (np.all(np.isfinite(x_next)) and np.all(np.isfinite(e))) or np.linalg.norm(x_next) > bound:
-                    result.verdict = "unstable"
-                    result.message = (f"diverged in period k={k}: ‖x[{k + 1}]‖ = {np.linalg.norm(x_next):.3g} "
-                                      f"> sim.divergence_bound = {bound:g}" if np.all(np.isfinite(x_next))
-                                      else f"diverged in period k={k}: the state is no longer finite")
+                divergence = diverged(k, x_next, e, bound)
+                if divergence:
+                    result.verdict, result.message = "unstable", divergence
                     break
                 result.theta.append(theta)
                 result.theta_hat.append(theta_hat)
                 result.x.append(x)
                 result.controller_us.append(controller_us)
                 result.nonzeros.append(nonzeros(theta, count))
-                theta_cmd = complex_to_real(theta) if basis.kind == "complex" else theta
-                result.groups.append(int(np.count_nonzero(group_sizes(theta_cmd, basis.kind))))
+                result.groups.append(int(np.count_nonzero(group_sizes(real_coordinates(theta, basis.kind),
+                                                                      basis.kind))))
                 result.error_sq.append(float(weights @ (e * e)))
                 result.traces.append(trace)
                 x = x_next

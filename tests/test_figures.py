@@ -1,21 +1,15 @@
 """``cosim figures``: every PNG and CSV is written, and the CSVs hold what fresh runs compute."""
-import argparse
 
 import numpy as np
 import pytest
 
+from cosim.cli import main as cli  # the command as a user types it
 from cosim import figures, resolve, run
 from cosim.stability import L2LoopMap
 
 FILES = ["fig2.png", "fig3.png", "fig4.png", "fig2_l1.csv", "fig2_l2.csv", "fig3.csv", "fig4.csv"]
 
 
-def cli(argv):
-    p = argparse.ArgumentParser(prog="cosim")
-    sub = p.add_subparsers(dest="command", required=True)
-    figures.register(sub)
-    args = p.parse_args(argv)
-    return args.func(args)
 
 
 def fresh(**overrides):

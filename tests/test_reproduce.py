@@ -1,9 +1,9 @@
 """``cosim reproduce --quick``: the table's values are what direct computations give."""
-import argparse
 
 import numpy as np
 import pytest
 
+from cosim.cli import main as cli  # the command as a user types it
 from cosim import reproduce, resolve, run
 from cosim.loop import reference_function
 from cosim.stability import L2LoopMap, critical_mu2
@@ -11,12 +11,6 @@ from cosim.stability import L2LoopMap, critical_mu2
 BASE = {"plant.model": "exact", "channel.enabled": False}
 
 
-def cli(argv):
-    p = argparse.ArgumentParser(prog="cosim")
-    sub = p.add_subparsers(dest="command", required=True)
-    reproduce.register(sub)
-    args = p.parse_args(argv)
-    return args.func(args)
 
 
 @pytest.fixture(scope="module")
