@@ -15,8 +15,8 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 fmu: $(STAMP)
-	$(BIN)/python -m cosim.fmu_build --fmi 2.0
-	$(BIN)/python -m cosim.fmu_build --fmi 3.0
+	$(BIN)/python -m cosim.plant.build --fmi 2.0
+	$(BIN)/python -m cosim.plant.build --fmi 3.0
 
 ## the paper's experiment on the FMU plant: prints RMS and sparsity, writes $(OUT)/
 run: fmu

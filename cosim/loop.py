@@ -19,14 +19,14 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from .basis import Basis, real_coordinates
+from .model.basis import Basis, real_coordinates
 from .config import Config
-from .controller import ControlSettings, Controller, group_sizes
-from .dac import Dac
-from .exact_plant import ExactPlant
-from .fmu_plant import DacOutput, FmuError, PeriodTrace
-from .lti import StateSpace
-from .metrics import nonzeros, rms, simpson_weights, to_db
+from .control.controller import ControlSettings, Controller, group_sizes
+from .model.dac import Dac
+from .plant.exact import ExactPlant
+from .plant.fmu import DacOutput, FmuError, PeriodTrace
+from .model.lti import StateSpace
+from .model.metrics import nonzeros, rms, simpson_weights, to_db
 
 
 class Channel(Protocol):
@@ -45,10 +45,10 @@ class IdealChannel:
 
 
 def make_channel(cfg: Config) -> Channel:
-    """``channel.enabled``: real frames over the emulated link (``cosim.network``), else ideal."""
+    """``channel.enabled``: real frames over the emulated link (``cosim.network.channel``), else ideal."""
     if not cfg["channel.enabled"]:
         return IdealChannel()
-    from .network import NetworkChannel
+    from .network.channel import NetworkChannel
     section = {k: v for k, v in cfg.section("channel").items() if k != "enabled"}
     return NetworkChannel.from_config(section, cfg.n_coeffs, cfg["basis.kind"], cfg["sim.period"], cfg["sim.seed"])
 
@@ -110,11 +110,11 @@ def make_plant(cfg: Config, plant: StateSpace, dac: Dac):
     """
     if cfg["plant.model"] == "exact":
         return ExactPlant(plant, dac, np.array(cfg["plant.x0"]))
-    from .fmu_plant import FmuPlant
+    from .plant.fmu import FmuPlant
     path = cfg["plant.fmu"]
     params: dict[str, Any] = {}
     if not path:
-        from .fmu_build import build_plant_fmu
+        from .plant.build import build_plant_fmu
         path = build_plant_fmu(fmi_version=cfg["plant.fmi_version"], nx=plant.n_states)
         params = builtin_plant_parameters(cfg)
     params.update(cfg.section("plant.parameters"))
@@ -195,7 +195,7 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
         truncation_schedule = l1.groups
     reference = reference_function(cfg)
     result = Result(config=cfg)
-    from .identify import controller_model  # (A, b, c, d) from config, or G, H identified from the FMU
+    from .plant.identify import controller_model  # (A, b, c, d) from config, or G, H identified from the FMU
     try:
         model = controller_model(cfg, plant_ss, dac, lambda: make_plant(cfg, plant_ss, dac))
     except FmuError as err:

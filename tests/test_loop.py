@@ -1,8 +1,8 @@
 """The closed loop (cosim/loop.py) end to end: FMU paths against the exact path, the divergent L2
-run, the Simpson period error against a finer grid, and the L2 stability map (cosim/stability.py)
+run, the Simpson period error against a finer grid, and the L2 stability map (cosim/studies/stability.py)
 against a brute-force scan and against simulation.
 
-FMU runs use the project's own plant FMU (built on demand by cosim.fmu_build, cached in build/).
+FMU runs use the project's own plant FMU (built on demand by cosim.plant.build, cached in build/).
 """
 from __future__ import annotations
 
@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from cosim.basis import Basis, complex_to_real, sample_times
+from cosim.model.basis import Basis, complex_to_real, sample_times
 from cosim.config import resolve
-from cosim.dac import Dac
+from cosim.model.dac import Dac
 from cosim.loop import reference_function, run
-from cosim.lti import PeriodModel, StateSpace
-from cosim.stability import L2LoopMap, critical_mu2
+from cosim.model.lti import PeriodModel, StateSpace
+from cosim.studies.stability import L2LoopMap, critical_mu2
 
 
 def cfg_of(**overrides):

@@ -51,9 +51,9 @@ def plain_numpy_fista(Phi, alpha, mu, iterations, theta0):
 
 def bench_controller(repeats: int):
     from cosim.config import resolve
-    from cosim.controller import Controller
+    from cosim.control.controller import Controller
     from cosim.loop import build_plant_model, control_settings, reference_function, run
-    from cosim.lti import PeriodModel
+    from cosim.model.lti import PeriodModel
     cfg = resolve("paper", overrides={"plant.model": "exact"})
     states = run(cfg).x  # a realistic state sequence of the paper run
     plant, _, dac = build_plant_model(cfg)
@@ -67,7 +67,7 @@ def bench_controller(repeats: int):
     Phi, alpha = ctrl.G[idx], ctrl.reference_samples(0)[idx] - ctrl.H[idx] @ states[50]
     theta0 = np.zeros(Phi.shape[1])
     base = median_us(lambda: plain_numpy_fista(Phi, alpha, cfg["control.mu"], 10, theta0), repeats)
-    native = "C kernel" if ctrl.solve.__module__.startswith("cosim.native") else "numpy (no C compiler)"
+    native = "C kernel" if ctrl.solve.__module__.startswith("cosim.control.native") else "numpy (no C compiler)"
     print(f"controller per period      {ours:8.1f} µs median  ({native}; target ≤ 50 µs)")
     print(f"plain numpy FISTA + SVD    {base:8.1f} µs median  → ours is {base / ours:.1f}× faster")
 
@@ -76,7 +76,7 @@ def bench_loop(periods: int):
     import fmpy
     from fmpy.fmi2 import FMU2Slave
     from cosim.config import resolve
-    from cosim.fmu_build import build_plant_fmu
+    from cosim.plant.build import build_plant_fmu
     from cosim.loop import run
     cfg = resolve("paper", overrides={"sim.periods": periods})
     L, T = cfg["sim.steps_per_period"], cfg["sim.period"]
@@ -146,7 +146,7 @@ def bench_recorder(repeats: int):
     from pathlib import Path
     from cosim.config import resolve
     from cosim.loop import make_channel, run
-    from cosim.recorder import Recorder
+    from cosim.record.recorder import Recorder
     cfg = resolve("paper")
     run(cfg)  # warm-up: FMU build cache, imports
     bare, logged, own = [], [], []

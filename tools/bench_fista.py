@@ -13,8 +13,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from cosim.fista import fista, lipschitz  # noqa: E402
-from cosim.native import available, fista_native, unavailable_reason  # noqa: E402
+from cosim.control.fista import fista, lipschitz  # noqa: E402
+from cosim.control.native import available, fista_native, unavailable_reason  # noqa: E402
 
 
 def median_us(fn, calls: int) -> float:

@@ -1,0 +1,180 @@
+"""The controller K: (k, x[k]) ↦ θ[k] (paper Secs. 2–4).
+
+Every period, from the sampled state x[k] and the reference samples r[k] = [r_k(t_1)..r_k(t_N)]:
+
+* ``l1`` (proposed): draw K of the N grid points uniformly without replacement, sorted
+  (i(1) < … < i(K); the selection U is redrawn each period from a seeded generator), form
+  Φ = U G and α = U (r[k] − H x[k]) and run a fixed number of FISTA iterations on
+  ‖Φθ − α‖² + μ‖θ‖₁ (eq. J1), from zero (cold) or from θ[k−1] (warm).
+* ``l2`` (conventional, eq. l2opt): θ₂ = (μ₂ I + Gᴴ G)⁻¹ Gᴴ (r[k] − H x[k]) on all N points.
+* ``l2-truncated``: θ₂ with all but the s_k largest groups set to zero, s_k being the number of
+  nonzero groups of the ℓ1 vector of that period (a group = one coefficient in the real basis, a
+  conjugate pair or θ₀ in the complex one: the units the channel sends).
+
+Cost scaling (``data_weights``): ``sum`` uses the sums over samples as written; ``integral`` weights
+each sample by T/K (ℓ1, K random samples) or T/N (L2, all N grid points) so each data term
+approximates ∫₀ᵀ |y_k − r_k|² dt (the continuous cost of Problem 1); ``nyquist`` weights the ℓ1 samples
+by the grid spacing h (J1 as the Riemann sum h Σ of the integral it approximates) and keeps eq.
+(l2opt) as written — equivalent to the written J1 with μ/h in place of μ.
+
+All computation is in the real cos/sin coordinates (``basis``), where the complex basis's
+conjugate symmetry is built in; θ is handed out in the configured basis.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Callable, Sequence
+
+import numpy as np
+
+from ..model.basis import real_to_complex, sample_times
+from . import native
+from .fista import fista, lipschitz
+from ..model.lti import PeriodModel
+
+METHODS = ("l1", "l2", "l2-truncated")
+_REFERENCE_BLOCK = 64
+
+
+@dataclass(frozen=True)
+class ControlSettings:
+    method: str = "l1"
+    samples: int = 33
+    mu: float = 0.002
+    mu2: float = 0.0005
+    iterations: int = 10
+    start: str = "cold"           # "cold" | "warm"
+    step: str = "sampled"         # Lipschitz constant: "sampled" 2λmax(ΦᵀΦ) | "bound" 2λmax(GᵀG)
+    cost_scale: str = "sum"       # "sum" | "integral" | "nyquist"
+    grid: str = "closed"          # "closed" | "open"
+    truncation: str = "shadow"    # l2-truncated: "shadow" (ℓ1 at the same state) | "history"
+
+
+def group_sizes(theta_real: np.ndarray, kind: str) -> np.ndarray:
+    """Magnitude of each transmitted group (see module docstring), in group order."""
+    if kind == "real":
+        return np.abs(theta_real)
+    return np.concatenate([[abs(theta_real[0])], np.hypot(theta_real[1::2], theta_real[2::2])])
+
+
+def truncate_groups(theta_real: np.ndarray, kind: str, keep: int) -> np.ndarray:
+    """Keep the ``keep`` largest groups of θ (ties broken by lower index), zero the rest."""
+    sizes = group_sizes(theta_real, kind)
+    order = np.argsort(-sizes, kind="stable")
+    drop = order[max(int(keep), 0):]
+    out = theta_real.copy()
+    if kind == "real":
+        out[drop] = 0.0
+    else:
+        for g in drop:
+            out[[0] if g == 0 else [2 * g - 1, 2 * g]] = 0.0
+    return out
+
+
+def data_weights(cost_scale: str, period: float, n_coeffs: int, samples: int, grid: str) -> tuple[float, float]:
+    """Per-sample weights (ℓ1, L2) of the data terms for ``cost_scale`` (module docstring)."""
+    if cost_scale == "sum":
+        return 1.0, 1.0
+    if cost_scale == "integral":
+        return period / samples, period / n_coeffs
+    if cost_scale == "nyquist":
+        return float(sample_times(period, n_coeffs, grid)[1]), 1.0
+    raise ValueError(f"control.cost_scale must be 'sum', 'integral' or 'nyquist', got {cost_scale!r}")
+
+
+def l2_gain(G: np.ndarray, mu2: float, weight: float = 1.0) -> np.ndarray:
+    """K₂ = (μ₂ I + w GᵀG)⁻¹ w Gᵀ, so θ₂ = K₂ (r − Hx) (eq. l2opt; w = 1 as written)."""
+    n = G.shape[1]
+    return np.linalg.solve(mu2 * np.eye(n) + weight * (G.T @ G), weight * G.T)
+
+
+class Controller:
+    """K of the paper.  Call ``step(k, x)`` once per period; returns θ[k] in the basis coordinates."""
+
+    def __init__(self, model: PeriodModel, settings: ControlSettings,
+                 reference: Callable[[np.ndarray], np.ndarray], seed: int,
+                 truncation_schedule: Sequence[int] | None = None):
+        basis = model.basis
+        self.settings = settings
+        self.kind = basis.kind
+        self.period = basis.period
+        self.reference = reference
+        self.times = sample_times(basis.period, basis.n_coeffs, settings.grid)
+        # PeriodModel (closed form from (A, b, c, d)) or identify.IdentifiedModel (plant is None)
+        real_model = (model.real_coordinates() if model.plant is None else
+                      PeriodModel(model.plant, replace(model.dac, basis=replace(basis, kind="real"))))
+        G, H = real_model.G(self.times), real_model.H(self.times)
+        n = basis.n_coeffs
+        # Data-term weights √w: ℓ1 uses K samples (w = T/K), L2 all N grid points (w = T/N).
+        w_l1, w_l2 = (np.sqrt(w) for w in data_weights(settings.cost_scale, basis.period, n,
+                                                           settings.samples, settings.grid))
+        self.weight = w_l1 if settings.method == "l1" else w_l2
+        self.G, self.H = w_l1 * G, w_l1 * H          # the ℓ1 problem's rows, weighted
+        self.w_l1 = w_l1
+        self.rng = np.random.default_rng(seed)
+        self.L_bound = lipschitz(self.G)
+        self.theta_prev = np.zeros(n)
+        self.schedule = truncation_schedule
+        if settings.method != "l1":
+            # θ₂ = (μ₂I + w GᵀG)⁻¹ w Gᵀ (r − Hx), solved once for the gain K₂.
+            self.K2 = l2_gain(G, settings.mu2, w_l2 ** 2)
+            self.H_l2 = H
+        # The C kernel runs the same iteration ~5x faster; numpy is the reference and the fallback.
+        self.solve = native.fista_native if native.available() else fista
+        self.last_samples: np.ndarray | None = None
+        self._reference_block = -1
+        self._reference_cache = np.empty((0, basis.n_coeffs))
+        self.last_l1_groups: int | None = None
+
+    # -- one period ------------------------------------------------------------------------------
+    def reference_samples(self, k: int) -> np.ndarray:
+        """r[k]: the reference at kT + t_n (absolute time from integer k).
+
+        Evaluated for blocks of periods at once: one vectorised call instead of one per period.
+        """
+        block, row = divmod(k, _REFERENCE_BLOCK)
+        if block != self._reference_block:
+            ks = block * _REFERENCE_BLOCK + np.arange(_REFERENCE_BLOCK)
+            self._reference_cache = self.reference(ks[:, None] * self.period + self.times[None, :])
+            self._reference_block = block
+        return self._reference_cache[row]
+
+    def draw_samples(self) -> np.ndarray:
+        """i(1) < … < i(K): K distinct grid indices, uniform, redrawn every period."""
+        n = self.G.shape[0]
+        return np.sort(self.rng.permutation(n)[: self.settings.samples])
+
+    def l1(self, k: int, x: np.ndarray) -> np.ndarray:
+        s = self.settings
+        idx = self.draw_samples()
+        self.last_samples = idx
+        Phi = self.G[idx]
+        alpha = self.w_l1 * self.reference_samples(k)[idx] - self.H[idx] @ x
+        L = lipschitz(Phi) if s.step == "sampled" else self.L_bound
+        theta0 = self.theta_prev if s.start == "warm" else None
+        theta = self.solve(Phi, alpha, s.mu, s.iterations, L, theta0, groups=self.kind)
+        self.theta_prev = theta
+        return theta
+
+    def l2(self, k: int, x: np.ndarray) -> np.ndarray:
+        return self.K2 @ (self.reference_samples(k) - self.H_l2 @ x)
+
+    def step_real(self, k: int, x: np.ndarray) -> np.ndarray:
+        """θ[k] in real cos/sin coordinates."""
+        method = self.settings.method
+        if method == "l1":
+            return self.l1(k, x)
+        theta2 = self.l2(k, x)
+        if method == "l2":
+            return theta2
+        if self.schedule is not None:
+            keep = self.schedule[k] if k < len(self.schedule) else self.schedule[-1]
+        else:
+            keep = int(np.count_nonzero(group_sizes(self.l1(k, x), self.kind)))
+        self.last_l1_groups = keep
+        return truncate_groups(theta2, self.kind, keep)
+
+    def step(self, k: int, x: np.ndarray) -> np.ndarray:
+        theta = self.step_real(k, x)
+        return real_to_complex(theta) if self.kind == "complex" else theta
+

@@ -1,0 +1,486 @@
+"""``cosim node plant|controller`` and ``cosim hil``: the closed loop as separate processes over UDP.
+
+    cosim node plant      [CONFIG] [--set ...] --listen 127.0.0.1:P --state-to 127.0.0.1:C [--time-scale S]
+    cosim node controller [CONFIG] [--set ...] --listen 127.0.0.1:C --control-to 127.0.0.1:F [--time-scale S]
+    cosim hil             [CONFIG] [--set ...] [--time-scale S] [--deadline S] [--out DIR] [--mirror HOST:PORT]
+
+Wire (every datagram is exactly one MAVLink 2 frame of the ``cosim_ncs`` dialect)::
+
+    plant ──PLANT_STATE(k, x[k])──────────────────────────────────────────► controller   (direct, or
+    plant ◄──SPARSE_CONTROL fragments── UdpForwarder(channel.* link) ◄───── controller    hil.state_link
+                                                                                           = forwarder)
+
+``cosim hil`` binds every socket itself (ports from ``hil.*_port``; 0 = ephemeral), hands the nodes their
+sockets as inherited file descriptors (so there is no race for a port), runs the link forwarder in a
+thread, starts the controller and then the plant, and releases the plant's clock once both are ready.
+It then waits for the plant, stops the controller, and assembles one ``Result`` from the nodes' records
+files (``plant.jsonl``, ``controller.jsonl`` in the run directory): ``summary.json`` and ``periods.csv``
+as ``cosim run`` writes them, with ``summary["hil"]`` holding deadline misses, latency median/p99,
+compute time, slack and the link counters. Ctrl-C stops every process, keeps what was recorded and
+writes the result with verdict ``interrupted``. Timing and robustness rules: ``cosim.hil.nodes``.
+
+Watching a run with standard tooling (``--mirror`` copies every datagram the plant sends or receives)::
+
+    from channel.framing import install_mavutil_dialect
+    from pymavlink import mavutil
+    conn = mavutil.mavlink_connection("udpin:127.0.0.1:14550", dialect=install_mavutil_dialect())
+    while True:
+        msg = conn.recv_match(blocking=True)        # SPARSE_CONTROL / PLANT_STATE, decoded by pymavlink
+        print(msg.get_type(), msg.k)
+
+    cosim hil --set plant.model=exact --time-scale 10 --mirror 127.0.0.1:14550
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import SCHEMA, Config, ConfigError, Key, parse_assignment, resolve
+from ..plant.fmu import PeriodTrace
+from ..loop import Result
+
+HOST = "127.0.0.1"
+
+# -- configuration keys: the hil.* entries of cosim.config.SCHEMA --------------------------------------
+HIL_KEYS: dict[str, Key] = {k: v for k, v in SCHEMA.items() if k.startswith("hil.")}
+
+
+def hil_settings(cfg: Config, flags: dict[str, Any]) -> dict[str, Any]:
+    """hil.* values: command-line flag > config (file or ``--set hil.*``) > default."""
+    out = {}
+    for key, spec in HIL_KEYS.items():
+        flag = flags.get(key)
+        out[key.split(".", 1)[1]] = cfg[key] if flag is None else spec.check(key, flag)
+    return out
+
+
+def _config(args) -> Config:
+    """Resolve the run config like ``cosim run`` (or from the flat JSON ``cosim hil`` hands a node)."""
+    if getattr(args, "config_json", None):
+        overrides = dict(parse_assignment(s) for s in (args.set or []))
+        values = json.loads(Path(args.config_json).read_text())
+        return resolve(preset=None, overrides={**values, **overrides}, source=args.config_json)
+    from ..cli import _config_from_args
+    return _config_from_args(args)
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    from ..cli import _add_config_args
+    _add_config_args(p)
+    p.add_argument("--config-json", metavar="FILE", help="flat JSON of resolved config values (used by cosim hil)")
+    p.add_argument("--time-scale", type=float, default=None, help="hil.time_scale: simulated s per wall s")
+    p.add_argument("--records", metavar="FILE", help="append one JSON line per period to FILE (flushed)")
+
+
+def _node_socket(args, what: str) -> socket.socket:
+    from .nodes import bind_udp, parse_address
+    if args.listen_fd is not None:
+        return socket.socket(fileno=args.listen_fd)
+    if not args.listen:
+        raise ValueError(f"{what}: give --listen HOST:PORT")
+    return bind_udp(parse_address(args.listen), what)
+
+
+def cmd_node(args) -> int:
+    from channel.udp_forwarder import PortInUseError
+    from .nodes import ControllerNode, PlantNode, Records, StopFlag, parse_address
+    stop = StopFlag(watch_parent=args.exit_with_parent).install()
+    try:
+        cfg = _config(args)
+        hs = hil_settings(cfg, {"hil.time_scale": args.time_scale,
+                                          "hil.deadline_s": getattr(args, "deadline", None)})
+        sock = _node_socket(args, f"cosim node {args.role}")
+        records = Records(args.records)
+        if args.role == "plant":
+            node = PlantNode(cfg, sock, parse_address(args.state_to), hs["time_scale"], hs["deadline_s"], records,
+                             stop, hs["peer_lost_periods"], parse_address(args.mirror) if args.mirror else None)
+        else:
+            node = ControllerNode(cfg, sock, parse_address(args.control_to), hs["time_scale"], records, stop,
+                                  hs["peer_lost_periods"])
+    except PortInUseError as e:
+        print(f"cosim: {e.strerror}", file=sys.stderr)
+        return 2
+    except (ConfigError, ValueError, OSError) as e:
+        print(f"cosim node {args.role}: error: {e}", file=sys.stderr)
+        return 2
+    host, port = sock.getsockname()
+    print(f"READY {args.role} {host}:{port}", flush=True)
+    if args.role == "plant" and args.wait_go:
+        while not stop and not select.select([sys.stdin], [], [], 0.05)[0]:
+            pass
+        if not stop:
+            sys.stdin.readline()
+    try:
+        verdict = node.run()
+    finally:
+        records.close()
+        sock.close()
+    print(f"cosim node {args.role}: {verdict}", file=sys.stderr, flush=True)
+    return {"ok": 0, "interrupted": 130}.get(verdict, 1)
+
+
+# ---------------------------------------------------------------------------------------- orchestrator
+class HilError(RuntimeError):
+    """A setup failure of cosim hil (port in use, a node that did not start)."""
+
+
+def _wait_ready(proc: subprocess.Popen, role: str, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if select.select([proc.stdout], [], [], 0.05)[0]:
+            line = proc.stdout.readline()
+            if line.startswith("READY"):
+                return
+            if not line:
+                break
+        if proc.poll() is not None:
+            break
+    raise HilError(f"the {role} node did not start (exit code {proc.poll()}); see its messages above")
+
+
+def _stop(procs: list[subprocess.Popen], grace: float = 3.0) -> None:
+    """SIGTERM, wait up to ``grace`` s, then SIGKILL; every child is reaped."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace
+    for p in procs:
+        try:
+            p.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = None, quiet: bool = False,
+            stderr=None, record: bool = True) -> Result:
+    """Run the two-node loop; returns the assembled Result (also written to ``out``, with run.rrd
+    unless ``record`` is false)."""
+    from channel.udp_forwarder import PortInUseError, UdpForwarder
+    from .nodes import bind_udp
+    from ..network.channel import NetworkChannel
+    from ..record.files import write_run
+    out.mkdir(parents=True, exist_ok=True)
+    for name in ("plant.jsonl", "controller.jsonl"):
+        (out / name).unlink(missing_ok=True)
+    (out / "config.json").write_text(json.dumps(cfg.values, indent=1))
+    section = {k: v for k, v in cfg.section("channel").items() if k != "enabled"}
+    link_cfg = NetworkChannel.from_config(section, cfg.n_coeffs, cfg["basis.kind"], cfg["sim.period"],
+                                          cfg["sim.seed"]).link.cfg
+    scale = hs["time_scale"]
+    socks, procs, fwds = [], [], []
+    interrupted = False
+    t_start = time.perf_counter()
+    info: dict[str, Any] = {}
+    try:
+        try:
+            plant_sock = bind_udp((HOST, hs["plant_port"]), "hil.plant_port")
+            socks.append(plant_sock)
+            ctrl_sock = bind_udp((HOST, hs["controller_port"]), "hil.controller_port")
+            socks.append(ctrl_sock)
+            fwd = UdpForwarder((HOST, hs["link_port"]), plant_sock.getsockname(), link_cfg, time_scale=scale)
+            fwds.append(fwd)
+            state_to = ctrl_sock.getsockname()
+            if hs["state_link"] == "forwarder":
+                from channel.link import LinkConfig
+                sfwd = UdpForwarder((HOST, 0), state_to, LinkConfig(seed=cfg["sim.seed"] + 1), time_scale=scale)
+                fwds.append(sfwd)
+                state_to = sfwd.address
+        except PortInUseError as e:
+            raise HilError(e.strerror) from None
+        info.update(plant=f"{HOST}:{plant_sock.getsockname()[1]}", controller=f"{HOST}:{ctrl_sock.getsockname()[1]}",
+                    link=f"{HOST}:{fwd.address[1]}")
+        base = [sys.executable, "-m", "cosim.hil.orchestrator", "node"]
+        common = ["--config-json", str(out / "config.json"), "--time-scale", repr(scale), "--exit-with-parent",
+                  "--set", f"hil.peer_lost_periods={hs['peer_lost_periods']}"]
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        ctrl = subprocess.Popen(base + ["controller", *common, "--listen-fd", str(ctrl_sock.fileno()),
+                                        "--control-to", f"{HOST}:{fwd.address[1]}",
+                                        "--records", str(out / "controller.jsonl")],
+                                pass_fds=[ctrl_sock.fileno()], stdout=subprocess.PIPE, stderr=stderr, text=True,
+                                env=env, start_new_session=True)
+        procs.append(ctrl)
+        plant = subprocess.Popen(base + ["plant", *common, "--listen-fd", str(plant_sock.fileno()),
+                                         "--state-to", f"{state_to[0]}:{state_to[1]}", "--wait-go",
+                                         "--deadline", repr(hs["deadline_s"]),
+                                         "--records", str(out / "plant.jsonl")]
+                                 + (["--mirror", mirror] if mirror else []),
+                                 pass_fds=[plant_sock.fileno()], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                 stderr=stderr, text=True, env=env, start_new_session=True)
+        procs.append(plant)
+        info["pids"] = {"controller": ctrl.pid, "plant": plant.pid}
+        (out / "pids.json").write_text(json.dumps(info["pids"]))
+        for s in socks:            # the children hold them now
+            s.close()
+        socks.clear()
+        _wait_ready(ctrl, "controller", hs["startup_timeout_s"])
+        _wait_ready(plant, "plant", hs["startup_timeout_s"])
+        for f in fwds:
+            f.start()
+        plant.stdin.write("go\n")
+        plant.stdin.flush()
+        if not quiet:
+            print(f"cosim hil: plant {info['plant']}, controller {info['controller']}, link {info['link']}, "
+                  f"time scale {scale:g} ({cfg['sim.periods']} periods ≈ "
+                  f"{cfg['sim.periods'] * cfg['sim.period'] / scale:.1f} s)", file=sys.stderr, flush=True)
+        limit = cfg["sim.periods"] * cfg["sim.period"] / scale * 2 + 30
+        try:
+            plant.wait(limit)
+        except subprocess.TimeoutExpired:
+            info["timeout"] = f"the plant did not finish within {limit:.0f} s"
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        try:
+            _stop(procs)
+        except KeyboardInterrupt:          # a second Ctrl-C: kill at once
+            for p in procs:
+                p.kill()
+                p.wait()
+        for s in socks:
+            s.close()
+        for f in fwds:
+            info.setdefault("forwarders", []).append(_fwd_stats(f))
+            try:
+                f.close()
+            except TimeoutError:
+                pass
+        for p in procs:
+            for stream in (p.stdin, p.stdout):
+                if stream:
+                    stream.close()
+    result = assemble(cfg, out, scale, hs, info, interrupted)
+    result.wall_s = time.perf_counter() - t_start
+    write_run(result, out)
+    if record:
+        write_recording(result, out / "run.rrd")
+    return result
+
+
+def write_recording(result: Result, path: Path) -> None:
+    """The same kind of rerun recording as ``cosim run``, replayed from the nodes' period records."""
+    from ..record.recorder import Recorder
+    with Recorder(path, result.config) as rec:
+        for k in range(result.periods):
+            rec.period(k, result)
+        rec.finish(result)
+
+
+def _fwd_stats(f) -> dict[str, Any]:
+    s = f.stats
+    return {"received": s.received, "forwarded": s.forwarded, "send_errors": s.send_errors,
+            "max_late_s": s.max_late_s, "link": {**asdict(s.link), "lost": s.link.lost}}
+
+
+# ---------------------------------------------------------------------------------------- the combined result
+class HilResult(Result):
+    def summary(self) -> dict[str, Any]:
+        s = super().summary()
+        us = np.array(self.controller_us, dtype=float)
+        s["controller_median_us"] = float(np.nanmedian(us)) if np.any(np.isfinite(us)) else None
+        return s
+
+
+def _stats(values: list[float | None]) -> dict[str, float | None]:
+    v = np.array([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    if not v.size:
+        return {"median": None, "p99": None, "max": None, "min": None, "n": 0}
+    return {"median": float(np.median(v)), "p99": float(np.percentile(v, 99)), "max": float(v.max()),
+            "min": float(v.min()), "n": int(v.size)}
+
+
+def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info: dict[str, Any] | None = None,
+             interrupted: bool = False) -> Result:
+    """One Result from ``out/plant.jsonl`` and ``out/controller.jsonl`` (whatever they hold)."""
+    from .nodes import read_records, unvec
+    info = info or {}
+    plant_recs = read_records(out / "plant.jsonl")
+    ctrl_recs = read_records(out / "controller.jsonl")
+    periods = [r for r in plant_recs if "k" in r and "event" not in r]
+    ctrl = {r["k"]: r for r in ctrl_recs if "k" in r and "event" not in r}
+    events = [r for r in plant_recs + ctrl_recs if "event" in r]
+    end = next((r for r in plant_recs if r.get("event") == "end"), None)
+    res = HilResult(config=cfg)
+    n = cfg.n_coeffs
+    dtype = complex if cfg["basis.kind"] == "complex" else float
+    cols: dict[str, list] = {c: [] for c in ("status", "dropout", "controller_seen", "latency_ms", "slack_ms",
+                                             "compute_us", "state_wire_ms", "control_wire_ms", "lag_ms",
+                                             "payload_bits", "frame_bytes")}
+    lat, slack, compute, swire, cwire, lag = [], [], [], [], [], []
+    for p in periods:
+        k = p["k"]
+        c = ctrl.get(k)
+        theta = unvec(c["theta"]) if c else np.zeros(n, dtype=dtype)
+        res.theta.append(theta)
+        res.theta_hat.append(unvec(p["theta_hat"]))
+        res.x.append(unvec(p["x"]))
+        res.error_sq.append(p["error_sq"])
+        res.traces.append(PeriodTrace(y=np.array(p["y"]), u=np.array(p["u"])))
+        res.nonzeros.append(c["nonzeros"] if c else 0)
+        res.groups.append(c["groups"] if c else 0)
+        res.controller_us.append(c["controller_us"] if c else math.nan)
+        comp = (c["t_tx"] - c["t_rx"]) if c else None
+        sw = (c["t_rx"] - p["t_send"]) if c else None
+        cw = (p["t_done"] - c["t_tx"]) if (c and p["t_done"] is not None) else None
+        for lst, v in ((lat, p["latency_s"]), (slack, p["slack_s"]), (compute, comp), (swire, sw), (cwire, cw),
+                       (lag, p["lag_s"])):
+            lst.append(v)
+        ms = lambda v: None if v is None else v * 1e3  # noqa: E731
+        cols["status"].append(p["status"])
+        cols["dropout"].append(int(p["dropout"]))
+        cols["controller_seen"].append(int(c is not None))
+        cols["latency_ms"].append(ms(p["latency_s"]))
+        cols["slack_ms"].append(ms(p["slack_s"]))
+        cols["compute_us"].append(None if comp is None else comp * 1e6)
+        cols["state_wire_ms"].append(ms(sw))
+        cols["control_wire_ms"].append(ms(cw))
+        cols["lag_ms"].append(ms(p["lag_s"]))
+        cols["payload_bits"].append(c.get("payload_bits") if c else None)
+        cols["frame_bytes"].append(c.get("frame_bytes") if c else None)
+    if end is not None:
+        res.verdict, res.message = end["verdict"], end["message"]
+        res.x_final = unvec(end["x_final"])
+    else:
+        res.verdict = "interrupted" if interrupted else "failed"
+        res.message = "the plant node ended without its end record" + (" (Ctrl-C)" if interrupted else "")
+        res.x_final = unvec(periods[-1]["x_next"]) if periods else None
+    if interrupted and res.verdict == "ok":
+        res.verdict = "interrupted"
+    if info.get("timeout"):
+        res.verdict, res.message = "failed", info["timeout"]
+    misses = sum(p["status"] != "applied" for p in periods)
+    start = next((r for r in plant_recs if r.get("event") == "start"), {})
+    sent = sum(c.get("n_frames", 0) for c in ctrl.values())
+    rx = (end or {}).get("rx", {})
+    hil = {
+        "time_scale": time_scale, "period_wall_s": cfg["sim.period"] / time_scale,
+        "deadline_wall_s": start.get("budget_s"), "allowance_s": hs["deadline_s"],
+        "channel_deadline_s": cfg["channel.deadline_s"], "dropout_policy": cfg["channel.dropout"],
+        "periods": len(periods), "deadline_misses": misses, "dropout_periods": misses,
+        "latency_s": _stats(lat), "slack_s": _stats(slack), "compute_s": _stats(compute),
+        "state_wire_s": _stats(swire), "control_wire_s": _stats(cwire), "start_lag_s": _stats(lag),
+        "controller_periods": len(ctrl), "controller_starts": sum(r.get("event") == "start" and r.get("node") ==
+                                                                  "controller" for r in ctrl_recs),
+        "frames": {"sent": sent, **rx, "rejected_by": (end or {}).get("rejected_by", {}),
+                   "lost": max(0, sent - sum(rx.get(f, 0) for f in ("accepted", "late", "rejected", "ignored")))
+                   if end else None},
+        "events": [{k: v for k, v in e.items() if k != "theta"} for e in events if e["event"] not in ("start", "end")],
+        **{k: v for k, v in info.items() if k != "timeout"},
+    }
+    res.extra["hil"] = hil
+    res.extra["period_columns"] = cols
+    f = lambda v: "n/a" if v is None else f"{v * 1e3:.3g} ms"  # noqa: E731
+    res.extra["report_lines"] = [
+        f"HIL                 time scale {time_scale:g}, deadline {f(hil['deadline_wall_s'])} wall after x[k] is "
+        f"sent; {misses} deadline misses of {len(periods)} periods (dropout {cfg['channel.dropout']})",
+        f"latency             round trip median {f(hil['latency_s']['median'])}, p99 {f(hil['latency_s']['p99'])}; "
+        f"compute median {f(hil['compute_s']['median'])}; slack min {f(hil['slack_s']['min'])}",
+        f"frames              controller sent {sent}; plant accepted {rx.get('accepted', 'n/a')}, late "
+        f"{rx.get('late', 'n/a')}, rejected {rx.get('rejected', 'n/a')}, lost {hil['frames']['lost']}",
+    ]
+    return res
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def cmd_hil(args) -> int:
+    try:
+        cfg = _config(args)
+        hs = hil_settings(cfg, {"hil.time_scale": args.time_scale, "hil.deadline_s": args.deadline,
+                                          "hil.plant_port": args.plant_port, "hil.controller_port":
+                                          args.controller_port, "hil.link_port": args.link_port,
+                                          "hil.state_link": args.state_link})
+    except ConfigError as e:
+        print(f"cosim: configuration error: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else Path(time.strftime("hil-%Y%m%d-%H%M%S"))
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        result = run_hil(cfg, out, hs, mirror=args.mirror, quiet=args.quiet, record=not args.no_rerun)
+    except HilError as e:
+        print(f"cosim hil: error: {e}", file=sys.stderr)
+        return 2
+    s, h = result.summary(), result.extra["hil"]
+    print(f"cosim hil {cfg.source}: method {cfg['control.method']}, plant {cfg['plant.model']}, "
+          f"{result.periods}/{cfg['sim.periods']} periods — verdict {result.verdict}")
+    if result.message:
+        print(f"  {result.message}")
+    if result.periods:
+        print(f"  RMS error           {s['rms_error']:.6g}")
+        print(f"  average sparsity    {s['average_sparsity']:.3f} of {cfg.n_coeffs}")
+    for line in result.extra["report_lines"]:
+        print(f"  {line}")
+    rrd = f", {out / 'run.rrd'}" if (out / 'run.rrd').exists() else ""
+    print(f"  wrote {out / 'summary.json'}, {out / 'periods.csv'}{rrd} (records: plant.jsonl, controller.jsonl)")
+    if result.verdict == "interrupted":
+        return 130
+    return 0 if result.verdict == "ok" and h["periods"] == cfg["sim.periods"] else 1
+
+
+# ---------------------------------------------------------------------------------------- CLI wiring
+def register(subparsers) -> None:
+    """Add ``node plant``, ``node controller`` and ``hil`` to the ``cosim`` sub-command parsers."""
+    node = subparsers.add_parser("node", help="run one node of the two-process loop (plant or controller)")
+    roles = node.add_subparsers(dest="role", required=True)
+    for role, help_ in (("plant", "plant, DAC, sensor and decoder; the clock master"),
+                        ("controller", "controller and encoder; answers each state with θ[k]")):
+        p = roles.add_parser(role, help=help_)
+        _add_common(p)
+        p.add_argument("--listen", metavar="HOST:PORT", help="UDP address to receive on (e.g. 127.0.0.1:14551)")
+        p.add_argument("--listen-fd", type=int, default=None, help=argparse.SUPPRESS)
+        p.add_argument("--exit-with-parent", action="store_true", help="stop when the parent process exits")
+        if role == "plant":
+            p.add_argument("--state-to", required=True, metavar="HOST:PORT", help="where PLANT_STATE frames go")
+            p.add_argument("--deadline", type=float, default=None, help="hil.deadline_s: wall-clock allowance, s")
+            p.add_argument("--mirror", metavar="HOST:PORT", help="copy every datagram sent/received here "
+                                                                 "(e.g. a pymavlink.mavutil listener)")
+            p.add_argument("--wait-go", action="store_true", help="start the clock on a line on stdin")
+        else:
+            p.add_argument("--control-to", required=True, metavar="HOST:PORT",
+                           help="where SPARSE_CONTROL frames go (the link forwarder, or the plant)")
+        p.set_defaults(func=cmd_node)
+    h = subparsers.add_parser("hil", help="controller and plant as separate processes over a UDP link")
+    from ..cli import _add_config_args
+    _add_config_args(h)
+    h.add_argument("--time-scale", type=float, default=None, help="hil.time_scale (1 = real time; default 1)")
+    h.add_argument("--deadline", type=float, default=None, help="hil.deadline_s wall-clock allowance (default 0.01)")
+    h.add_argument("--plant-port", type=int, default=None, help="hil.plant_port (default 0 = ephemeral)")
+    h.add_argument("--controller-port", type=int, default=None, help="hil.controller_port")
+    h.add_argument("--link-port", type=int, default=None, help="hil.link_port (the forwarder)")
+    h.add_argument("--state-link", choices=["direct", "forwarder"], default=None, help="hil.state_link")
+    h.add_argument("--mirror", metavar="HOST:PORT", help="copy every frame to a watcher (pymavlink.mavutil)")
+    h.add_argument("--out", metavar="DIR", help="run directory (default ./hil-YYYYmmdd-HHMMSS)")
+    h.add_argument("--no-rerun", action="store_true", help="do not write the rerun recording run.rrd")
+    h.add_argument("--quiet", action="store_true")
+    h.set_defaults(func=cmd_hil, config_json=None)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point for ``python -m cosim.hil.orchestrator node|hil ...`` (the same sub-commands ``cosim`` offers)."""
+    p = argparse.ArgumentParser(prog="cosim")
+    register(p.add_subparsers(dest="command", required=True))
+    args = p.parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as e:
+        print(f"cosim: configuration error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,624 @@
+"""The plant P as an FMU stepped by fmpy (FMI 2.0 / 3.0, Co-Simulation or Model Exchange).
+
+Any FMU can be the plant: the project's own (``cosim.plant.build``) or one a modelling tool exported.
+Input and output are chosen by name, parameters are set by name (arrays for FMI 3.0, structural
+parameters in Configuration Mode), and the sensor reads x[k] from the continuous states that the
+model description links to derivatives — or from the variables named in ``states``.
+
+Per period k the plant node receives the DAC output (``DacOutput``) and returns the output y and
+the applied input u on the communication grid t = kT + iτ, i = 0..L (τ = T/L; times from integer
+counters); ``extra_times`` adds outputs at other times of the period (the identification uses it
+for the controller's sample grid).
+
+* Co-Simulation: each communication step sets u(iτ) and — for an FOH DAC — the first input
+  derivative (FMI 2.0 ``fmi2SetRealInputDerivatives``), then ``doStep(t_i, τ)``.  FMI 3.0 CS has no
+  input derivatives, so only a ZOH DAC can drive it exactly.
+* Model Exchange: the project integrates ẋ = f(x, u(t)) itself with scipy's ``solve_ivp``
+  (``method``, ``rtol``, ``atol``) and evaluates u(t) from the DAC at the solver's own times, so
+  any DAC kind (including ``ideal``) is fed exactly as configured.
+
+Every FMI call goes through fmpy's status check; ``FmuPlant._guard`` turns a failure into
+``FmuError`` naming the FMI function, the status, the period and the FMU's own log lines (kept in
+``FmuPlant.log`` from the FMU's logger callback).
+"""
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import difflib
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from ..model.dac import Dac
+
+STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
+REAL_TYPES = ("Real", "Float64", "Float32")
+_LOG_KEEP = 2000
+
+
+class FmuError(RuntimeError):
+    """An FMU call failed; carries the FMI function, status, period and the FMU's log lines."""
+
+    def __init__(self, function: str, status: str, k: int | None, log: list[str], hint: str = ""):
+        self.function, self.status, self.k, self.log = function, status, k, list(log)
+        where = f" at period k={k}" if k is not None else ""
+        lines = "".join(f"\n  FMU log: {line}" for line in self.log[-10:]) or "\n  (the FMU logged nothing)"
+        super().__init__(f"{function} returned {status}{where}{lines}" + (f"\n  hint: {hint}" if hint else ""))
+
+
+class FmuSetupError(ValueError):
+    """The FMU cannot be used as configured (missing variable, no binary, no states, ...)."""
+
+
+@dataclass
+class DacOutput:
+    """What the DAC hands the plant for one period: θ̂ (real coordinates) and the step program."""
+
+    theta_real: np.ndarray
+    values: np.ndarray   # u(iτ), i = 0..L−1
+    slopes: np.ndarray   # du/dt on each step (0 for ZOH)
+    dac: Dac
+
+    @classmethod
+    def of(cls, dac: Dac, theta_real: np.ndarray) -> "DacOutput":
+        values, slopes = dac.segments(np.asarray(theta_real, dtype=float))
+        return cls(np.asarray(theta_real, dtype=float), values, slopes, dac)
+
+
+@dataclass
+class PeriodTrace:
+    """y and u on the communication grid of one period, i = 0..L (u at i = L is the left limit).
+
+    ``y_extra``: y at the ``extra_times`` asked of ``advance`` (None otherwise).
+    """
+
+    y: np.ndarray
+    u: np.ndarray
+    y_extra: np.ndarray | None = None
+
+
+# -- the model description ------------------------------------------------------------------------
+def _status_name(s) -> str:
+    return STATUS[s] if isinstance(s, int) and 0 <= s < len(STATUS) else str(s)
+
+
+def resolve_variable(md, name: str, what: str):
+    """The variable called ``name``, or an error listing the closest names."""
+    names = {v.name: v for v in md.modelVariables}
+    if name in names:
+        return names[name]
+    close = difflib.get_close_matches(name, list(names), n=5, cutoff=0.4)
+    raise FmuSetupError(f"{what}: {name!r} is not a variable of the FMU {md.modelName!r}; "
+                        f"closest matches: {', '.join(close) if close else 'none'}")
+
+
+def variable_size(md, var, overrides: dict[str, Any] | None = None) -> int:
+    """Number of scalars of a (FMI 3.0 array) variable: the product of its dimensions."""
+    size = 1
+    by_vr = {v.valueReference: v for v in md.modelVariables}
+    for dim in getattr(var, "dimensions", None) or []:
+        if dim.start is not None:
+            size *= int(dim.start)
+        else:
+            ref = dim.variable or by_vr.get(dim.valueReference)
+            value = (overrides or {}).get(ref.name, ref.start)
+            size *= int(np.prod(np.atleast_1d(np.asarray(str(value).split() if isinstance(value, str) else value,
+                                                         dtype=float)).astype(int)))
+    return size
+
+
+def discovered_states(md) -> list:
+    """Continuous states: the variables that the model description links to a derivative."""
+    return [d.variable.derivative for d in md.derivatives if d.variable.derivative is not None]
+
+
+@dataclass
+class FmuDescription:
+    """What ``cosim probe`` prints: the FMU's interface and capabilities."""
+
+    path: Path
+    model_name: str
+    fmi_version: str
+    generation_tool: str
+    interfaces: list[str]
+    inputs: list[tuple[str, str]]          # (name, type)
+    outputs: list[tuple[str, str]]
+    states: list[str]
+    parameters: list[tuple[str, str, Any, str]]   # (name, type, start, causality)
+    platforms: list[str]
+    capabilities: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def lines(self) -> list[str]:
+        out = [f"FMU          {self.path.name}: model {self.model_name!r}, FMI {self.fmi_version}, "
+               f"exported by {self.generation_tool or 'an unnamed tool'}",
+               f"interfaces   {', '.join(self.interfaces) or 'none'}",
+               f"binaries     {', '.join(self.platforms) or 'none'}"]
+        for kind, caps in self.capabilities.items():
+            out.append(f"{kind:12s} " + ", ".join(f"{k}={v}" for k, v in caps.items()))
+        fmt = lambda vs: ", ".join(f"{n} ({t})" for n, t in vs) or "none"  # noqa: E731
+        out.append(f"inputs       {fmt(self.inputs)}")
+        out.append(f"outputs      {fmt(self.outputs)}")
+        out.append(f"states       {', '.join(self.states) if self.states else NO_STATES_HINT}")
+        out.append(f"parameters   {len(self.parameters)}")
+        for name, typ, start, causality in self.parameters:
+            out.append(f"  {name} = {start} ({typ}{', ' + causality if causality != 'parameter' else ''})")
+        return out
+
+
+NO_STATES_HINT = ("none: the model description links no variable to a derivative (ModelStructure/"
+                  "Derivatives), so the sensor cannot read x[k] by itself. Options: name the variables that "
+                  "form the state with plant.states = [\"name\", ...] (they must determine the future "
+                  "output: positions and velocities, integrator outputs); or use the FMU's Model Exchange "
+                  "interface if it has one; or run the exact LTI model (plant.model = \"exact\") with "
+                  "(A, b, c, d) in the config")
+
+
+def describe(path: str | Path) -> FmuDescription:
+    import fmpy
+    from fmpy import read_model_description
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no FMU file at {path}")
+    md = read_model_description(str(path))
+    caps = {}
+    for kind, desc in (("cs", md.coSimulation), ("me", md.modelExchange)):
+        if desc is None:
+            continue
+        c = {"modelIdentifier": desc.modelIdentifier,
+             "getSetState": bool(desc.canGetAndSetFMUstate),
+             "directionalDerivatives": bool(desc.providesDirectionalDerivative),
+             "needsExecutionTool": bool(desc.needsExecutionTool)}
+        if kind == "cs":
+            c["inputDerivatives"] = bool(desc.canInterpolateInputs) and not md.fmiVersion.startswith("3")
+            c["variableStep"] = bool(desc.canHandleVariableCommunicationStepSize)
+        else:
+            c["eventIndicators"] = int(md.numberOfEventIndicators or 0)
+        caps[kind] = c
+    params = [(v.name, v.type, v.start, v.causality) for v in md.modelVariables
+              if v.causality in ("parameter", "structuralParameter")]
+    return FmuDescription(
+        path=path, model_name=md.modelName, fmi_version=md.fmiVersion,
+        generation_tool=md.generationTool or "", interfaces=list(caps),
+        inputs=[(v.name, v.type) for v in md.modelVariables if v.causality == "input"],
+        outputs=[(v.name, v.type) for v in md.modelVariables if v.causality == "output"],
+        states=[v.name for v in discovered_states(md)], parameters=params,
+        platforms=fmpy.supported_platforms(str(path)), capabilities=caps)
+
+
+def check_binary(path: Path, md) -> None:
+    import fmpy
+    platforms = fmpy.supported_platforms(str(path))
+    if fmpy.platform in platforms:
+        return
+    here = fmpy.platform if md.fmiVersion.startswith("2") else fmpy.platform_tuple
+    hint = (" It ships C sources: compile a binary for this platform first "
+            "(e.g. fmpy.util.compile_platform_binary)." if "c-code" in platforms else "")
+    raise FmuSetupError(f"the FMU {path.name} has no binary for this platform ({here}); it has: "
+                        f"{', '.join(p for p in platforms if p != 'c-code') or 'none'}.{hint}")
+
+
+# -- the plant --------------------------------------------------------------------------------------
+class FmuPlant:
+    """An FMU plant with input ``input_name``, output ``output_name`` and state variables ``states``.
+
+    ``parameters``: name → value (a list for an FMI 3.0 array; structural parameters go through
+    Configuration Mode).  ``states``: names of the variables the sensor reads (default: the
+    derivative-linked continuous states).  ``method``/``rtol``/``atol``: the Model Exchange solver.
+    """
+
+    def __init__(self, path: str | Path, dac: Dac, interface: str = "cs", input_name: str = "u",
+                 output_name: str = "y", parameters: dict[str, Any] | None = None,
+                 rtol: float = 1e-10, atol: float = 1e-12, states: list[str] | None = None,
+                 method: str = "DOP853"):
+        import fmpy
+        from fmpy import read_model_description
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"plant.fmu: no FMU file at {self.path}")
+        self.md = md = read_model_description(str(self.path))
+        self.dac = dac
+        self.interface = interface
+        self.fmi3 = md.fmiVersion.startswith("3")
+        self.rtol, self.atol, self.method = rtol, atol, method
+        self.kind = kind = md.coSimulation if interface == "cs" else md.modelExchange
+        if kind is None:
+            offered = [n for n, k in (("cs", md.coSimulation), ("me", md.modelExchange)) if k]
+            raise FmuSetupError(f"plant.interface = {interface!r}: the FMU {md.modelName!r} offers only {offered}")
+        check_binary(self.path, md)
+        self.input_derivatives = bool(interface == "cs" and not self.fmi3 and kind.canInterpolateInputs)
+        if interface == "cs" and dac.kind == "ideal":
+            raise FmuSetupError("dac.kind = 'ideal' cannot drive a Co-Simulation FMU (it sees one value per "
+                                "step); use dac.kind = 'foh' or 'zoh', or plant.interface = 'me'")
+        if interface == "cs" and dac.kind == "foh" and not self.input_derivatives:
+            raise FmuSetupError(f"dac.kind = 'foh' needs input derivatives (FMI 2.0 canInterpolateInputs), which "
+                                f"this FMI {md.fmiVersion} Co-Simulation FMU does not offer; use dac.kind = 'zoh'"
+                                + (" or plant.interface = 'me'" if md.modelExchange else ""))
+        self.u_var = self._io_variable(input_name, "plant.input", "input")
+        self.y_var = self._io_variable(output_name, "plant.output", "output")
+        self.parameters = dict(parameters or {})
+        self._param_vars = {n: resolve_variable(md, n, f"plant.parameters.{n}") for n in self.parameters}
+        if states:
+            self.states = [resolve_variable(md, n, "plant.states") for n in states]
+            bad = [v.name for v in self.states if v.type not in REAL_TYPES]
+            if bad:
+                raise FmuSetupError(f"plant.states: {bad} are not real variables")
+        else:
+            self.states = discovered_states(md)
+            if not self.states:
+                raise FmuSetupError(f"the FMU {md.modelName!r} declares no continuous states: {NO_STATES_HINT}")
+        self.state_sizes = [variable_size(md, v, self.parameters) for v in self.states]
+        self.n_states = int(sum(self.state_sizes))
+        self.me_states_are_sensor = interface == "me" and [v.name for v in self.states] == \
+            [v.name for v in discovered_states(md)]
+        self.can_get_set_state = bool(kind.canGetAndSetFMUstate)
+        self.variable_step = interface == "me" or bool(kind.canHandleVariableCommunicationStepSize)
+        self.log: list[str] = []
+        self.k: int | None = None
+        self.fmu = None
+        self._snapshot = None
+        self._unzip = tempfile.mkdtemp(prefix="cosim-fmu-")
+        fmpy.extract(str(self.path), self._unzip)
+        try:
+            self._start()
+        except Exception:
+            self.close()
+            raise
+
+    def _io_variable(self, name: str, key: str, causality: str):
+        md = self.md
+        real = [v.name for v in md.modelVariables if v.causality == causality and v.type in REAL_TYPES]
+        if not real:
+            raise FmuSetupError(f"the FMU {md.modelName!r} has no real {causality} variable (it has: "
+                                f"{', '.join(v.name + ' ' + v.type for v in md.modelVariables if v.causality == causality) or 'none'}); "
+                                f"the plant needs one real {causality}")
+        try:
+            var = resolve_variable(md, name, key)
+        except FmuSetupError as e:
+            raise FmuSetupError(f"{e}; real {causality}s: {', '.join(real)}") from None
+        if var.type not in REAL_TYPES:
+            raise FmuSetupError(f"{key} = {name!r} is a {var.type} variable; it must be real "
+                                f"(real {causality}s: {', '.join(real)})")
+        if causality == "input" and var.causality != "input":
+            raise FmuSetupError(f"{key} = {name!r} has causality {var.causality!r}, not 'input' "
+                                f"(inputs: {', '.join(real)})")
+        return var
+
+    # -- the one place FMI failures are translated ------------------------------------------------
+    @contextlib.contextmanager
+    def _guard(self, hint: str = "") -> Iterator[None]:
+        from fmpy.fmi1 import FMICallException
+        try:
+            yield
+        except FMICallException as e:
+            raise FmuError(e.function, _status_name(e.status), self.k, self.log, hint=hint) from None
+
+    def call(self, function: str, *args):
+        """One FMI call by fmpy's name (``doStep``, ``setReal``, ...), status checked."""
+        with self._guard():
+            return getattr(self.fmu, function)(*args)
+
+    def _logger(self, *args):
+        # FMI 2.0 (component, instanceName, status, category, message) | FMI 3.0 (env, status, category, message)
+        status, category, message = args[-3:]
+        text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+        cat = category.decode("utf-8", "replace") if isinstance(category, bytes) else str(category)
+        self.log.append(f"[{_status_name(status)}] {cat}: {text}")
+        if len(self.log) > _LOG_KEEP:
+            del self.log[: len(self.log) - _LOG_KEEP]
+
+    # -- life cycle -----------------------------------------------------------------------------
+    def _start(self, initial_state: np.ndarray | None = None):
+        """Instantiate, configure, set parameters (and start values of the states), initialise."""
+        md, kind = self.md, self.kind
+        common = dict(unzipDirectory=self._unzip, modelIdentifier=kind.modelIdentifier, instanceName="plant")
+        structural = {n: v for n, v in self.parameters.items()
+                      if self._param_vars[n].causality == "structuralParameter"}
+        with self._guard("while instantiating and initialising the FMU"):
+            if self.fmi3:
+                from fmpy.fmi3 import FMU3Model, FMU3Slave
+                self.fmu = (FMU3Slave if self.interface == "cs" else FMU3Model)(
+                    guid=md.instantiationToken, **common)
+                self.fmu.instantiate(loggingOn=True, logMessage=self._logger)
+                if structural:
+                    self.fmu.enterConfigurationMode()
+                    for name, value in structural.items():
+                        self._set_by_name(name, value)
+                    self.fmu.exitConfigurationMode()
+                self.fmu.enterInitializationMode(startTime=0.0)
+            else:
+                from fmpy import calloc, free
+                from fmpy.fmi2 import (FMU2Model, FMU2Slave, fmi2CallbackAllocateMemoryTYPE,
+                                       fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+                from fmpy.logging import addLoggerProxy
+                self.fmu = (FMU2Slave if self.interface == "cs" else FMU2Model)(guid=md.guid, **common)
+                cb = fmi2CallbackFunctions()
+                cb.logger = fmi2CallbackLoggerTYPE(self._logger)
+                cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+                cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+                addLoggerProxy(ctypes.byref(cb))
+                self._callbacks = cb  # keep alive
+                self.fmu.instantiate(callbacks=cb, loggingOn=True)
+                self.fmu.setupExperiment(startTime=0.0)
+                self.fmu.enterInitializationMode()
+            for name, value in self.parameters.items():
+                if name not in structural:
+                    self._set_by_name(name, value)
+            if initial_state is not None:
+                self._set_state_values(initial_state)
+            self.fmu.exitInitializationMode()
+            if self.interface == "me":
+                self._event_iteration()
+                self.fmu.enterContinuousTimeMode()
+        self._bind_fast_calls()
+        if self.can_get_set_state and initial_state is None:
+            with self._guard("fmiGetFMUState"):
+                self._snapshot = self.fmu.getFMUState() if self.fmi3 else self.fmu.getFMUstate()
+
+    def _event_iteration(self):
+        if self.fmi3:
+            for _ in range(100):
+                if not self.fmu.updateDiscreteStates()[0]:
+                    break
+        else:
+            for _ in range(100):
+                if not self.fmu.newDiscreteStates()[0]:
+                    break
+
+    def _set_by_name(self, name: str, value):
+        var = self._param_vars.get(name) or resolve_variable(self.md, name, "variable")
+        values = np.atleast_1d(np.asarray(value)).ravel().tolist()   # row-major (FMI 3.0 arrays)
+        t = var.type
+        if t in REAL_TYPES:
+            setter, values = (self.fmu.setFloat64 if self.fmi3 else self.fmu.setReal), [float(v) for v in values]
+        elif t == "Boolean":
+            setter, values = self.fmu.setBoolean, [bool(v) for v in values]
+        elif t in ("Integer", "Enumeration", "Int32"):
+            setter, values = (self.fmu.setInt32 if self.fmi3 and t == "Int32" else
+                              self.fmu.setInt64 if self.fmi3 else self.fmu.setInteger), [int(v) for v in values]
+        elif t in ("Int64", "UInt64", "Int8", "UInt8", "Int16", "UInt16", "UInt32"):
+            setter, values = getattr(self.fmu, f"set{t}"), [int(v) for v in values]
+        else:
+            raise FmuSetupError(f"plant.parameters.{name}: variables of type {t} cannot be set")
+        with self._guard(f"setting {name} = {value!r}"):
+            setter([var.valueReference], values)
+
+    @property
+    def start_values_settable(self) -> bool:
+        """The state variables take start values before initialisation (initial exact/approx)."""
+        return all(v.initial in ("exact", "approx") or (v.initial is None and v.start is not None
+                                                         and v.causality in ("local", "output"))
+                   for v in self.states)
+
+    def _set_state_values(self, x: np.ndarray):
+        vrs = [v.valueReference for v in self.states]
+        setter = self.fmu.setFloat64 if self.fmi3 else self.fmu.setReal
+        setter(vrs, [float(v) for v in np.asarray(x, dtype=float)])
+
+    def reset(self, initial_state: np.ndarray | None = None):
+        """Back to t = 0 and the FMU's initial state (or ``initial_state``, see ``state_setting``).
+
+        ME sets the continuous states, otherwise start values are set before initialisation
+        (re-instantiating); the plain reset restores the FMU state taken after initialisation when
+        the FMU can get/set its state, else re-instantiates.
+        """
+        self.k = None
+        if initial_state is not None and self.state_setting == "start":
+            self._free()
+            self._start(np.asarray(initial_state, dtype=float))
+            return
+        if self._snapshot is not None:
+            with self._guard("fmiSetFMUState"):
+                (self.fmu.setFMUState if self.fmi3 else self.fmu.setFMUstate)(self._snapshot)
+        else:
+            self._free()
+            self._start()
+        if self.interface == "me":
+            with self._guard("fmiSetTime"):
+                self.fmu.setTime(0.0)
+        if initial_state is not None:
+            if self.state_setting != "me":
+                raise FmuSetupError(f"the FMU {self.md.modelName!r} cannot be put into a chosen state "
+                                    "(no Model Exchange states, no settable start values)")
+            self.set_me_states(np.asarray(initial_state, dtype=float))
+
+    @property
+    def state_setting(self) -> str | None:
+        """How a chosen initial state is set: 'me' (continuous states), 'start' (start values) or None."""
+        if self.me_states_are_sensor:
+            return "me"
+        if self.start_values_settable:
+            return "start"
+        return None
+
+    def set_me_states(self, x: np.ndarray):
+        n = len(x)
+        buf = (ctypes.c_double * n)(*[float(v) for v in x])
+        with self._guard("fmiSetContinuousStates"):
+            if self.fmi3:
+                self.fmu.fmi3SetContinuousStates(self.fmu.component, buf, n)
+            else:
+                self.fmu.fmi2SetContinuousStates(self.fmu.component, buf, n)
+
+    def _bind_fast_calls(self):
+        """Pre-built ctypes arguments: the per-step calls then cost one foreign call each (fmpy checks
+        each status and raises FMICallException, translated in ``_guard``)."""
+        f, c = self.fmu, self.fmu.component
+        self._u_buf = (ctypes.c_double * 1)()
+        self._y_buf = (ctypes.c_double * 1)()
+        vr_u = (ctypes.c_uint32 * 1)(self.u_var.valueReference)
+        vr_y = (ctypes.c_uint32 * 1)(self.y_var.valueReference)
+        if self.fmi3:
+            self._set_u = lambda: f.fmi3SetFloat64(c, vr_u, 1, self._u_buf, 1)
+            self._get_y = lambda: f.fmi3GetFloat64(c, vr_y, 1, self._y_buf, 1)
+            if self.interface == "cs":
+                flags = [ctypes.c_bool() for _ in range(3)]
+                last = ctypes.c_double()
+                self._do_step = lambda t, h: f.fmi3DoStep(c, t, h, True, ctypes.byref(flags[0]),
+                                                          ctypes.byref(flags[1]), ctypes.byref(flags[2]),
+                                                          ctypes.byref(last))
+        else:
+            self._set_u = lambda: f.fmi2SetReal(c, vr_u, 1, self._u_buf)
+            self._get_y = lambda: f.fmi2GetReal(c, vr_y, 1, self._y_buf)
+            if self.interface == "cs":
+                order = (ctypes.c_int * 1)(1)
+                self._du_buf = (ctypes.c_double * 1)()
+                self._set_du = lambda: f.fmi2SetRealInputDerivatives(c, vr_u, 1, order, self._du_buf)
+                self._do_step = lambda t, h: f.fmi2DoStep(c, t, h, True)
+        if self.interface == "me":
+            self.n_me = (f.getNumberOfContinuousStates() if self.fmi3 else self.md.numberOfContinuousStates)
+            needs = (getattr(self.kind, "needsCompletedIntegratorStep", True) if self.fmi3
+                     else not getattr(self.kind, "completedIntegratorStepNotNeeded", False))
+            self._needs_completed = bool(needs)
+
+    # -- the plant node ---------------------------------------------------------------------------
+    def state(self) -> np.ndarray:
+        """Sensor S: x[k] read from the state variables."""
+        vrs = [v.valueReference for v in self.states]
+        with self._guard("reading the states"):
+            if self.fmi3:
+                return np.array(self.fmu.getFloat64(vrs, nValues=self.n_states), dtype=float)
+            return np.array(self.fmu.getReal(vrs), dtype=float)
+
+    def advance(self, k: int, u: DacOutput, extra_times: np.ndarray | None = None) -> PeriodTrace:
+        """Run period k under the DAC output; y, u on the L+1 communication points (and at
+        ``extra_times`` ∈ [0, T] relative to the period start, if given)."""
+        self.k = k
+        with self._guard():
+            if self.interface == "cs":
+                return self._advance_cs(k, u, extra_times)
+            return self._advance_me(k, u, extra_times)
+
+    def _advance_cs(self, k: int, u: DacOutput, extra_times) -> PeriodTrace:
+        L, tau = u.dac.steps_per_period, u.dac.step
+        y = np.empty(L + 1)
+        ub, yb = self._u_buf, self._y_buf
+        foh = u.dac.kind == "foh"
+        values, slopes = u.values.tolist(), u.slopes.tolist()
+        base = k * L
+        splits: dict[int, list[tuple[float, int]]] = {}
+        on_grid: list[tuple[int, int]] = []
+        if extra_times is not None:
+            for j, t in enumerate(np.asarray(extra_times, dtype=float)):
+                i_near = int(round(t / tau))
+                if abs(t - i_near * tau) <= 1e-9 * tau:
+                    on_grid.append((j, min(max(i_near, 0), L)))
+                elif not self.variable_step:
+                    raise FmuSetupError(
+                        f"the Co-Simulation FMU {self.md.modelName!r} cannot vary its communication step, so y is "
+                        f"only seen on the grid iτ (τ = T/{L}); t = {t:.6g} is off it. Choose sim.steps_per_period "
+                        "so the controller's sample grid lies on the communication grid (a multiple of N for "
+                        "basis.grid = 'open', of N − 1 for 'closed'), or use plant.interface = 'me'")
+                else:
+                    splits.setdefault(int(np.floor(t / tau)), []).append((t - np.floor(t / tau) * tau, j))
+        y_extra = np.empty(0 if extra_times is None else len(extra_times))
+        for i in range(L):
+            ub[0] = values[i]
+            self._set_u()
+            if foh:
+                self._du_buf[0] = slopes[i]
+                self._set_du()
+            if i == 0:
+                self._get_y()
+                y[0] = yb[0]
+            t_i = (base + i) * tau
+            if i in splits:  # identification only: stop inside the step at the requested times
+                done = 0.0
+                for delta, j in sorted(splits[i]):
+                    self._do_step(t_i + done, delta - done)
+                    self._get_y()
+                    y_extra[j] = yb[0]
+                    ub[0] = values[i] + slopes[i] * delta
+                    self._set_u()
+                    if foh:
+                        self._set_du()
+                    done = delta
+                self._do_step(t_i + done, tau - done)
+            else:
+                self._do_step(t_i, tau)
+            self._get_y()
+            y[i + 1] = yb[0]
+        for j, i in on_grid:
+            y_extra[j] = y[i]
+        u_grid = np.append(u.values, u.values[-1] + u.slopes[-1] * tau)
+        return PeriodTrace(y=y, u=u_grid, y_extra=None if extra_times is None else y_extra)
+
+    def _advance_me(self, k: int, u: DacOutput, extra_times) -> PeriodTrace:
+        from scipy.integrate import solve_ivp
+        L, tau = u.dac.steps_per_period, u.dac.step
+        T = u.dac.basis.period
+        t0 = k * T
+        n = self.n_me
+        x_buf = (ctypes.c_double * n)()
+        dx_buf = (ctypes.c_double * n)()
+        f, c = self.fmu, self.fmu.component
+        theta = u.theta_real
+        dac = u.dac
+        u_of = dac.evaluator(theta)
+        set_time = f.fmi3SetTime if self.fmi3 else f.fmi2SetTime
+        set_x = f.fmi3SetContinuousStates if self.fmi3 else f.fmi2SetContinuousStates
+        get_x = f.fmi3GetContinuousStates if self.fmi3 else f.fmi2GetContinuousStates
+        get_dx = f.fmi3GetContinuousStateDerivatives if self.fmi3 else f.fmi2GetDerivatives
+
+        def set_point(t, x):
+            set_time(c, t)
+            x_buf[:] = list(x)
+            set_x(c, x_buf, n)
+            # left limit at the period end: the DAC of period k only knows θ̂[k]
+            self._u_buf[0] = u_of(min(t - t0, T))
+            self._set_u()
+
+        def rhs(t, x):
+            set_point(t, x)
+            get_dx(c, dx_buf, n)
+            return np.frombuffer(dx_buf, dtype=float).copy()
+
+        get_x(c, x_buf, n)
+        x0 = np.frombuffer(x_buf, dtype=float).copy()
+        rel = np.arange(L + 1) * tau
+        if extra_times is not None:
+            rel = np.union1d(rel, np.clip(np.asarray(extra_times, dtype=float), 0.0, T))
+        t_eval = t0 + rel
+        # Hold DACs have kinks at the knots: the step is capped at τ there; ideal is smooth.
+        sol = solve_ivp(rhs, (t_eval[0], t_eval[-1]), x0, method=self.method, t_eval=t_eval,
+                        rtol=self.rtol, atol=self.atol, max_step=tau if dac.kind != "ideal" else np.inf)
+        if not sol.success:
+            raise FmuError("solve_ivp", "error", k, self.log + [sol.message])
+        y_all = np.empty(len(t_eval))
+        for i, t in enumerate(t_eval):
+            set_point(t, sol.y[:, i])
+            self._get_y()
+            y_all[i] = self._y_buf[0]
+        set_point(t_eval[-1], sol.y[:, -1])   # leave the FMU at the period end
+        if self._needs_completed:
+            f.completedIntegratorStep()
+        grid_idx = np.searchsorted(rel, np.arange(L + 1) * tau)
+        y_extra = None
+        if extra_times is not None:
+            y_extra = y_all[np.searchsorted(rel, np.clip(np.asarray(extra_times, dtype=float), 0.0, T))]
+        u_grid = dac.input_at(theta, np.arange(L + 1) * tau)
+        return PeriodTrace(y=y_all[grid_idx], u=u_grid, y_extra=y_extra)
+
+    def _free(self):
+        if self.fmu is None:
+            return
+        try:
+            if self._snapshot is not None:
+                (self.fmu.freeFMUState if self.fmi3 else self.fmu.freeFMUstate)(self._snapshot)
+            self.fmu.terminate()
+        except Exception:  # noqa: BLE001 - closing after a failure must not mask the failure
+            pass
+        try:
+            self.fmu.freeInstance()
+        except Exception:  # noqa: BLE001
+            pass
+        self.fmu, self._snapshot = None, None
+
+    def close(self):
+        self._free()
+        shutil.rmtree(self._unzip, ignore_errors=True)

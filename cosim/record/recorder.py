@@ -1,0 +1,609 @@
+"""Stream a run into a rerun recording (``run.rrd``) that explains itself, and read it back.
+
+Usage (the loop's ``on_period`` hook)::
+
+    channel = cosim.loop.make_channel(cfg)          # optional: lets the recorder see link events live
+    rec = Recorder(out / "run.rrd", cfg, channel=channel)
+    result = cosim.loop.run(cfg, channel=channel, on_period=rec.period)
+    rec.finish(result, channel)
+
+The file is opened with ``RecordingStream.save(path, default_blueprint=...)`` at construction, so the
+layout of :func:`blueprint` is stored in the file and ``rerun run.rrd`` opens on it.  Periods are
+buffered and handed to the SDK (which streams them into the file) every ``flush_every`` periods and
+on finish/close, so a run that stops half-way — verdict ``unstable``/``failed``, or an exception (use
+the recorder as a context manager) — leaves a readable file with every completed period; a process
+killed outright loses at most the last ``flush_every`` periods (the file then has no footer, which
+:func:`read_back` reports).
+
+Content (entity paths; timelines ``sim_time`` = simulated seconds, ``period`` = k):
+
+=============================  =====================  ===============================================
+``signals/y``, ``/r``,         sim_time               y, r, u, e = y − r on the L+1 communication points
+``/u``, ``/e``                                        t = (kL + i)·T/L, i = 0..L of every period (one
+                                                      ``send_columns`` per entity per batch of periods;
+                                                      i = L of period k and i = 0 of k+1 share a time)
+``signals/events``             sim_time               marker at (kT, y(kT)) for every link event
+``coefficients/theta``,        period + sim_time=kT   bar charts: |θ_m| over m = −M..M (complex basis)
+``coefficients/theta_hat``                            or the real coefficients over positions 0..N−1
+``metrics/nonzeros``,          period + sim_time=kT   ‖θ[k]‖₀ (``metrics.nonzero_count``), nonzero
+``/groups``, ``/error_db``,                           groups, ‖e_k‖₂ in dB, controller time per period
+``/controller_us``
+``link/frame_bytes``,          period + sim_time=kT   MAVLink bytes, bits on the wire, payload bits per
+``/wire_bits``,                                       period (only with a network channel)
+``/payload_bits``
+``link/events``                period + sim_time=kT   TextLog: dropout periods, late/lost/rejected frames
+``run/config``                 static                 TextDocument: the resolved config as TOML
+``run/metadata``               static                 TextDocument: seed, versions, source, recording id
+``run/summary``                static                 TextDocument (on finish): verdict + summary
+``run/log``                    period + sim_time      TextLog: start and the verdict
+=============================  =====================  ===============================================
+
+Cost: every batch is one ``send_columns`` per entity (signals, per-period scalars, and the bar charts,
+whose TensorData column is built by hand because the SDK's ``BarChart`` converter refuses batches;
+per-period ``rr.log`` is the fallback).  Only link events and the run log use ``rr.log``.
+``flush_every=1`` gives one call per entity per period, at several times the cost.
+"""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from ..config import Config
+from ..model.metrics import to_db
+
+SIGNALS = ("y", "r", "u", "e")
+PERIOD_SCALARS = ("metrics/nonzeros", "metrics/groups", "metrics/error_db", "metrics/controller_us")
+LINK_SCALARS = ("link/frame_bytes", "link/wire_bits", "link/payload_bits")
+BAD_FATES = ("late", "lost", "rejected")
+
+_COLORS = {"y": [31, 119, 180], "r": [255, 127, 14], "u": [44, 160, 44], "e": [214, 39, 40],
+           "events": [228, 26, 28], "theta": [31, 119, 180], "theta_hat": [148, 103, 189]}
+
+
+# ------------------------------------------------------------------------------------------- layout
+def blueprint(period: float = 2 * math.pi, window_periods: float = 3.0) -> rrb.Blueprint:
+    """Default layout: signals left; coefficients, metrics and texts right; time panel on sim_time.
+
+    The signal plots show ``window_periods`` periods before the time cursor (and one after); the
+    per-period metrics show the whole run.  The time panel follows the newest data, so a finished run
+    opens on its last period.
+    """
+    rng = rrb.TimeRange(start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window_periods * period),
+                        end=rrb.TimeRangeBoundary.cursor_relative(seconds=period))
+    window = rrb.TimeAxis(view_range=rng)
+    whole = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
+                                                  end=rrb.TimeRangeBoundary.infinite()))
+
+    def ts(name: str, contents: list[str], axis=whole) -> rrb.TimeSeriesView:
+        origin = "/" + contents[0].strip("/").split("/")[0]
+        return rrb.TimeSeriesView(name=name, origin=origin, contents=contents, axis_x=axis)
+
+    signals = rrb.Vertical(
+        ts("y and r (× link events)", ["/signals/y", "/signals/r", "/signals/events"], window),
+        ts("u (DAC output)", ["/signals/u"], window),
+        ts("e = y − r", ["/signals/e"], window),
+        row_shares=[2, 1, 1],
+    )
+    coefficients = rrb.Horizontal(
+        rrb.BarChartView(name="θ[k] (controller)", origin="/coefficients/theta"),
+        rrb.BarChartView(name="θ̂[k] (applied by the DAC)", origin="/coefficients/theta_hat"),
+    )
+    metrics = rrb.Tabs(
+        ts("‖θ[k]‖₀", ["/metrics/nonzeros", "/metrics/groups"]),
+        ts("‖e_k‖ dB", ["/metrics/error_db"]),
+        ts("frame bytes", ["/link/frame_bytes"]),
+        ts("wire bits", ["/link/wire_bits", "/link/payload_bits"]),
+        ts("controller µs", ["/metrics/controller_us"]),
+    )
+    texts = rrb.Tabs(
+        rrb.TextLogView(name="link events", origin="/", contents=["/link/events", "/run/log"]),
+        rrb.TextDocumentView(name="summary", origin="/run/summary"),
+        rrb.TextDocumentView(name="config", origin="/run/config"),
+        rrb.TextDocumentView(name="metadata", origin="/run/metadata"),
+    )
+    right = rrb.Vertical(coefficients, metrics, texts, row_shares=[2, 2, 2])
+    return rrb.Blueprint(
+        rrb.Horizontal(signals, right, column_shares=[3, 2]),
+        rrb.TimePanel(timeline="sim_time", play_state="following", state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+    )
+
+
+# ------------------------------------------------------------------------------------------- metadata
+def config_toml(cfg: Config) -> str:
+    """The resolved config as TOML (keys whose value is none are written as comments)."""
+    def value(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, float):
+            return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, (int, np.integer)):
+            return str(int(v))
+        return json.dumps(str(v), ensure_ascii=False)
+
+    lines = [f"# cosim-ncs configuration (source: {cfg.source or 'n/a'})"]
+    for section, keys in cfg.nested().items():
+        lines += ["", f"[{section}]"]
+        for k, v in keys.items():
+            lines.append(f"# {k} = none" if v is None else f"{k} = {value(v)}")
+    return "\n".join(lines) + "\n"
+
+
+def versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+    out = {"python": sys.version.split()[0]}
+    for name in ("cosim-ncs", "fmpy", "numpy", "scipy", "pymavlink", "rerun-sdk"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        f = float(obj)
+        return f if math.isfinite(f) else str(f)
+    if obj is None or isinstance(obj, (bool, int, str)):
+        return obj
+    return str(obj)
+
+
+class _ArrowBatch:
+    """A ready-made arrow array in the ``ComponentBatchLike`` shape ``ComponentColumn`` expects."""
+
+    def __init__(self, array) -> None:
+        self.array = array
+
+    def as_arrow_array(self):
+        return self.array
+
+
+_TENSOR: dict[str, Any] = {}
+
+
+def _tensor_column(rows: np.ndarray) -> rr.ComponentColumn:
+    """``BarChart:values`` for n periods at once: n rows of 1-D float64 tensors (shape [N]), the same
+    arrow layout ``rr.BarChart(values)`` produces for one row."""
+    import pyarrow as pa
+    from rerun._unions import build_dense_union
+    if not _TENSOR:
+        vb = next(b for b in rr.BarChart(np.zeros(2)).as_component_batches()
+                  if str(b.component_descriptor()).endswith(":values"))
+        _TENSOR.update(descriptor=vb.component_descriptor(), type=vb.as_arrow_array().type)
+    dt = _TENSOR["type"]
+    rows = np.ascontiguousarray(rows, dtype=np.float64)
+    n, width = rows.shape
+    shape = pa.ListArray.from_arrays(pa.array(np.arange(n + 1, dtype=np.int32)),
+                                     pa.array(np.full(n, width, dtype=np.uint64)), type=dt.field("shape").type)
+    names = pa.nulls(n, type=dt.field("names").type)
+    inner = pa.ListArray.from_arrays(pa.array(np.arange(0, n * width + 1, width, dtype=np.int32)),
+                                     pa.array(rows.ravel()))
+    buffer = build_dense_union(dt.field("buffer").type, "F64", inner)
+    array = pa.StructArray.from_arrays([shape, names, buffer], fields=list(dt)).cast(dt)
+    return rr.ComponentColumn(_TENSOR["descriptor"], _ArrowBatch(array))
+
+
+# ------------------------------------------------------------------------------------------- recorder
+class Recorder:
+    """Streams one run into ``path`` (see the module docstring for the content).
+
+    ``strict=True`` turns rerun's strict mode on for the recorder's lifetime (bad calls raise instead
+    of warning and dropping data; restored on close).  ``channel`` (or the ``channel`` argument of
+    :meth:`period`) is the run's channel; with a ``NetworkChannel`` the link metrics and events are
+    logged as the periods complete, otherwise :meth:`finish` logs them from the result.
+    ``overhead_s`` accumulates the wall time spent in the recorder.
+    """
+
+    def __init__(self, path: str | Path, cfg: Config, application_id: str = "cosim-ncs", strict: bool = False,
+                 channel: Any = None, flush_every: int = 10, recording_id: str | None = None) -> None:
+        t0 = time.perf_counter()
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.cfg = cfg
+        self.channel = channel
+        self.strict = bool(strict)
+        self.flush_every = max(1, int(flush_every))
+        self._strict_before: bool | None = None
+        if self.strict:
+            self._strict_before = rr.strict_mode()
+            rr.set_strict_mode(True)
+        from ..loop import reference_function
+        self.reference = reference_function(cfg)
+        self.T = float(cfg["sim.period"])
+        self.L = int(cfg["sim.steps_per_period"])
+        self.M = int(cfg["basis.harmonics"])
+        self.kind = cfg["basis.kind"]
+        # bar chart x axis: m = −M..M (complex) or the real-basis position 0..N−1
+        self._abscissa = (np.arange(-self.M, self.M + 1) if self.kind == "complex"
+                          else np.arange(cfg.n_coeffs)).astype(np.float64)
+        self.recording_id = recording_id or uuid.uuid4().hex
+        self.rec = rr.RecordingStream(application_id, recording_id=self.recording_id)
+        self.rec.save(self.path, default_blueprint=blueprint(self.T))
+        self._closed = False
+        self._finished = False
+        self._buf: dict[str, list[tuple[int, float]]] = {}
+        self._sig: list[tuple[np.ndarray, ...]] = []          # (t, y, r, u) per buffered period
+        self._bars_k: list[int] = []
+        self._bars_rows: dict[str, list[np.ndarray]] = {"theta": [], "theta_hat": []}
+        self.bulk_bars = True
+        self._buffered_periods = 0
+        self._last_k = -1
+        self._link_seen = 0               # channel.periods already logged
+        self._watch: list[Any] = []       # FrameRecords whose fate is still pending
+        self.n_events = 0
+        self._log_static()
+        self.overhead_s = time.perf_counter() - t0
+
+    # -- static content
+    def _log_static(self) -> None:
+        log = self._log
+        for s in SIGNALS:
+            log(f"signals/{s}", rr.SeriesLines(colors=_COLORS[s], names=s), static=True)
+        # bar chart x axis (m = −M..M, or real-basis positions) and colour, static; values per period
+        for name in ("theta", "theta_hat"):
+            proto = rr.BarChart(np.zeros(self._abscissa.size), abscissa=self._abscissa, color=_COLORS[name])
+            log(f"coefficients/{name}", [b for b in proto.as_component_batches()
+                                         if not str(b.component_descriptor()).endswith(":values")], static=True)
+        log("signals/events", rr.SeriesPoints(colors=_COLORS["events"], names="link event",
+                                              markers="cross", marker_sizes=12.0), static=True)
+        for path, name in (("metrics/nonzeros", f"‖θ‖₀ ({self.cfg['metrics.nonzero_count']})"),
+                           ("metrics/groups", "nonzero groups"), ("metrics/error_db", "‖e_k‖₂ [dB]"),
+                           ("metrics/controller_us", "controller [µs]"), ("link/frame_bytes", "MAVLink bytes"),
+                           ("link/wire_bits", "wire bits (with IP/UDP)"), ("link/payload_bits", "θ payload bits")):
+            log(path, rr.SeriesLines(names=name), static=True)
+        log("run/config", rr.TextDocument(config_toml(self.cfg), media_type="text/plain"), static=True)
+        meta = {"recording_id": self.recording_id, "config_source": self.cfg.source, "seed": self.cfg["sim.seed"],
+                "plant_model": self.cfg["plant.model"], "control_method": self.cfg["control.method"],
+                "periods_requested": self.cfg["sim.periods"], "period_s": self.T, "steps_per_period": self.L,
+                "basis": f"{self.kind}, M = {self.M}, N = {self.cfg.n_coeffs}",
+                "channel_enabled": self.cfg["channel.enabled"], "versions": versions()}
+        md = ["# cosim-ncs run", "", "| key | value |", "| --- | --- |"]
+        md += [f"| {k} | {v} |" for k, v in meta.items() if k != "versions"]
+        md += ["", "## versions", "", "| package | version |", "| --- | --- |"]
+        md += [f"| {k} | {v} |" for k, v in meta["versions"].items()]
+        md += ["", "```json", json.dumps(_jsonable(meta), indent=2), "```"]
+        log("run/metadata", rr.TextDocument("\n".join(md), media_type=rr.MediaType.MARKDOWN), static=True)
+        rr.send_recording_name(f"{self.cfg.source or 'run'} · {self.cfg['plant.model']} · "
+                               f"{self.cfg['control.method']} · seed {self.cfg['sim.seed']}", recording=self.rec)
+        self._at(0)
+        ch = self.cfg.section("channel")
+        link = ("ideal channel (θ̂ = θ, no frames)" if not ch.get("enabled") else
+                "network channel: " + ", ".join(f"{k}={ch[k]}" for k in ("rate_bps", "delay_s", "loss", "deadline_s",
+                                                                        "dropout", "index_coding", "value_coding")
+                                                if k in ch))
+        log("link/events", rr.TextLog(f"link: {link}", level="INFO"))
+        log("run/log", rr.TextLog(f"run started: {self.cfg['sim.periods']} periods of T = {self.T:g} s, "
+                                  f"plant {self.cfg['plant.model']}, method {self.cfg['control.method']}",
+                                  level="INFO"))
+
+    # -- helpers
+    def _log(self, path: str, *args: Any, static: bool = False) -> None:
+        self.rec.log(path, *args, static=static, strict=self.strict or None)
+
+    def _at(self, k: int) -> None:
+        self.rec.set_time("period", sequence=int(k))
+        self.rec.set_time("sim_time", duration=k * self.T)
+
+    def _push(self, path: str, k: int, value: float) -> None:
+        self._buf.setdefault(path, []).append((int(k), float(value)))
+
+    def _send_buffer(self) -> None:
+        strict = self.strict or None
+        if self._sig:
+            t = np.concatenate([p[0] for p in self._sig])
+            y, r, u = (np.concatenate([p[j] for p in self._sig]) for j in (1, 2, 3))
+            idx = [rr.TimeColumn("sim_time", duration=t)]
+            for name, v in (("y", y), ("r", r), ("u", u), ("e", y - r)):
+                self.rec.send_columns(f"signals/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=v),
+                                      strict=strict)
+            self._sig = []
+        if self._bars_k:
+            ks = np.array(self._bars_k, dtype=np.int64)
+            for name, rows in self._bars_rows.items():
+                self._send_bars(f"coefficients/{name}", ks, np.vstack(rows))
+            self._bars_k = []
+            self._bars_rows = {"theta": [], "theta_hat": []}
+        for path, rows in self._buf.items():
+            if not rows:
+                continue
+            ks = np.array([r[0] for r in rows], dtype=np.int64)
+            self.rec.send_columns(path, indexes=[rr.TimeColumn("period", sequence=ks),
+                                                 rr.TimeColumn("sim_time", duration=ks * self.T)],
+                                  columns=rr.Scalars.columns(scalars=np.array([r[1] for r in rows])),
+                                  strict=strict)
+        self._buf = {}
+        self._buffered_periods = 0
+
+    def flush(self, blocking: bool = False) -> None:
+        """Send buffered per-period scalars and push the SDK's batches towards the file."""
+        self._send_buffer()
+        self.rec.flush(timeout_sec=1e38 if blocking else 0.0)
+
+    # -- one period
+    def period(self, k: int, result: Any, channel: Any = None) -> None:
+        """Log period k of ``result`` (the loop's ``on_period(k, result)`` hook)."""
+        if self._closed:
+            raise RuntimeError(f"Recorder for {self.path} is closed; period({k}) not logged")
+        t0 = time.perf_counter()
+        if channel is not None:
+            self.channel = channel
+        trace = result.traces[k]
+        i = np.arange(self.L + 1)
+        t = (k * self.L + i) * (self.T / self.L)
+        y = np.asarray(trace.y, dtype=float)
+        r = self.reference(t)
+        self._sig.append((t, y, r, np.asarray(trace.u, dtype=float)))
+        self._bars_k.append(k)
+        self._bars_rows["theta"].append(self._bars(result.theta[k]))
+        self._bars_rows["theta_hat"].append(self._bars(result.theta_hat[k]))
+        self._push("metrics/nonzeros", k, result.nonzeros[k])
+        self._push("metrics/groups", k, result.groups[k])
+        self._push("metrics/error_db", k, float(to_db(math.sqrt(result.error_sq[k]))))
+        if k < len(result.controller_us):
+            self._push("metrics/controller_us", k, result.controller_us[k])
+        self._last_k = k
+        self._link(result, upto=k + 1)
+        self._buffered_periods += 1
+        if self._buffered_periods >= self.flush_every:
+            self._send_buffer()
+        self.overhead_s += time.perf_counter() - t0
+
+    def _send_bars(self, path: str, ks: np.ndarray, rows: np.ndarray) -> None:
+        """Bar charts of several periods: one ``send_columns`` with a hand-built TensorData column
+        (the SDK's ``BarChart`` converter refuses batches); per-period ``log`` if that is refused."""
+        if self.bulk_bars:
+            try:
+                col = _tensor_column(rows)
+                self.rec.send_columns(path, indexes=[rr.TimeColumn("period", sequence=ks),
+                                                     rr.TimeColumn("sim_time", duration=ks * self.T)],
+                                      columns=[col], strict=True)
+                return
+            except Exception:            # SDK internals changed: fall back to the documented path
+                if self.strict:
+                    raise
+                self.bulk_bars = False
+        for k, row in zip(ks, rows):
+            self._at(int(k))
+            self._log(path, rr.BarChart(row))
+
+    def _bars(self, theta: np.ndarray) -> np.ndarray:
+        theta = np.asarray(theta)
+        return np.abs(theta).astype(np.float64) if np.iscomplexobj(theta) or self.kind == "complex" \
+            else theta.astype(np.float64)
+
+    # -- link accounting and events
+    def _link(self, result: Any, upto: int, final: bool = False) -> None:
+        ch = self.channel
+        periods = getattr(ch, "periods", None)
+        if periods is None:
+            return
+        upto = min(upto, len(periods), result.periods)
+        for p in periods[self._link_seen:upto]:
+            self._push("link/frame_bytes", p.k, p.frame_bytes)
+            self._push("link/wire_bits", p.k, p.wire_bits)
+            self._push("link/payload_bits", p.k, p.payload_bits)
+            if p.dropout or p.status != "applied":
+                why = f": {p.error}" if p.error else ""
+                self._event(result, p.k, f"period k={p.k}: θ[{p.k}] not applied ({p.status}{why}); "
+                                         f"dropout policy '{getattr(ch, 'dropout', '?')}' played instead", "WARN")
+            self._watch.extend(p.frames)
+        self._link_seen = max(self._link_seen, upto)
+        still = []
+        for fr in self._watch:
+            fate, reason = fr.fate, fr.reason
+            if fate == "pending":
+                if not final:
+                    still.append(fr)
+                    continue
+                fate, reason = "lost", "in_flight (still in the link at the end of the run)"
+            if fate in BAD_FATES:
+                when = "" if fr.t_arrival is None else f", arrived t = {fr.t_arrival:.6g} s"
+                self._event(result, fr.k, f"period k={fr.k}: frame {fr.id} (fragment {fr.frag_index}, "
+                                          f"{fr.n_bytes} B) {fate}" + (f": {reason}" if reason else "") + when,
+                            "ERROR" if fate == "rejected" else "WARN")
+        self._watch = still
+
+    def _event(self, result: Any, k: int, text: str, level: str) -> None:
+        self._at(k)
+        self._log("link/events", rr.TextLog(text, level=level))
+        y0 = float(result.traces[k].y[0]) if k < len(result.traces) else 0.0
+        self._log("signals/events", rr.Scalars(y0))
+        self.n_events += 1
+
+    def _link_from_columns(self, result: Any) -> None:
+        """No channel object seen: link metrics and dropout events from ``result.extra``."""
+        cols = result.extra.get("period_columns")
+        if not cols:
+            return
+        for key in ("frame_bytes", "wire_bits", "payload_bits"):
+            for k, v in enumerate(cols.get(key, [])):
+                self._push(f"link/{key}", k, v)
+        for k, (st, drop) in enumerate(zip(cols.get("status", []), cols.get("dropout", []))):
+            if drop or st != "applied":
+                self._event(result, k, f"period k={k}: θ[{k}] not applied ({st}); dropout policy played", "WARN")
+
+    # -- the end
+    def finish(self, result: Any, channel: Any = None) -> None:
+        """Summary, verdict and the remaining link events; flushes and closes the file."""
+        if self._finished:
+            return
+        t0 = time.perf_counter()
+        if channel is not None:
+            self.channel = channel
+        try:
+            if getattr(self.channel, "periods", None) is not None:
+                self._link(result, upto=result.periods, final=True)
+            else:
+                self._link_from_columns(result)
+            self._send_buffer()
+            k_end = max(result.periods, 0)
+            self._at(k_end)
+            level = "INFO" if result.verdict == "ok" else ("WARN" if result.verdict == "unstable" else "ERROR")
+            self._log("run/log", rr.TextLog(f"verdict {result.verdict}: {result.periods}/{self.cfg['sim.periods']} "
+                                            f"periods" + (f" — {result.message}" if result.message else ""),
+                                            level=level))
+            self._log("run/summary", rr.TextDocument(self._summary_markdown(result),
+                                                     media_type=rr.MediaType.MARKDOWN), static=True)
+            self._finished = True
+        finally:
+            self.overhead_s += time.perf_counter() - t0
+            self.close()
+
+    def _summary_markdown(self, result: Any) -> str:
+        s = {k: v for k, v in result.summary().items() if k not in ("config", "period_columns", "report_lines")}
+        s["recorder_overhead_s"] = self.overhead_s
+        s["link_events_logged"] = self.n_events
+        db = result.error_db if result.periods else np.empty(0)
+        lines = [f"# verdict: **{result.verdict}**", ""]
+        if result.message:
+            lines += [result.message, ""]
+        lines += [f"- periods completed: {result.periods} / {self.cfg['sim.periods']}",
+                  f"- RMS error: {result.rms:.6g}" if result.periods else "- RMS error: n/a",
+                  f"- average ‖θ‖₀: {result.average_sparsity:.3f}" if result.periods else "- average ‖θ‖₀: n/a",
+                  f"- final ‖e_k‖: {db[-1]:.2f} dB" if db.size else "- final ‖e_k‖: n/a",
+                  f"- wall time: {result.wall_s:.3f} s (recorder {self.overhead_s:.3f} s)",
+                  f"- link events: {self.n_events}"]
+        lines += [f"- {line}" for line in result.extra.get("report_lines", [])]
+        lines += ["", "```json", json.dumps(_jsonable(s), indent=2, ensure_ascii=False), "```"]
+        return "\n".join(lines)
+
+    def close(self) -> None:
+        """Flush and close the file (writes the footer). Safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._send_buffer()
+            self.rec.flush()
+            self.rec.disconnect()
+        finally:
+            if self._strict_before is not None:
+                rr.set_strict_mode(self._strict_before)
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc is not None and not self._closed:
+            try:
+                self._at(max(self._last_k + 1, 0))
+                self._log("run/log", rr.TextLog(f"run aborted: {exc_type.__name__}: {exc}", level="ERROR"))
+            except Exception:
+                pass
+        self.close()
+
+
+# ------------------------------------------------------------------------------------------- reading back
+def read_back(path: str | Path) -> dict[str, Any]:
+    """What an .rrd holds, via ``rerun.chunk.RrdReader`` (works on files without a footer too).
+
+    Returns ``{"path", "application_id", "recording_id", "footer": bool (False: the writer never
+    closed the file, e.g. a killed run), "blueprint": bool, "blueprints": n,
+    "timelines": [...], "entities": {path: {"rows", "static_rows", "chunks", "timelines"}},
+    "texts": {path: last text of a TextDocument/TextLog}, "n_chunks"}``. Entities starting with
+    ``__`` (recording properties) are under ``"properties"``.
+    """
+    import warnings
+    from rerun.chunk import RrdReader
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"no recording at {str(path)!r}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")     # "RRD file has no footer": a run that was killed
+        reader = RrdReader(path)
+    recs = reader.recordings()
+    try:
+        footer = bool(recs) and reader.store(store=recs[0]) is not None
+    except (RuntimeError, ValueError):
+        footer = False
+    out: dict[str, Any] = {"path": str(path), "footer": footer, "blueprint": bool(reader.blueprints()),
+                           "blueprints": len(reader.blueprints()), "entities": {}, "properties": {},
+                           "timelines": [], "texts": {}, "n_chunks": 0}
+    if not recs:
+        out.update(application_id=None, recording_id=None)
+        return out
+    out.update(application_id=recs[0].application_id, recording_id=recs[0].recording_id)
+    timelines: set[str] = set()
+    for chunk in reader.stream(store=recs[0]):
+        out["n_chunks"] += 1
+        ent = chunk.entity_path.lstrip("/")
+        group = out["properties"] if ent.startswith("__") else out["entities"]
+        e = group.setdefault(ent, {"rows": 0, "static_rows": 0, "chunks": 0, "timelines": []})
+        e["chunks"] += 1
+        if chunk.is_static:
+            e["static_rows"] += chunk.num_rows
+        else:
+            e["rows"] += chunk.num_rows
+        names = [n for n in chunk.timeline_names if n not in ("log_tick", "log_time")] \
+            if hasattr(chunk, "timeline_names") else []
+        e["timelines"] = sorted(set(e["timelines"]) | set(names))
+        timelines |= set(chunk.timeline_names)
+        text = _last_text(chunk)
+        if text is not None:
+            out["texts"][ent] = text
+    out["timelines"] = sorted(timelines)
+    return out
+
+
+def _last_text(chunk) -> str | None:
+    batch = chunk.to_record_batch()
+    for name in batch.schema.names:
+        if name.endswith(":text") and ("TextDocument" in name or "TextLog" in name):
+            col = batch.column(name).to_pylist()
+            vals = [v for v in col if v]
+            if vals:
+                v = vals[-1]
+                return v[-1] if isinstance(v, list) else v
+    return None
+
+
+def rerun_executable() -> str:
+    """The ``rerun`` viewer binary shipped with rerun-sdk (``RERUN_CLI_PATH`` overrides), so the process
+    :func:`view` returns is the viewer itself (``python -m rerun`` would be a wrapper around it)."""
+    import os
+    if os.environ.get("RERUN_CLI_PATH"):
+        return os.environ["RERUN_CLI_PATH"]
+    try:
+        import rerun_cli
+        exe = Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
+        if exe.exists():
+            return str(exe)
+    except ImportError:
+        pass
+    import shutil
+    found = shutil.which("rerun")
+    if not found:
+        raise FileNotFoundError("the rerun viewer was not found (pip install rerun-sdk)")
+    return found
+
+
+def view(path: str | Path, wait: bool = False) -> subprocess.Popen:
+    """Open ``path`` in the native rerun viewer (the ``rerun`` binary shipped with rerun-sdk)."""
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"no recording at {str(p)!r} (run `cosim run --out DIR` first)")
+    proc = subprocess.Popen([rerun_executable(), str(p)])
+    if wait:
+        proc.wait()
+    return proc

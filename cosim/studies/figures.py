@@ -1,0 +1,408 @@
+"""The paper's Figs. 2–4, computed from closed-loop runs and drawn with matplotlib.
+
+    cosim figures --out DIR [PRESET | FILE.toml] [--set key=value ...] [--fmu] [--seeds N] [--quick]
+
+Every figure is written as ``DIR/figN.png`` together with the CSV table(s) it was drawn from:
+
+* **Fig. 2** (``fig2_l1.csv``, ``fig2_l2.csv``): RMS(e) and average sparsity ‖θ‖₀ against μ for the
+  ℓ1 controller, one row per (μ, seed), drawn as the mean over seeds with a min–max band; RMS(e)
+  against μ₂ for the L2-optimal controller, with the spectral radius ρ(F(μ₂)) of the L2 loop
+  (``cosim.studies.stability``) in every row; the region ρ(F) ≥ 1 is shaded and runs that diverged are
+  marked.  The L2 controller uses all N grid points, so it does not depend on the sampling seed and
+  is run once per μ₂.
+* **Fig. 3** (``fig3.csv``): |θ_m[50]| over m = −M..M for ℓ1 (μ = ``control.mu``) and for L2
+  (μ₂ = ``control.mu2``); the entries kept by the truncated L2 vector (as many nonzero groups as the
+  ℓ1 vector of that period, ``controller.truncate_groups``) are starred.
+* **Fig. 4** (``fig4.csv``): ‖e_k‖₂ in dB over k for ℓ1, L2 and truncated L2, and the sparsity
+  history ‖θ[k]‖₀ of ℓ1 (and of the truncated L2, which follows it).  The truncated L2 loop uses
+  the ℓ1 run's sparsity history (``control.truncation = history``), as the paper describes.
+
+Runs use the exact LTI period map (``plant.model = exact``) unless ``--fmu`` is given, and the
+paper's ideal channel (``channel.enabled = false``); ``--set`` overrides either.  Figs. 3 and 4 use
+the seed ``sim.seed`` of the configuration; Fig. 2 uses seeds ``sim.seed`` … ``sim.seed + N − 1``.
+
+The run bookkeeping (``RunCache``, ``Record``) is shared with ``cosim.studies.reproduce``.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from ..model.basis import real_coordinates
+from ..config import Config
+from ..control.controller import truncate_groups
+from ..model.metrics import nonzeros, to_db
+
+#: μ and μ₂ sweeps: {1, 2, 3, 5, 7} × decade, 1e-4 … 1e-1 (contains the paper's 0.002 and 0.0005).
+SWEEP = np.array(sorted({round(a * 10.0 ** e, 12) for e in range(-4, -1) for a in (1, 2, 3, 5, 7)} | {0.1}))
+QUICK_SWEEP = np.array([1e-4, 1e-3, 2e-3, 1e-1])
+K_COEF = 50                                  # the period of Fig. 3
+DEFAULT_SEEDS = 5
+BASE_SETTINGS = ["plant.model=exact", "channel.enabled=false"]
+
+
+# -- runs ------------------------------------------------------------------------------------------
+@dataclass
+class Record:
+    """What the figures and the report need from one run (a full ``Result`` keeps every trace)."""
+
+    verdict: str
+    periods: int
+    rms: float
+    error_sq: np.ndarray
+    nz_parts: np.ndarray        # ‖θ[k]‖₀ counting real and imaginary parts
+    nz_complex: np.ndarray      # ‖θ[k]‖₀ counting complex entries
+    groups: np.ndarray          # nonzero groups (the units the channel sends) per period
+    theta_k: np.ndarray | None  # θ[K_COEF], or None if the run did not get there
+
+    def nonzeros(self, convention: str) -> np.ndarray:
+        return self.nz_parts if convention == "parts" else self.nz_complex
+
+    @property
+    def error_db(self) -> np.ndarray:
+        return to_db(np.sqrt(self.error_sq))
+
+
+def record(result) -> Record:
+    th = result.theta
+    return Record(verdict=result.verdict, periods=result.periods,
+                  rms=float(result.rms) if result.periods else float("nan"),
+                  error_sq=np.array(result.error_sq, dtype=float),
+                  nz_parts=np.array([nonzeros(t, "parts") for t in th], dtype=int),
+                  nz_complex=np.array([nonzeros(t, "complex") for t in th], dtype=int),
+                  groups=np.array(result.groups, dtype=int),
+                  theta_k=np.array(th[K_COEF]) if len(th) > K_COEF else None)
+
+
+def _key(cfg: Config, variant: str) -> tuple:
+    # ‖θ‖₀ is recounted from θ under both conventions, so the counting choice never re-runs the loop.
+    items = [(k, repr(v)) for k, v in sorted(cfg.values.items()) if k != "metrics.nonzero_count"]
+    return (variant, tuple(items))
+
+
+class RunCache:
+    """Runs each (configuration, variant) once.
+
+    Variants: ``plain`` — ``cosim.run(cfg)``; ``trunc-history`` — the truncated L2 loop
+    (``control.method = l2-truncated``) driven by the sparsity history of the ℓ1 run of the same
+    configuration; ``trunc-shadow`` — truncated L2 with s_k from an ℓ1 controller at the same state.
+    """
+
+    def __init__(self, progress=None):
+        self.store: dict[tuple, Record] = {}
+        self.progress = progress
+        self.runs = 0
+
+    def get(self, cfg: Config, variant: str = "plain") -> Record:
+        from ..loop import run
+        key = _key(cfg, variant)
+        if key in self.store:
+            return self.store[key]
+        if variant == "plain":
+            rec = record(run(cfg))
+        elif variant == "trunc-history":
+            l1 = self.get(cfg.replace(**{"control.method": "l1"}))
+            rec = record(run(cfg.replace(**{"control.method": "l2-truncated", "control.truncation": "history"}),
+                             truncation_schedule=list(l1.groups)))
+        elif variant == "trunc-shadow":
+            rec = record(run(cfg.replace(**{"control.method": "l2-truncated", "control.truncation": "shadow"})))
+        else:
+            raise ValueError(f"unknown run variant {variant!r}")
+        self.runs += 1
+        if self.progress is not None:
+            self.progress.update(1)
+        self.store[key] = rec
+        return rec
+
+
+
+
+def progress_bar(total: int | None, desc: str, quiet: bool = False):
+    from tqdm import tqdm
+    return tqdm(total=total, desc=desc, unit="run", file=sys.stderr, disable=quiet, leave=False)
+
+
+# -- data of each figure ---------------------------------------------------------------------------
+def fig2_l1_rows(cache: RunCache, cfg: Config, mus: Sequence[float], seeds: Sequence[int]) -> list[dict]:
+    rows = []
+    conv = cfg["metrics.nonzero_count"]
+    for mu in mus:
+        for seed in seeds:
+            rec = cache.get(cfg.replace(**{"control.method": "l1", "control.mu": float(mu), "sim.seed": int(seed)}))
+            rows.append({"mu": float(mu), "seed": int(seed), "verdict": rec.verdict, "periods": rec.periods,
+                         "rms": rec.rms, "average_sparsity": float(np.mean(rec.nonzeros(conv)))
+                         if rec.periods else float("nan")})
+    return rows
+
+
+def fig2_l2_rows(cache: RunCache, cfg: Config, mu2s: Sequence[float]) -> list[dict]:
+    from .stability import L2LoopMap
+    loop = L2LoopMap(cfg)
+    rows = []
+    for mu2 in mu2s:
+        rec = cache.get(cfg.replace(**{"control.method": "l2", "control.mu2": float(mu2)}))
+        rows.append({"mu2": float(mu2), "verdict": rec.verdict, "periods": rec.periods, "rms": rec.rms,
+                     "rho": loop.spectral_radius(float(mu2))})
+    return rows
+
+
+def rho_curve(cfg: Config, lo: float, hi: float, n: int = 200) -> tuple[np.ndarray, np.ndarray, list[float]]:
+    from .stability import L2LoopMap, critical_mu2
+    loop = L2LoopMap(cfg)
+    mus = np.logspace(np.log10(lo), np.log10(hi), n)
+    return mus, np.array([loop.spectral_radius(m) for m in mus]), critical_mu2(loop)
+
+
+def truncated_kept(theta: np.ndarray, kind: str, keep: int) -> np.ndarray:
+    """Boolean mask of the coefficients of θ kept by ``truncate_groups`` (θ in the basis coordinates)."""
+    real = real_coordinates(theta, kind)
+    kept_real = truncate_groups(real, kind, keep)
+    if kind == "real":
+        return kept_real != 0
+    g = np.concatenate([[kept_real[0] != 0], (kept_real[1::2] != 0) | (kept_real[2::2] != 0)])  # m = 0..M
+    return np.concatenate([g[:0:-1], g])  # positions m + M, m = −M..M
+
+
+def fig3_rows(cache: RunCache, cfg: Config, k: int = K_COEF) -> list[dict]:
+    l1 = cache.get(cfg.replace(**{"control.method": "l1"}))
+    l2 = cache.get(cfg.replace(**{"control.method": "l2"}))
+    kind = cfg["basis.kind"]
+    N = cfg.n_coeffs
+    M = (N - 1) // 2
+    th1 = l1.theta_k if l1.theta_k is not None else np.full(N, np.nan)
+    th2 = l2.theta_k if l2.theta_k is not None else np.full(N, np.nan)
+    keep = int(l1.groups[k]) if l1.periods > k else 0
+    kept = truncated_kept(th2, kind, keep) if l2.theta_k is not None else np.zeros(N, bool)
+    index = np.arange(-M, M + 1) if kind == "complex" else np.arange(N)
+    th1, th2 = np.asarray(th1, dtype=complex), np.asarray(th2, dtype=complex)
+    return [{"m" if kind == "complex" else "j": int(i), "abs_theta_l1": float(abs(a)), "abs_theta_l2": float(abs(b)),
+             "kept_by_truncated_l2": int(c), "theta_l1_re": float(a.real), "theta_l1_im": float(a.imag),
+             "theta_l2_re": float(b.real), "theta_l2_im": float(b.imag)}
+            for i, a, b, c in zip(index, th1, th2, kept)]
+
+
+def fig4_rows(cache: RunCache, cfg: Config) -> list[dict]:
+    conv = cfg["metrics.nonzero_count"]
+    l1 = cache.get(cfg.replace(**{"control.method": "l1"}))
+    l2 = cache.get(cfg.replace(**{"control.method": "l2"}))
+    tr = cache.get(cfg, "trunc-history")
+    rows = []
+    for k in range(cfg["sim.periods"]):
+        def at(rec: Record, arr):
+            return float(arr[k]) if k < rec.periods else float("nan")
+        rows.append({"k": k, "e_db_l1": at(l1, l1.error_db), "e_db_l2": at(l2, l2.error_db),
+                     "e_db_l2_truncated": at(tr, tr.error_db), "nonzeros_l1": at(l1, l1.nonzeros(conv)),
+                     "nonzeros_l2_truncated": at(tr, tr.nonzeros(conv))})
+    return rows
+
+
+# -- files -----------------------------------------------------------------------------------------
+def write_csv(path: Path, rows: list[dict]) -> Path:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        for row in rows:
+            w.writerow({k: (repr(float(v)) if isinstance(v, float) else v) for k, v in row.items()})
+    return path
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _band(rows: list[dict], xkey: str, ykey: str):
+    xs = sorted({r[xkey] for r in rows})
+    ys = [np.array([r[ykey] for r in rows if r[xkey] == x and r["verdict"] == "ok"]) for x in xs]
+    keep = [i for i, y in enumerate(ys) if y.size]
+    xs = np.array(xs)[keep]
+    ys = [ys[i] for i in keep]
+    return xs, np.array([y.mean() for y in ys]), np.array([y.min() for y in ys]), np.array([y.max() for y in ys])
+
+
+def unstable_intervals(mus: np.ndarray, rhos: np.ndarray, crossings: Sequence[float]) -> list[tuple[float, float]]:
+    """μ₂ intervals of [mus[0], mus[-1]] where ρ(F) ≥ 1, bounded by the exact crossings."""
+    edges = [float(mus[0])] + [c for c in crossings if mus[0] < c < mus[-1]] + [float(mus[-1])]
+    out = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        inside = (mus >= a) & (mus <= b)
+        if inside.any() and np.median(rhos[inside]) >= 1.0:
+            out.append((a, b))
+    return out
+
+
+def _save(plt, fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_fig2(path: Path, l1_rows, l2_rows, rho: tuple, cfg: Config) -> Path:
+    plt = _plt()
+    fig, axes = plt.subplots(3, 1, figsize=(6.4, 8.4), sharex=True)
+    n_seeds = len({r["seed"] for r in l1_rows})
+    x, m, lo, hi = _band(l1_rows, "mu", "rms")
+    ax = axes[0]
+    ax.fill_between(x, lo, hi, alpha=0.3, label=f"min–max over {n_seeds} seed(s)")
+    ax.semilogx(x, m, "o-", label="ℓ1 (FISTA), mean")
+    if len(m):
+        i = int(np.argmin(m))
+        ax.plot(x[i], m[i], "r*", ms=12, label=f"argmin μ = {x[i]:g}")
+    ax.axvline(cfg["control.mu"], color="k", ls=":", lw=0.8)
+    ax.set_ylabel("RMS(e)")
+    ax.set_title("Fig. 2: regularisation vs RMS tracking error and average sparsity")
+    ax.legend(fontsize=8)
+    x, m, lo, hi = _band(l1_rows, "mu", "average_sparsity")
+    ax = axes[1]
+    ax.fill_between(x, lo, hi, alpha=0.3)
+    ax.semilogx(x, m, "o-", color="C1", label="ℓ1, mean average sparsity")
+    ax.axvline(cfg["control.mu"], color="k", ls=":", lw=0.8)
+    ax.set_ylabel(f"average ‖θ‖₀ ({cfg['metrics.nonzero_count']})")
+    ax.legend(fontsize=8)
+    ax = axes[2]
+    mus, rhos, crossings = rho
+    for i, (a, b) in enumerate(unstable_intervals(mus, rhos, crossings)):
+        ax.axvspan(a, b, color="r", alpha=0.15, label="ρ(F) ≥ 1 (unstable)" if i == 0 else None)
+    ok = [r for r in l2_rows if r["verdict"] == "ok"]
+    bad = [r for r in l2_rows if r["verdict"] != "ok"]
+    ax.loglog([r["mu2"] for r in ok], [r["rms"] for r in ok], "s-", color="C2", label="L2-optimal")
+    if bad:
+        top = max([r["rms"] for r in ok], default=1.0)
+        ax.plot([r["mu2"] for r in bad], [top] * len(bad), "rx", ms=9, label="run diverged")
+    for c in crossings:
+        ax.axvline(c, color="r", ls="--", lw=0.8)
+        ax.annotate(f"ρ(F) = 1 at μ₂ = {c:.3g}", (c, 0.95), xycoords=("data", "axes fraction"),
+                    xytext=(4, 0), textcoords="offset points", fontsize=8, va="top", color="r")
+    ax.set_xlabel("μ (ℓ1) / μ₂ (L2)")
+    ax.set_ylabel("RMS(e)")
+    ax.legend(fontsize=8)
+    return _save(plt, fig, path)
+
+
+def plot_fig3(path: Path, rows, cfg: Config) -> Path:
+    plt = _plt()
+    xkey = "m" if "m" in rows[0] else "j"
+    x = np.array([r[xkey] for r in rows])
+    a1 = np.array([r["abs_theta_l1"] for r in rows])
+    a2 = np.array([r["abs_theta_l2"] for r in rows])
+    kept = np.array([r["kept_by_truncated_l2"] for r in rows], bool)
+    conv = cfg["metrics.nonzero_count"]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=False)
+    nz = a1 != 0
+    re1 = np.array([r["theta_l1_re"] for r in rows])
+    im1 = np.array([r["theta_l1_im"] for r in rows])
+    parts = int(np.count_nonzero(re1) + np.count_nonzero(im1))
+    axes[0].stem(x[nz], a1[nz], basefmt=" ")
+    what = f"{int(nz.sum())} nonzero entries" + (f", {parts} nonzero parts" if xkey == "m" else "")
+    axes[0].set_title(f"(a) proposed ℓ1, k = {K_COEF}: {what}", fontsize=10)
+    axes[1].stem(x, a2, basefmt=" ", linefmt="C2-", markerfmt="C2o")
+    axes[1].plot(x[kept], a2[kept], "r*", ms=12, label=f"kept by truncated L2 ({int(kept.sum())} entries)")
+    axes[1].set_title(f"(b) conventional L2, k = {K_COEF}: {int(np.count_nonzero(a2))} nonzero entries",
+                      fontsize=10)
+    axes[1].legend(fontsize=8)
+    for ax in axes:
+        ax.set_xlabel(xkey)
+        ax.set_ylabel(f"|θ_{xkey}[{K_COEF}]|")
+        ax.set_xlim(x[0] - 1, x[-1] + 1)
+    fig.suptitle(f"Fig. 3 (μ = {cfg['control.mu']:g}, μ₂ = {cfg['control.mu2']:g}; ‖θ‖₀ counts {conv})", fontsize=9)
+    return _save(plt, fig, path)
+
+
+def plot_fig4(path: Path, rows, cfg: Config) -> Path:
+    plt = _plt()
+    k = [r["k"] for r in rows]
+    fig, axes = plt.subplots(2, 1, figsize=(6.4, 6.0), sharex=True)
+    axes[0].plot(k, [r["e_db_l1"] for r in rows], "-", label="proposed ℓ1")
+    axes[0].plot(k, [r["e_db_l2"] for r in rows], "--", label="L2-optimal")
+    axes[0].plot(k, [r["e_db_l2_truncated"] for r in rows], "-.", label="truncated L2 (same data size)")
+    axes[0].set_ylabel("‖e_k‖₂ (dB)")
+    axes[0].set_title("Fig. 4: tracking error and sparsity history")
+    axes[0].legend(fontsize=8)
+    axes[1].step(k, [r["nonzeros_l1"] for r in rows], where="mid", label="ℓ1")
+    axes[1].set_ylabel(f"‖θ[k]‖₀ ({cfg['metrics.nonzero_count']})")
+    axes[1].set_xlabel("k")
+    axes[1].legend(fontsize=8)
+    return _save(plt, fig, path)
+
+
+# -- driver ----------------------------------------------------------------------------------------
+def make_figures(cfg: Config, out: Path, seeds: int = DEFAULT_SEEDS, quick: bool = False,
+                 quiet: bool = False) -> dict[str, Path]:
+    """Compute and write Figs. 2–4 (PNG + CSV) into ``out``; returns the written paths."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    mus = QUICK_SWEEP if quick else SWEEP
+    seed_list = [cfg["sim.seed"] + i for i in range(1 if quick else max(1, seeds))]
+    total = len(mus) * len(seed_list) + len(mus) + 3
+    bar = progress_bar(total, "figures", quiet)
+    cache = RunCache(bar)
+    try:
+        l1_rows = fig2_l1_rows(cache, cfg, mus, seed_list)
+        l2_rows = fig2_l2_rows(cache, cfg, mus)
+        f3 = fig3_rows(cache, cfg)
+        f4 = fig4_rows(cache, cfg)
+    finally:
+        bar.close()
+    rho = rho_curve(cfg, float(mus[0]), float(mus[-1]), 60 if quick else 200)
+    paths = {
+        "fig2_l1.csv": write_csv(out / "fig2_l1.csv", l1_rows),
+        "fig2_l2.csv": write_csv(out / "fig2_l2.csv", l2_rows),
+        "fig3.csv": write_csv(out / "fig3.csv", f3),
+        "fig4.csv": write_csv(out / "fig4.csv", f4),
+        "fig2.png": plot_fig2(out / "fig2.png", l1_rows, l2_rows, rho, cfg),
+        "fig3.png": plot_fig3(out / "fig3.png", f3, cfg),
+        "fig4.png": plot_fig4(out / "fig4.png", f4, cfg),
+    }
+    return paths
+
+
+def config_from_args(args, extra: Iterable[str] = ()) -> Config:
+    """``cosim.cli`` config arguments, on top of the exact plant and the ideal channel (``--set`` wins)."""
+    from ..cli import _config_from_args
+    ns = argparse.Namespace(**vars(args))
+    ns.set = list(BASE_SETTINGS) + list(extra) + list(args.set or [])
+    ns.method = None
+    return _config_from_args(ns)
+
+
+def cmd_figures(args) -> int:
+    import time
+    t0 = time.perf_counter()
+    cfg = config_from_args(args, ["plant.model=fmu"] if args.fmu else [])
+    paths = make_figures(cfg, Path(args.out), seeds=args.seeds, quick=args.quick, quiet=args.quiet)
+    print(f"cosim figures ({cfg.source}, plant {cfg['plant.model']}, channel "
+          f"{'on' if cfg['channel.enabled'] else 'ideal'}): wrote {len(paths)} files to {args.out} "
+          f"in {time.perf_counter() - t0:.1f} s")
+    for p in paths.values():
+        print(f"  {p}")
+    return 0
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Add ``cosim figures`` to the ``cosim`` command line."""
+    from ..cli import _add_config_args
+    p = subparsers.add_parser("figures", help="the paper's Figs. 2-4 (PNG + CSV) from closed-loop runs")
+    _add_config_args(p)
+    p.add_argument("--out", metavar="DIR", required=True, help="directory for fig2/3/4 .png and .csv")
+    p.add_argument("--fmu", action="store_true", help="run on the FMU plant (plant.model = fmu) instead of "
+                   "the exact LTI period map")
+    p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS, metavar="N",
+                   help=f"sampling seeds for the Fig. 2 ℓ1 sweep (default {DEFAULT_SEEDS})")
+    p.add_argument("--quick", action="store_true", help="few μ points and one seed (a smoke test)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_figures)
+    return p

@@ -1,0 +1,68 @@
+"""Closed-loop stability of the L2-optimal loop (the paper's future work).
+
+The L2 controller θ₂[k] = K₂ (r[k] − H x[k]), K₂ = (μ₂ I + GᵀG)⁻¹ Gᵀ (eq. l2opt), is linear, so with
+the exact period map x[k+1] = A_T x[k] + Γ_T θ[k] the loop is the affine recursion
+
+    x[k+1] = F x[k] + g[k],     F(μ₂) = A_T − Γ_T K₂(μ₂) H,     g[k] = Γ_T K₂ r[k],
+
+stable iff the spectral radius ρ(F) < 1.  ``critical_mu2`` finds where ρ(F(μ₂)) crosses 1 by a
+log-spaced scan followed by bisection on each bracket.  (F is the same in the complex and real
+bases: they differ by a unitary change of coordinates.)
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ..model.basis import sample_times
+from ..config import Config
+from ..control.controller import data_weights, l2_gain
+from ..model.lti import PeriodModel
+
+
+class L2LoopMap:
+    """F(μ₂) for a configuration (its plant, basis, grid, DAC and cost scaling)."""
+
+    def __init__(self, cfg: Config, grid: str | None = None):
+        from ..loop import build_plant_model
+        plant, basis, dac = build_plant_model(cfg)
+        model = PeriodModel(plant, replace(dac, basis=replace(basis, kind="real")))
+        times = sample_times(basis.period, basis.n_coeffs, grid or cfg["basis.grid"])
+        # the L2 controller's data-term weight, as cosim.control.controller uses it
+        self.weight = data_weights(cfg["control.cost_scale"], basis.period, basis.n_coeffs,
+                                   cfg["control.samples"], grid or cfg["basis.grid"])[1]
+        self.G, self.H = model.G(times), model.H(times)
+        self.A_T, self.Gamma_T = model.A_T, model.Gamma_T
+
+    def F(self, mu2: float) -> np.ndarray:
+        K2 = l2_gain(self.G, mu2, self.weight)
+        return self.A_T - self.Gamma_T @ (K2 @ self.H)
+
+    def spectral_radius(self, mu2: float) -> float:
+        return float(np.max(np.abs(np.linalg.eigvals(self.F(mu2)))))
+
+
+def critical_mu2(loop: L2LoopMap, lo: float = 1e-8, hi: float = 1e2, scan: int = 81,
+                 tol: float = 1e-6) -> list[float]:
+    """Every μ₂ in [lo, hi] where ρ(F) crosses 1 (relative tolerance ``tol`` on μ₂)."""
+    mus = np.logspace(np.log10(lo), np.log10(hi), scan)
+    rho = np.array([loop.spectral_radius(m) for m in mus])
+    crossings = []
+    for a, b, ra, rb in zip(mus[:-1], mus[1:], rho[:-1], rho[1:]):
+        if (ra - 1.0) * (rb - 1.0) > 0:
+            continue
+        fa = ra - 1.0
+        while b / a - 1.0 > tol:
+            mid = np.sqrt(a * b)
+            fm = loop.spectral_radius(mid) - 1.0
+            if fa * fm <= 0:
+                b = mid
+            else:
+                a, fa = mid, fm
+        crossings.append(float(np.sqrt(a * b)))
+    return crossings
+
+
+def radius_curve(loop: L2LoopMap, mus: np.ndarray) -> np.ndarray:
+    return np.array([loop.spectral_radius(m) for m in mus])

@@ -1,0 +1,302 @@
+"""Controller and plant as separate processes (cosim.hil.orchestrator, cosim.hil.nodes) on 127.0.0.1, ephemeral ports.
+
+Every test bounds its wall time, and every child process is killed and reaped in a ``finally``; the
+pids the orchestrator started are checked to be gone afterwards.
+"""
+import json
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from channel.framing import FrameCodec, install_mavutil_dialect
+from channel.link import LinkConfig
+from channel.udp_forwarder import UdpForwarder
+from cosim.record.recorder import read_back
+from cosim.config import resolve
+from cosim.hil.orchestrator import HIL_KEYS, assemble, hil_settings, run_hil
+from cosim.hil.nodes import ControlReceiver, read_records
+from cosim.loop import run
+from cosim.network.channel import CONTROLLER_ID
+from channel.codec import CodecConfig, encode
+
+LO = "127.0.0.1"
+PY = sys.executable
+T = 2 * np.pi
+
+
+def cfg_of(**over):
+    return resolve(overrides={"plant.model": "exact", **over})
+
+
+def settings(cfg, **over):
+    return hil_settings(cfg, {f"hil.{k}": v for k, v in over.items()})
+
+
+def gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def assert_children_gone(out: Path):
+    pids = json.loads((out / "pids.json").read_text())
+    assert all(gone(p) for p in pids.values()), pids
+
+
+def kill_all(procs):
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+        p.wait(5)
+        for s in (p.stdin, p.stdout):
+            if s:
+                s.close()
+
+
+def plant_periods(path: Path) -> list[dict]:
+    return [r for r in read_records(path) if "k" in r and "event" not in r]
+
+
+def wait_until(cond, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
+
+
+# ------------------------------------------------------------------------------------------ unit level
+def test_hil_keys_have_help_and_valid_defaults():
+    for key, spec in HIL_KEYS.items():
+        assert key.startswith("hil.") and spec.help
+        spec.check(key, spec.default)
+    hs = settings(resolve(), time_scale=50)
+    assert hs["time_scale"] == 50.0 and hs["deadline_s"] == HIL_KEYS["hil.deadline_s"].default
+
+
+def test_control_receiver_rules():
+    n, kind = 11, "complex"
+    theta = np.zeros(n, complex)
+    theta[5], theta[6], theta[4] = 1.0, 0.5 + 0.25j, 0.5 - 0.25j
+    tx = FrameCodec(*CONTROLLER_ID)
+    frames = {k: tx.control_frames(k, encode(theta, kind, CodecConfig()))[0] for k in range(4)}
+    rx = ControlReceiver(n, kind, None)
+    rx.begin(1)
+    assert rx.feed(frames[2]) == "rejected" and rx.rejected_by == {"future_period": 1}
+    assert rx.feed(frames[0]) == "late"
+    assert rx.feed(b"\xfd\x00junk") == "rejected"
+    assert rx.feed(frames[1]) == "complete"
+    assert rx.feed(frames[1]) == "ignored"
+    got = rx.close()
+    assert np.allclose(got, theta)
+    assert rx.feed(frames[1]) == "late"   # after the decision
+
+
+# ------------------------------------------------------------------------------------------ two processes
+def test_agrees_with_single_process_run(tmp_path):
+    """Ideal link, generous deadline: the same θ, x and error sequence as cosim.loop.run, bit for bit."""
+    cfg = cfg_of(**{"sim.periods": 20})
+    ref = run(cfg)
+    res = run_hil(cfg, tmp_path, settings(cfg, time_scale=50, deadline_s=T / 50), quiet=True,
+                  stderr=subprocess.DEVNULL)
+    assert_children_gone(tmp_path)
+    h = res.extra["hil"]
+    assert res.verdict == "ok" and res.periods == 20 and h["deadline_misses"] == 0, h
+    for k in range(20):
+        assert np.array_equal(res.theta[k], ref.theta[k]), k
+        assert np.array_equal(res.theta_hat[k], ref.theta_hat[k]), k
+        assert np.array_equal(res.x[k], ref.x[k]), k
+    assert res.error_sq == ref.error_sq and np.array_equal(res.x_final, ref.x_final)
+    assert h["latency_s"]["median"] > 0 and h["latency_s"]["p99"] >= h["latency_s"]["median"]
+    assert h["frames"]["lost"] == 0 and h["frames"]["sent"] == h["frames"]["accepted"]
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["hil"]["deadline_misses"] == 0 and s["periods_completed"] == 20
+    header = (tmp_path / "periods.csv").read_text().splitlines()[0].split(",")
+    assert {"latency_ms", "slack_ms", "compute_us", "status"} <= set(header)
+    # the same kind of recording as cosim run: every signal sample of every period, bars per period
+    rb = read_back(tmp_path / "run.rrd")
+    assert rb["blueprint"]
+    assert rb["entities"]["signals/y"]["rows"] == 20 * (cfg["sim.steps_per_period"] + 1)
+    assert rb["entities"]["coefficients/theta"]["rows"] == 20
+    for k in (0, 19):  # the replayed traces are the single-process ones
+        np.testing.assert_array_equal(res.traces[k].y, ref.traces[k].y)
+
+
+def test_fmu_plant_two_processes(tmp_path):
+    cfg = resolve(overrides={"plant.model": "fmu", "sim.periods": 8})
+    ref = run(cfg)
+    res = run_hil(cfg, tmp_path, settings(cfg, time_scale=50, deadline_s=T / 50), quiet=True,
+                  stderr=subprocess.DEVNULL)
+    assert_children_gone(tmp_path)
+    assert res.verdict == "ok" and res.periods == 8 and res.extra["hil"]["deadline_misses"] == 0
+    assert all(np.array_equal(a, b) for a, b in zip(res.theta, ref.theta))
+    assert np.allclose(res.error_sq, ref.error_sq, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("policy", ["hold", "zero"])
+def test_lossy_link_applies_dropout_policy(tmp_path, policy):
+    cfg = cfg_of(**{"sim.periods": 30, "channel.loss": 0.25, "channel.dropout": policy, "sim.seed": 3})
+    res = run_hil(cfg, tmp_path, settings(cfg, time_scale=200, deadline_s=T / 200), quiet=True,
+                  stderr=subprocess.DEVNULL)
+    assert_children_gone(tmp_path)
+    h = res.extra["hil"]
+    assert res.verdict == "ok" and res.periods == 30
+    link = h["forwarders"][0]["link"]
+    assert link["lost"] > 0 and h["frames"]["lost"] == link["lost"]
+    status = res.extra["period_columns"]["status"]
+    misses = [k for k, s in enumerate(status) if s != "applied"]
+    assert len(misses) == h["deadline_misses"] > 0
+    for k in misses:
+        expect = np.zeros_like(res.theta_hat[k]) if policy == "zero" or k == 0 else res.theta_hat[k - 1]
+        assert np.array_equal(res.theta_hat[k], expect), k
+    assert h["latency_s"]["n"] == 30 - len(misses)
+
+
+def test_controller_restart_is_survived(tmp_path):
+    """Kill the controller mid-run; the plant holds, reports the peer lost, and resumes on its return."""
+    cfg = cfg_of(**{"sim.periods": 70})
+    (tmp_path / "config.json").write_text(json.dumps(cfg.values))
+    scale = 100.0
+    psock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    psock.bind((LO, 0))
+    csock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    csock.bind((LO, 0))
+    cport = csock.getsockname()[1]
+    fwd = UdpForwarder((LO, 0), psock.getsockname(), LinkConfig(), time_scale=scale).start()
+    common = ["-m", "cosim.hil.orchestrator", "node"]
+    opts = ["--config-json", str(tmp_path / "config.json"), "--time-scale", str(scale), "--exit-with-parent"]
+    ctrl_cmd = [PY, *common, "controller", *opts, "--control-to", f"{LO}:{fwd.address[1]}",
+                "--records", str(tmp_path / "controller.jsonl")]
+    procs = []
+    try:
+        c1 = subprocess.Popen(ctrl_cmd + ["--listen-fd", str(csock.fileno())], pass_fds=[csock.fileno()],
+                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        procs.append(c1)
+        plant = subprocess.Popen([PY, *common, "plant", *opts, "--listen-fd", str(psock.fileno()),
+                                  "--state-to", f"{LO}:{cport}", "--wait-go", "--deadline", str(T / scale),
+                                  "--records", str(tmp_path / "plant.jsonl")], pass_fds=[psock.fileno()],
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        procs.append(plant)
+        csock.close()
+        psock.close()
+        assert c1.stdout.readline().startswith("READY controller")
+        assert plant.stdout.readline().startswith("READY plant")
+        plant.stdin.write("go\n")
+        plant.stdin.flush()
+        precs = tmp_path / "plant.jsonl"
+        assert wait_until(lambda: len(plant_periods(precs)) >= 10, 15)
+        c1.send_signal(signal.SIGKILL)
+        c1.wait(5)
+        k_kill = len(plant_periods(precs))
+        assert wait_until(lambda: len(plant_periods(precs)) >= k_kill + 6, 15)
+        c2 = subprocess.Popen(ctrl_cmd + ["--listen", f"{LO}:{cport}"], stdout=subprocess.PIPE,
+                              stderr=subprocess.DEVNULL, text=True)
+        procs.append(c2)
+        assert c2.stdout.readline().startswith("READY controller")
+        assert plant.wait(30) == 0
+        c2.wait(10)
+        stderr = plant.stderr.read()
+    finally:
+        kill_all(procs)
+        fwd.close()
+    assert all(gone(p.pid) for p in procs)
+    recs = plant_periods(precs)
+    assert len(recs) == 70
+    status = [r["status"] for r in recs]
+    assert all(s == "applied" for s in status[:9])
+    gap = [k for k, s in enumerate(status) if s != "applied"]
+    assert len(gap) >= 5 and status[-1] == "applied"          # dropout while it was gone, then resumed
+    for k in gap:                                              # hold policy
+        assert recs[k]["theta_hat"] == recs[k - 1]["theta_hat"]
+    events = [r["event"] for r in read_records(precs) if "event" in r]
+    assert "peer_lost" in events and "peer_back" in events and "no frames from the controller" in stderr
+    res = assemble(cfg, tmp_path, scale, settings(cfg, time_scale=scale))
+    assert res.verdict == "ok" and res.extra["hil"]["controller_starts"] == 2
+    assert res.extra["hil"]["deadline_misses"] == len(gap)
+    # the restarted controller draws the same samples, so θ differs only through the warm start
+    ref = run(cfg)
+    after = [k for k in range(gap[-1] + 1, 70)]
+    assert np.linalg.norm(res.theta[after[-1]] - ref.theta[after[-1]]) < 1e-2 * np.linalg.norm(ref.theta[after[-1]])
+
+
+def test_ctrl_c_stops_everything_and_keeps_records(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.Popen([PY, "-m", "cosim.hil.orchestrator", "hil", "--set", "plant.model=exact", "sim.periods=400",
+                          "--time-scale", "50", "--out", str(out), "--quiet"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_until(lambda: len(plant_periods(out / "plant.jsonl")) >= 3, 20)
+        p.send_signal(signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=15)
+    finally:
+        kill_all([p])
+    assert p.returncode == 130, stderr
+    assert_children_gone(out)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["verdict"] == "interrupted" and 3 <= s["periods_completed"] < 400
+    assert "interrupted" in stdout
+
+
+def test_port_in_use_gives_clear_error(tmp_path):
+    busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    busy.bind((LO, 0))
+    port = busy.getsockname()[1]
+    try:
+        r = subprocess.run([PY, "-m", "cosim.hil.orchestrator", "hil", "--set", "plant.model=exact", "--plant-port", str(port),
+                            "--out", str(tmp_path / "x")], capture_output=True, text=True, timeout=30)
+        assert r.returncode == 2 and "already in use" in r.stderr and "hil.plant_port" in r.stderr, r.stderr
+        assert not (tmp_path / "x" / "pids.json").exists()             # nothing was started
+        r = subprocess.run([PY, "-m", "cosim.hil.orchestrator", "node", "controller", "--set", "plant.model=exact",
+                            "--listen", f"{LO}:{port}", "--control-to", f"{LO}:9"],
+                           capture_output=True, text=True, timeout=30)
+        assert r.returncode == 2 and f"UDP port {port}" in r.stderr and "already in use" in r.stderr, r.stderr
+    finally:
+        busy.close()
+
+
+def test_mavutil_decodes_every_frame(tmp_path):
+    """A stock pymavlink.mavutil connection with our dialect sees and decodes every frame of a run."""
+    from pymavlink import mavutil
+    conn = mavutil.mavlink_connection(f"udpin:{LO}:0", dialect=install_mavutil_dialect())
+    port = conn.port.getsockname()[1]
+    got: list = []
+    bad: list = []
+    stop = threading.Event()
+
+    def listen():
+        while not stop.is_set():
+            if select.select([conn.port], [], [], 0.05)[0]:
+                msg = conn.recv_msg()
+                while msg is not None:
+                    (bad if msg.get_type() == "BAD_DATA" else got).append(msg)
+                    msg = conn.recv_msg()
+
+    th = threading.Thread(target=listen, daemon=True)
+    th.start()
+    cfg = cfg_of(**{"sim.periods": 15})
+    try:
+        res = run_hil(cfg, tmp_path, settings(cfg, time_scale=100, deadline_s=T / 100), mirror=f"{LO}:{port}",
+                      quiet=True, stderr=subprocess.DEVNULL)
+        time.sleep(0.2)
+    finally:
+        stop.set()
+        th.join(2)
+        conn.close()
+    assert res.verdict == "ok" and not bad
+    states = [m for m in got if m.get_type() == "PLANT_STATE"]
+    controls = [m for m in got if m.get_type() == "SPARSE_CONTROL"]
+    assert [m.k for m in states] == list(range(15))
+    assert len(controls) == res.extra["hil"]["frames"]["sent"]
+    assert np.allclose(states[3].x[:2], res.x[3])
