@@ -32,13 +32,11 @@ Watching a run with standard tooling (``--mirror`` copies every datagram the pla
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
 import select
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -48,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from ..config import SCHEMA, Config, ConfigError, Key, parse_assignment, resolve
+from ..config import SCHEMA, Config, Key
 from ..plant.fmu import PeriodTrace
 from ..loop import Result
 
@@ -65,71 +63,6 @@ def hil_settings(cfg: Config, flags: dict[str, Any]) -> dict[str, Any]:
         flag = flags.get(key)
         out[key.split(".", 1)[1]] = cfg[key] if flag is None else spec.check(key, flag)
     return out
-
-
-def _config(args) -> Config:
-    """Resolve the run config like ``cosim run`` (or from the flat JSON ``cosim hil`` hands a node)."""
-    if getattr(args, "config_json", None):
-        overrides = dict(parse_assignment(s) for s in (args.set or []))
-        values = json.loads(Path(args.config_json).read_text())
-        return resolve(preset=None, overrides={**values, **overrides}, source=args.config_json)
-    from ..cli import _config_from_args
-    return _config_from_args(args)
-
-
-def _add_common(p: argparse.ArgumentParser) -> None:
-    from ..cli import _add_config_args
-    _add_config_args(p)
-    p.add_argument("--config-json", metavar="FILE", help="flat JSON of resolved config values (used by cosim hil)")
-    p.add_argument("--time-scale", type=float, default=None, help="hil.time_scale: simulated s per wall s")
-    p.add_argument("--records", metavar="FILE", help="append one JSON line per period to FILE (flushed)")
-
-
-def _node_socket(args, what: str) -> socket.socket:
-    from .nodes import bind_udp, parse_address
-    if args.listen_fd is not None:
-        return socket.socket(fileno=args.listen_fd)
-    if not args.listen:
-        raise ValueError(f"{what}: give --listen HOST:PORT")
-    return bind_udp(parse_address(args.listen), what)
-
-
-def cmd_node(args) -> int:
-    from channel.udp_forwarder import PortInUseError
-    from .nodes import ControllerNode, PlantNode, Records, StopFlag, parse_address
-    stop = StopFlag(watch_parent=args.exit_with_parent).install()
-    try:
-        cfg = _config(args)
-        hs = hil_settings(cfg, {"hil.time_scale": args.time_scale,
-                                          "hil.deadline_s": getattr(args, "deadline", None)})
-        sock = _node_socket(args, f"cosim node {args.role}")
-        records = Records(args.records)
-        if args.role == "plant":
-            node = PlantNode(cfg, sock, parse_address(args.state_to), hs["time_scale"], hs["deadline_s"], records,
-                             stop, hs["peer_lost_periods"], parse_address(args.mirror) if args.mirror else None)
-        else:
-            node = ControllerNode(cfg, sock, parse_address(args.control_to), hs["time_scale"], records, stop,
-                                  hs["peer_lost_periods"])
-    except PortInUseError as e:
-        print(f"cosim: {e.strerror}", file=sys.stderr)
-        return 2
-    except (ConfigError, ValueError, OSError) as e:
-        print(f"cosim node {args.role}: error: {e}", file=sys.stderr)
-        return 2
-    host, port = sock.getsockname()
-    print(f"READY {args.role} {host}:{port}", flush=True)
-    if args.role == "plant" and args.wait_go:
-        while not stop and not select.select([sys.stdin], [], [], 0.05)[0]:
-            pass
-        if not stop:
-            sys.stdin.readline()
-    try:
-        verdict = node.run()
-    finally:
-        records.close()
-        sock.close()
-    print(f"cosim node {args.role}: {verdict}", file=sys.stderr, flush=True)
-    return {"ok": 0, "interrupted": 130}.get(verdict, 1)
 
 
 # ---------------------------------------------------------------------------------------- orchestrator
@@ -203,7 +136,7 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
             raise HilError(e.strerror) from None
         info.update(plant=f"{HOST}:{plant_sock.getsockname()[1]}", controller=f"{HOST}:{ctrl_sock.getsockname()[1]}",
                     link=f"{HOST}:{fwd.address[1]}")
-        base = [sys.executable, "-m", "cosim.hil.orchestrator", "node"]
+        base = [sys.executable, "-m", "cosim", "node"]
         common = ["--config-json", str(out / "config.json"), "--time-scale", repr(scale), "--exit-with-parent",
                   "--set", f"hil.peer_lost_periods={hs['peer_lost_periods']}"]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -392,95 +325,3 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
         f"{rx.get('late', 'n/a')}, rejected {rx.get('rejected', 'n/a')}, lost {hil['frames']['lost']}",
     ]
     return res
-
-
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
-def cmd_hil(args) -> int:
-    try:
-        cfg = _config(args)
-        hs = hil_settings(cfg, {"hil.time_scale": args.time_scale, "hil.deadline_s": args.deadline,
-                                          "hil.plant_port": args.plant_port, "hil.controller_port":
-                                          args.controller_port, "hil.link_port": args.link_port,
-                                          "hil.state_link": args.state_link})
-    except ConfigError as e:
-        print(f"cosim: configuration error: {e}", file=sys.stderr)
-        return 2
-    out = Path(args.out) if args.out else Path(time.strftime("hil-%Y%m%d-%H%M%S"))
-    signal.signal(signal.SIGTERM, _raise_interrupt)
-    try:
-        result = run_hil(cfg, out, hs, mirror=args.mirror, quiet=args.quiet, record=not args.no_rerun)
-    except HilError as e:
-        print(f"cosim hil: error: {e}", file=sys.stderr)
-        return 2
-    s, h = result.summary(), result.extra["hil"]
-    print(f"cosim hil {cfg.source}: method {cfg['control.method']}, plant {cfg['plant.model']}, "
-          f"{result.periods}/{cfg['sim.periods']} periods — verdict {result.verdict}")
-    if result.message:
-        print(f"  {result.message}")
-    if result.periods:
-        print(f"  RMS error           {s['rms_error']:.6g}")
-        print(f"  average sparsity    {s['average_sparsity']:.3f} of {cfg.n_coeffs}")
-    for line in result.extra["report_lines"]:
-        print(f"  {line}")
-    rrd = f", {out / 'run.rrd'}" if (out / 'run.rrd').exists() else ""
-    print(f"  wrote {out / 'summary.json'}, {out / 'periods.csv'}{rrd} (records: plant.jsonl, controller.jsonl)")
-    if result.verdict == "interrupted":
-        return 130
-    return 0 if result.verdict == "ok" and h["periods"] == cfg["sim.periods"] else 1
-
-
-# ---------------------------------------------------------------------------------------- CLI wiring
-def register(subparsers) -> None:
-    """Add ``node plant``, ``node controller`` and ``hil`` to the ``cosim`` sub-command parsers."""
-    node = subparsers.add_parser("node", help="run one node of the two-process loop (plant or controller)")
-    roles = node.add_subparsers(dest="role", required=True)
-    for role, help_ in (("plant", "plant, DAC, sensor and decoder; the clock master"),
-                        ("controller", "controller and encoder; answers each state with θ[k]")):
-        p = roles.add_parser(role, help=help_)
-        _add_common(p)
-        p.add_argument("--listen", metavar="HOST:PORT", help="UDP address to receive on (e.g. 127.0.0.1:14551)")
-        p.add_argument("--listen-fd", type=int, default=None, help=argparse.SUPPRESS)
-        p.add_argument("--exit-with-parent", action="store_true", help="stop when the parent process exits")
-        if role == "plant":
-            p.add_argument("--state-to", required=True, metavar="HOST:PORT", help="where PLANT_STATE frames go")
-            p.add_argument("--deadline", type=float, default=None, help="hil.deadline_s: wall-clock allowance, s")
-            p.add_argument("--mirror", metavar="HOST:PORT", help="copy every datagram sent/received here "
-                                                                 "(e.g. a pymavlink.mavutil listener)")
-            p.add_argument("--wait-go", action="store_true", help="start the clock on a line on stdin")
-        else:
-            p.add_argument("--control-to", required=True, metavar="HOST:PORT",
-                           help="where SPARSE_CONTROL frames go (the link forwarder, or the plant)")
-        p.set_defaults(func=cmd_node)
-    h = subparsers.add_parser("hil", help="controller and plant as separate processes over a UDP link")
-    from ..cli import _add_config_args
-    _add_config_args(h)
-    h.add_argument("--time-scale", type=float, default=None, help="hil.time_scale (1 = real time; default 1)")
-    h.add_argument("--deadline", type=float, default=None, help="hil.deadline_s wall-clock allowance (default 0.01)")
-    h.add_argument("--plant-port", type=int, default=None, help="hil.plant_port (default 0 = ephemeral)")
-    h.add_argument("--controller-port", type=int, default=None, help="hil.controller_port")
-    h.add_argument("--link-port", type=int, default=None, help="hil.link_port (the forwarder)")
-    h.add_argument("--state-link", choices=["direct", "forwarder"], default=None, help="hil.state_link")
-    h.add_argument("--mirror", metavar="HOST:PORT", help="copy every frame to a watcher (pymavlink.mavutil)")
-    h.add_argument("--out", metavar="DIR", help="run directory (default ./hil-YYYYmmdd-HHMMSS)")
-    h.add_argument("--no-rerun", action="store_true", help="do not write the rerun recording run.rrd")
-    h.add_argument("--quiet", action="store_true")
-    h.set_defaults(func=cmd_hil, config_json=None)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Entry point for ``python -m cosim.hil.orchestrator node|hil ...`` (the same sub-commands ``cosim`` offers)."""
-    p = argparse.ArgumentParser(prog="cosim")
-    register(p.add_subparsers(dest="command", required=True))
-    args = p.parse_args(argv)
-    try:
-        return args.func(args)
-    except ConfigError as e:
-        print(f"cosim: configuration error: {e}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -25,12 +25,11 @@ The run bookkeeping (``RunCache``, ``Record``) is shared with ``cosim.studies.re
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -368,41 +367,3 @@ def make_figures(cfg: Config, out: Path, seeds: int = DEFAULT_SEEDS, quick: bool
         "fig4.png": plot_fig4(out / "fig4.png", f4, cfg),
     }
     return paths
-
-
-def config_from_args(args, extra: Iterable[str] = ()) -> Config:
-    """``cosim.cli`` config arguments, on top of the exact plant and the ideal channel (``--set`` wins)."""
-    from ..cli import _config_from_args
-    ns = argparse.Namespace(**vars(args))
-    ns.set = list(BASE_SETTINGS) + list(extra) + list(args.set or [])
-    ns.method = None
-    return _config_from_args(ns)
-
-
-def cmd_figures(args) -> int:
-    import time
-    t0 = time.perf_counter()
-    cfg = config_from_args(args, ["plant.model=fmu"] if args.fmu else [])
-    paths = make_figures(cfg, Path(args.out), seeds=args.seeds, quick=args.quick, quiet=args.quiet)
-    print(f"cosim figures ({cfg.source}, plant {cfg['plant.model']}, channel "
-          f"{'on' if cfg['channel.enabled'] else 'ideal'}): wrote {len(paths)} files to {args.out} "
-          f"in {time.perf_counter() - t0:.1f} s")
-    for p in paths.values():
-        print(f"  {p}")
-    return 0
-
-
-def register(subparsers) -> argparse.ArgumentParser:
-    """Add ``cosim figures`` to the ``cosim`` command line."""
-    from ..cli import _add_config_args
-    p = subparsers.add_parser("figures", help="the paper's Figs. 2-4 (PNG + CSV) from closed-loop runs")
-    _add_config_args(p)
-    p.add_argument("--out", metavar="DIR", required=True, help="directory for fig2/3/4 .png and .csv")
-    p.add_argument("--fmu", action="store_true", help="run on the FMU plant (plant.model = fmu) instead of "
-                   "the exact LTI period map")
-    p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS, metavar="N",
-                   help=f"sampling seeds for the Fig. 2 ℓ1 sweep (default {DEFAULT_SEEDS})")
-    p.add_argument("--quick", action="store_true", help="few μ points and one seed (a smoke test)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=cmd_figures)
-    return p

@@ -31,18 +31,16 @@ The claims (paper's value → what is computed):
 """
 from __future__ import annotations
 
-import argparse
 import platform
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
 from ..model.basis import Basis
 from ..config import Config
-from .figures import SWEEP, QUICK_SWEEP, K_COEF, RunCache, config_from_args, progress_bar
+from .figures import SWEEP, QUICK_SWEEP, K_COEF, RunCache, progress_bar
 from ..model.metrics import nonzeros
 
 READINGS: list[tuple[str, dict[str, Any]]] = [
@@ -515,44 +513,3 @@ def _paragraphs(rep: Report) -> list[str]:
          + ("A cold start again prevents sparsity within 10 iterations. " if "start cold" in has and
             not rep.cells["start cold"]["7"].holds else ""))
     return out
-
-
-def cmd_reproduce(args) -> int:
-    cmd = "cosim reproduce"
-    if args.out != DEFAULT_OUT:
-        cmd += f" --out {args.out}"
-    if args.seeds != DEFAULT_SEEDS:
-        cmd += f" --seeds {args.seeds}"
-    if args.quick:
-        cmd += " --quick"
-    if args.config:
-        cmd += f" {args.config}"
-    if args.set:
-        cmd += " --set " + " ".join(args.set)
-    base = config_from_args(args)
-    step_args = argparse.Namespace(**{**vars(args), "config": "paper-step"})
-    step_base = config_from_args(step_args) if args.config in (None, "paper") else \
-        base.replace(**{"reference.offset": 1.0, "reference.sin": [], "reference.cos": []})
-    rep = build_report(base, step_base, seeds=args.seeds, quick=args.quick, quiet=args.quiet, command=cmd)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(render(rep))
-    print(f"cosim reproduce: {rep.runs} runs in {rep.seconds:.1f} s; wrote {out}")
-    for key, (claim, paper) in PAPER.items():
-        print(f"  {key:3s} {claim}: paper {paper}; holds under {', '.join(rep.holds_under(key)) or 'none'}")
-    return 0
-
-
-def register(subparsers) -> argparse.ArgumentParser:
-    """Add ``cosim reproduce`` to the ``cosim`` command line."""
-    from ..cli import _add_config_args
-    p = subparsers.add_parser("reproduce", help="check every numerical claim of the paper under each reading; "
-                              "writes a Markdown report")
-    _add_config_args(p)
-    p.add_argument("--out", metavar="FILE", default=DEFAULT_OUT, help=f"Markdown report (default {DEFAULT_OUT})")
-    p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS, metavar="N",
-                   help=f"sampling seeds per seed-dependent value (default {DEFAULT_SEEDS})")
-    p.add_argument("--quick", action="store_true", help="preset and closed grid only, one seed, four μ values")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=cmd_reproduce)
-    return p

@@ -12,6 +12,7 @@ bases: they differ by a unitary change of coordinates.)
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -66,3 +67,23 @@ def critical_mu2(loop: L2LoopMap, lo: float = 1e-8, hi: float = 1e2, scan: int =
 
 def radius_curve(loop: L2LoopMap, mus: np.ndarray) -> np.ndarray:
     return np.array([loop.spectral_radius(m) for m in mus])
+
+
+def plot_radius(mus, curves, crossings, path: Path) -> None:
+    """ρ(F) against μ₂ for each grid (log-log), the crossings of 1 dotted; written to ``path``."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for grid, rho in curves.items():
+        ax.loglog(mus, rho, label=f"grid {grid}")
+        for m in crossings[grid]:
+            ax.axvline(m, ls=":", color=ax.lines[-1].get_color())
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_xlabel("μ₂")
+    ax.set_ylabel("spectral radius ρ(F)")
+    ax.set_title("L2-optimal loop: x[k+1] = F x[k] + g")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -175,7 +175,7 @@ def test_controller_restart_is_survived(tmp_path):
     csock.bind((LO, 0))
     cport = csock.getsockname()[1]
     fwd = UdpForwarder((LO, 0), psock.getsockname(), LinkConfig(), time_scale=scale).start()
-    common = ["-m", "cosim.hil.orchestrator", "node"]
+    common = ["-m", "cosim", "node"]
     opts = ["--config-json", str(tmp_path / "config.json"), "--time-scale", str(scale), "--exit-with-parent"]
     ctrl_cmd = [PY, *common, "controller", *opts, "--control-to", f"{LO}:{fwd.address[1]}",
                 "--records", str(tmp_path / "controller.jsonl")]
@@ -233,7 +233,7 @@ def test_controller_restart_is_survived(tmp_path):
 
 def test_ctrl_c_stops_everything_and_keeps_records(tmp_path):
     out = tmp_path / "run"
-    p = subprocess.Popen([PY, "-m", "cosim.hil.orchestrator", "hil", "--set", "plant.model=exact", "sim.periods=400",
+    p = subprocess.Popen([PY, "-m", "cosim", "hil", "--set", "plant.model=exact", "sim.periods=400",
                           "--time-scale", "50", "--out", str(out), "--quiet"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -254,11 +254,11 @@ def test_port_in_use_gives_clear_error(tmp_path):
     busy.bind((LO, 0))
     port = busy.getsockname()[1]
     try:
-        r = subprocess.run([PY, "-m", "cosim.hil.orchestrator", "hil", "--set", "plant.model=exact", "--plant-port", str(port),
+        r = subprocess.run([PY, "-m", "cosim", "hil", "--set", "plant.model=exact", "--plant-port", str(port),
                             "--out", str(tmp_path / "x")], capture_output=True, text=True, timeout=30)
         assert r.returncode == 2 and "already in use" in r.stderr and "hil.plant_port" in r.stderr, r.stderr
         assert not (tmp_path / "x" / "pids.json").exists()             # nothing was started
-        r = subprocess.run([PY, "-m", "cosim.hil.orchestrator", "node", "controller", "--set", "plant.model=exact",
+        r = subprocess.run([PY, "-m", "cosim", "node", "controller", "--set", "plant.model=exact",
                             "--listen", f"{LO}:{port}", "--control-to", f"{LO}:9"],
                            capture_output=True, text=True, timeout=30)
         assert r.returncode == 2 and f"UDP port {port}" in r.stderr and "already in use" in r.stderr, r.stderr

@@ -150,7 +150,7 @@ def test_netem_shaped_link_between_namespaces(namespaces, tmp_path):
     periods, scale = 40, 100.0
     cfg = resolve(overrides={"plant.model": "exact", "sim.periods": periods})
     (tmp_path / "config.json").write_text(json.dumps(cfg.values))
-    opts = ["-m", "cosim.hil.orchestrator", "node"]
+    opts = ["-m", "cosim", "node"]
     common = ["--config-json", str(tmp_path / "config.json"), "--time-scale", str(scale), "--exit-with-parent"]
     procs = []
     try:

@@ -1,0 +1,55 @@
+"""What every configured command shares: the config source and ``--set`` overrides, and the progress bar.
+
+A command module adds these with :func:`add_config_args` and reads them back with
+:func:`config_from_args`; no command imports another command's private names.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Iterable
+
+from ..config import PRESETS, Config, parse_assignment, resolve
+
+
+def add_config_args(p: argparse.ArgumentParser) -> None:
+    """``[PRESET | FILE.toml]`` and ``--set KEY=VALUE ...``."""
+    p.add_argument("config", nargs="?", default=None,
+                   help=f"a preset ({', '.join(PRESETS)}; default paper) or a TOML config file")
+    p.add_argument("--set", nargs="+", metavar="KEY=VALUE", action="extend",
+                   help="override any config key, e.g. --set control.mu=0.01 plant.model=exact "
+                        "(values are TOML: numbers, \"strings\", [lists]; `cosim keys` lists the keys)")
+
+
+def config_from_args(args: argparse.Namespace, base: Iterable[str] = ()) -> Config:
+    """The run configuration: preset or TOML file, then ``base`` assignments, then ``--set`` (which wins),
+    then ``--method`` where the command has it.
+
+    ``--config-json FILE`` (how ``cosim hil`` hands its nodes the resolved configuration) replaces the
+    preset/file with that flat JSON of key → value.
+    """
+    overrides = dict(parse_assignment(s) for s in [*base, *(args.set or [])])
+    if getattr(args, "method", None):
+        overrides["control.method"] = args.method
+    if getattr(args, "config_json", None):
+        values = json.loads(Path(args.config_json).read_text())
+        return resolve(preset=None, overrides={**values, **overrides}, source=args.config_json)
+    source = args.config
+    if source is not None and (source.endswith(".toml") or Path(source).is_file()):
+        return resolve(preset=None, file=source, overrides=overrides)
+    return resolve(preset=source or "paper", overrides=overrides)
+
+
+def period_progress(total: int, quiet: bool):
+    """A tqdm bar over the periods of one run (None when quiet or stderr is not a terminal);
+    ``bar.update_to(k)`` after period k."""
+    if quiet or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+
+    class Bar(tqdm):
+        def update_to(self, k):
+            self.update(k + 1 - self.n)
+    return Bar(total=total, unit="period", desc="closed loop", leave=False)

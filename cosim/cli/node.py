@@ -1,0 +1,95 @@
+"""``cosim node plant|controller``: one node of the two-process loop (``cosim.hil.nodes``).
+
+    cosim node plant      [CONFIG] [--set ...] --listen 127.0.0.1:P --state-to 127.0.0.1:C [--time-scale S]
+    cosim node controller [CONFIG] [--set ...] --listen 127.0.0.1:C --control-to 127.0.0.1:F [--time-scale S]
+
+``cosim hil`` starts both with ``--listen-fd`` (a socket it bound) and ``--config-json`` (the resolved
+configuration); a user can start them by hand on chosen ports.
+"""
+from __future__ import annotations
+
+import argparse
+import select
+import socket
+import sys
+
+from ..config import ConfigError
+from ..hil.orchestrator import hil_settings
+from .args import add_config_args, config_from_args
+
+
+def register(subparsers) -> None:
+    """``cosim node plant`` and ``cosim node controller``."""
+    node = subparsers.add_parser("node", help="run one node of the two-process loop (plant or controller)")
+    roles = node.add_subparsers(dest="role", required=True)
+    for role, help_ in (("plant", "plant, DAC, sensor and decoder; the clock master"),
+                        ("controller", "controller and encoder; answers each state with θ[k]")):
+        p = roles.add_parser(role, help=help_)
+        _add_common(p)
+        p.add_argument("--listen", metavar="HOST:PORT", help="UDP address to receive on (e.g. 127.0.0.1:14551)")
+        p.add_argument("--listen-fd", type=int, default=None, help=argparse.SUPPRESS)
+        p.add_argument("--exit-with-parent", action="store_true", help="stop when the parent process exits")
+        if role == "plant":
+            p.add_argument("--state-to", required=True, metavar="HOST:PORT", help="where PLANT_STATE frames go")
+            p.add_argument("--deadline", type=float, default=None, help="hil.deadline_s: wall-clock allowance, s")
+            p.add_argument("--mirror", metavar="HOST:PORT", help="copy every datagram sent/received here "
+                                                                 "(e.g. a pymavlink.mavutil listener)")
+            p.add_argument("--wait-go", action="store_true", help="start the clock on a line on stdin")
+        else:
+            p.add_argument("--control-to", required=True, metavar="HOST:PORT",
+                           help="where SPARSE_CONTROL frames go (the link forwarder, or the plant)")
+        p.set_defaults(func=cmd_node)
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    add_config_args(p)
+    p.add_argument("--config-json", metavar="FILE", help="flat JSON of resolved config values (used by cosim hil)")
+    p.add_argument("--time-scale", type=float, default=None, help="hil.time_scale: simulated s per wall s")
+    p.add_argument("--records", metavar="FILE", help="append one JSON line per period to FILE (flushed)")
+
+
+def _node_socket(args, what: str) -> socket.socket:
+    from ..hil.nodes import bind_udp, parse_address
+    if args.listen_fd is not None:
+        return socket.socket(fileno=args.listen_fd)
+    if not args.listen:
+        raise ValueError(f"{what}: give --listen HOST:PORT")
+    return bind_udp(parse_address(args.listen), what)
+
+
+def cmd_node(args) -> int:
+    from channel.udp_forwarder import PortInUseError
+    from ..hil.nodes import ControllerNode, PlantNode, Records, StopFlag, parse_address
+    stop = StopFlag(watch_parent=args.exit_with_parent).install()
+    try:
+        cfg = config_from_args(args)
+        hs = hil_settings(cfg, {"hil.time_scale": args.time_scale,
+                                          "hil.deadline_s": getattr(args, "deadline", None)})
+        sock = _node_socket(args, f"cosim node {args.role}")
+        records = Records(args.records)
+        if args.role == "plant":
+            node = PlantNode(cfg, sock, parse_address(args.state_to), hs["time_scale"], hs["deadline_s"], records,
+                             stop, hs["peer_lost_periods"], parse_address(args.mirror) if args.mirror else None)
+        else:
+            node = ControllerNode(cfg, sock, parse_address(args.control_to), hs["time_scale"], records, stop,
+                                  hs["peer_lost_periods"])
+    except PortInUseError as e:
+        print(f"cosim: {e.strerror}", file=sys.stderr)
+        return 2
+    except (ConfigError, ValueError, OSError) as e:
+        print(f"cosim node {args.role}: error: {e}", file=sys.stderr)
+        return 2
+    host, port = sock.getsockname()
+    print(f"READY {args.role} {host}:{port}", flush=True)
+    if args.role == "plant" and args.wait_go:
+        while not stop and not select.select([sys.stdin], [], [], 0.05)[0]:
+            pass
+        if not stop:
+            sys.stdin.readline()
+    try:
+        verdict = node.run()
+    finally:
+        records.close()
+        sock.close()
+    print(f"cosim node {args.role}: {verdict}", file=sys.stderr, flush=True)
+    return {"ok": 0, "interrupted": 130}.get(verdict, 1)

@@ -1,0 +1,53 @@
+"""``cosim reproduce``: check every numerical claim of the paper under each reading; writes the Markdown
+report (``cosim.studies.reproduce``).
+
+    cosim reproduce [PRESET | FILE.toml] [--set ...] [--out docs/reproduction.md] [--seeds N] [--quick]
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..studies.figures import BASE_SETTINGS
+from ..studies.reproduce import DEFAULT_OUT, DEFAULT_SEEDS, PAPER, build_report, render
+from .args import add_config_args, config_from_args
+
+
+def cmd_reproduce(args) -> int:
+    cmd = "cosim reproduce"
+    if args.out != DEFAULT_OUT:
+        cmd += f" --out {args.out}"
+    if args.seeds != DEFAULT_SEEDS:
+        cmd += f" --seeds {args.seeds}"
+    if args.quick:
+        cmd += " --quick"
+    if args.config:
+        cmd += f" {args.config}"
+    if args.set:
+        cmd += " --set " + " ".join(args.set)
+    base = config_from_args(args, BASE_SETTINGS)
+    step_args = argparse.Namespace(**{**vars(args), "config": "paper-step"})
+    step_base = config_from_args(step_args, BASE_SETTINGS) if args.config in (None, "paper") else \
+        base.replace(**{"reference.offset": 1.0, "reference.sin": [], "reference.cos": []})
+    rep = build_report(base, step_base, seeds=args.seeds, quick=args.quick, quiet=args.quiet, command=cmd)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(render(rep))
+    print(f"cosim reproduce: {rep.runs} runs in {rep.seconds:.1f} s; wrote {out}")
+    for key, (claim, paper) in PAPER.items():
+        print(f"  {key:3s} {claim}: paper {paper}; holds under {', '.join(rep.holds_under(key)) or 'none'}")
+    return 0
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Add ``cosim reproduce`` to the ``cosim`` command line."""
+    p = subparsers.add_parser("reproduce", help="check every numerical claim of the paper under each reading; "
+                              "writes a Markdown report")
+    add_config_args(p)
+    p.add_argument("--out", metavar="FILE", default=DEFAULT_OUT, help=f"Markdown report (default {DEFAULT_OUT})")
+    p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS, metavar="N",
+                   help=f"sampling seeds per seed-dependent value (default {DEFAULT_SEEDS})")
+    p.add_argument("--quick", action="store_true", help="preset and closed grid only, one seed, four μ values")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_reproduce)
+    return p

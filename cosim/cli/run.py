@@ -1,0 +1,71 @@
+"""``cosim run``: one closed-loop run; prints the verdict and metrics, writes the run directory.
+
+    cosim run [PRESET | FILE.toml] [--method l1|l2|l2-truncated] [--set key=value ...] [--out DIR] [--view]
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from .args import add_config_args, config_from_args, period_progress
+
+
+def register(subparsers) -> None:
+    r = subparsers.add_parser("run", help="one closed-loop run (default: the paper's experiment)")
+    add_config_args(r)
+    r.add_argument("--method", choices=["l1", "l2", "l2-truncated"], help="shorthand for --set control.method=...")
+    r.add_argument("--out", metavar="DIR", help="write DIR/summary.json, DIR/periods.csv and DIR/run.rrd "
+                                                "(default out/<preset or file name>)")
+    r.add_argument("--no-rerun", action="store_true", help="do not write the rerun recording run.rrd")
+    r.add_argument("--view", action="store_true", help="open the rerun viewer on the recording afterwards")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_run)
+
+
+def cmd_run(args) -> int:
+    from ..loop import make_channel, run
+    from ..record.files import write_run
+    cfg = config_from_args(args)
+    out = Path(args.out) if args.out else Path("out") / Path(cfg.source).stem
+    channel = make_channel(cfg)
+    progress = period_progress(cfg["sim.periods"], args.quiet)
+    recorder = None
+    if not args.no_rerun:
+        from ..record.recorder import Recorder
+        out.mkdir(parents=True, exist_ok=True)
+        recorder = Recorder(out / "run.rrd", cfg, channel=channel)
+    try:
+        result = run(cfg, channel=channel, progress=progress.update_to if progress else None,
+                     on_period=recorder.period if recorder else None)
+        if recorder:
+            recorder.finish(result, channel)
+    finally:
+        if recorder:
+            recorder.close()
+        if progress:
+            progress.close()
+    s = result.summary()
+    print(f"cosim run {cfg.source}: method {cfg['control.method']}, plant {cfg['plant.model']}"
+          f"{'' if cfg['plant.model'] == 'exact' else ' (' + cfg['plant.interface'] + ')'}, "
+          f"{result.periods}/{cfg['sim.periods']} periods — verdict {result.verdict}")
+    if result.message:
+        print(f"  {result.message}")
+    if result.periods:
+        print(f"  RMS error           {s['rms_error']:.6g}")
+        print(f"  average sparsity    {s['average_sparsity']:.3f} of {cfg.n_coeffs} "
+              f"(‖θ‖₀ counts {cfg['metrics.nonzero_count']})")
+        print(f"  controller          {s['controller_median_us']:.1f} µs median per period")
+        for line in result.extra.get("report_lines", []):
+            print(f"  {line}")
+    ident = s.get("identification")
+    if ident:
+        known = f", G error vs (A, b, c, d) {ident['G_error']:.2g}" if ident.get("G_error") is not None else ""
+        print(f"  identified model    G, H probed from the FMU ({ident['probes']} probe periods): superposition "
+              f"residual {ident['superposition']:.2g}, scaling residual {ident['scaling']:.2g}{known}")
+    paths = write_run(result, out)
+    if recorder:
+        paths["recording"] = out / "run.rrd"
+    print("  wrote " + ", ".join(str(p) for p in paths.values()))
+    if args.view and recorder:
+        from ..record.recorder import view
+        view(paths["recording"])
+    return 0 if result.verdict != "failed" else 1
