@@ -14,6 +14,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from .config import ConfigError, resolve  # noqa: E402
-from .loop import Result, run  # noqa: E402
+from .loop import run  # noqa: E402
+from .results import Result  # noqa: E402
 
 __all__ = ["ConfigError", "Result", "resolve", "run"]

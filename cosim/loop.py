@@ -14,43 +14,18 @@ and keeps every period completed before the failure.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol
+from typing import Callable
 
 import numpy as np
 
-from .model.basis import Basis, real_coordinates
+from .assemble import build_plant_model, control_settings, make_channel, make_plant, reference_function
+from .model.basis import real_coordinates
 from .config import Config
-from .control.controller import ControlSettings, Controller, group_sizes
-from .model.dac import Dac
-from .plant.exact import ExactPlant
-from .plant.fmu import DacOutput, FmuError, PeriodTrace
-from .model.lti import StateSpace
-from .model.metrics import nonzeros, rms, simpson_weights, to_db
-
-
-class Channel(Protocol):
-    def transfer(self, k: int, theta: np.ndarray) -> np.ndarray: ...
-    def sense(self, k: int, x: np.ndarray) -> np.ndarray: ...
-
-
-class IdealChannel:
-    """The paper's assumption: θ[k] and x[k] arrive unchanged, without delay or loss."""
-
-    def transfer(self, k: int, theta: np.ndarray) -> np.ndarray:
-        return theta
-
-    def sense(self, k: int, x: np.ndarray) -> np.ndarray:
-        return x
-
-
-def make_channel(cfg: Config) -> Channel:
-    """``channel.enabled``: real frames over the emulated link (``cosim.network.channel``), else ideal."""
-    if not cfg["channel.enabled"]:
-        return IdealChannel()
-    from .network.channel import NetworkChannel
-    section = {k: v for k, v in cfg.section("channel").items() if k != "enabled"}
-    return NetworkChannel.from_config(section, cfg.n_coeffs, cfg["basis.kind"], cfg["sim.period"], cfg["sim.seed"])
+from .control.controller import Controller, group_sizes
+from .network.ideal import Channel
+from .results import Result
+from .plant.fmu import DacOutput, FmuError
+from .model.metrics import nonzeros, simpson_weights
 
 
 def diverged(k: int, x_next: np.ndarray, e: np.ndarray, bound: float) -> str | None:
@@ -61,126 +36,6 @@ def diverged(k: int, x_next: np.ndarray, e: np.ndarray, bound: float) -> str | N
     if not np.all(np.isfinite(e)) or norm > bound:
         return f"diverged in period k={k}: ‖x[{k + 1}]‖ = {norm:.3g} > sim.divergence_bound = {bound:g}"
     return None
-
-
-def reference_function(cfg: Config) -> Callable[[np.ndarray], np.ndarray]:
-    """r(t) = offset + Σ a sin(ωt) + Σ a cos(ωt) (paper: sin 10t + cos 5t)."""
-    offset, sins, coss = cfg["reference.offset"], cfg["reference.sin"], cfg["reference.cos"]
-
-    def r(t: np.ndarray) -> np.ndarray:
-        t = np.asarray(t, dtype=float)
-        out = np.full(t.shape, offset)
-        for a, w in sins:
-            out += a * np.sin(w * t)
-        for a, w in coss:
-            out += a * np.cos(w * t)
-        return out
-    return r
-
-
-def build_plant_model(cfg: Config) -> tuple[StateSpace, Basis, Dac]:
-    plant = StateSpace(cfg["plant.A"], cfg["plant.b"], cfg["plant.c"], cfg["plant.d"])
-    basis = Basis(cfg["sim.period"], cfg["basis.harmonics"], cfg["basis.kind"])
-    dac = Dac(basis, cfg["dac.kind"], cfg["sim.steps_per_period"])
-    return plant, basis, dac
-
-
-def control_settings(cfg: Config) -> ControlSettings:
-    c = cfg.section("control")
-    return ControlSettings(method=c["method"], samples=c["samples"], mu=c["mu"], mu2=c["mu2"],
-                           iterations=c["iterations"], start=c["start"], step=c["step"],
-                           cost_scale=c["cost_scale"], grid=cfg["basis.grid"], truncation=c["truncation"])
-
-
-def builtin_plant_parameters(cfg: Config) -> dict[str, float]:
-    """Parameter values for the project's own plant FMU (A, b, c, d, x0 by element name)."""
-    A = cfg["plant.A"]
-    params = {f"A[{i + 1},{j + 1}]": A[i][j] for i in range(len(A)) for j in range(len(A))}
-    for name in ("b", "c", "x0"):
-        params.update({f"{name}[{i + 1}]": v for i, v in enumerate(cfg[f"plant.{name}"])})
-    params["d"] = cfg["plant.d"]
-    return params
-
-
-def make_plant(cfg: Config, plant: StateSpace, dac: Dac):
-    """The plant node: exact LTI map, or the FMU (built-in plant built on demand).
-
-    ``plant.parameters.NAME`` set the FMU's parameters by name (over the built-in plant's A, b, c, d,
-    x0); ``plant.states`` names the variables the sensor reads.
-    """
-    if cfg["plant.model"] == "exact":
-        return ExactPlant(plant, dac, np.array(cfg["plant.x0"]))
-    from .plant.fmu import FmuPlant
-    path = cfg["plant.fmu"]
-    params: dict[str, Any] = {}
-    if not path:
-        from .plant.build import build_plant_fmu
-        path = build_plant_fmu(fmi_version=cfg["plant.fmi_version"], nx=plant.n_states)
-        params = builtin_plant_parameters(cfg)
-    params.update(cfg.section("plant.parameters"))
-    return FmuPlant(path, dac, interface=cfg["plant.interface"], input_name=cfg["plant.input"],
-                    output_name=cfg["plant.output"], parameters=params,
-                    rtol=cfg["plant.rtol"], atol=cfg["plant.atol"], states=cfg["plant.states"] or None)
-
-
-@dataclass
-class Result:
-    """Everything one run produced; per-period arrays have one row per completed period."""
-
-    config: Config
-    verdict: str = "ok"                    # ok | unstable | failed
-    message: str = ""
-    theta: list[np.ndarray] = field(default_factory=list)      # θ[k] (basis coordinates)
-    theta_hat: list[np.ndarray] = field(default_factory=list)  # θ̂[k] applied by the DAC
-    x: list[np.ndarray] = field(default_factory=list)          # x[k] at the start of period k
-    x_final: np.ndarray | None = None
-    nonzeros: list[int] = field(default_factory=list)
-    groups: list[int] = field(default_factory=list)            # nonzero groups (transmitted units)
-    error_sq: list[float] = field(default_factory=list)        # ‖e_k‖₂²
-    traces: list[PeriodTrace] = field(default_factory=list)
-    controller_us: list[float] = field(default_factory=list)
-    wall_s: float = 0.0
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def periods(self) -> int:
-        return len(self.error_sq)
-
-    @property
-    def rms(self) -> float:
-        return rms(np.array(self.error_sq), self.config["sim.period"])
-
-    @property
-    def error_db(self) -> np.ndarray:
-        return to_db(np.sqrt(np.array(self.error_sq)))
-
-    @property
-    def average_sparsity(self) -> float:
-        return float(np.mean(self.nonzeros)) if self.nonzeros else float("nan")
-
-    def time_grid(self) -> np.ndarray:
-        """Absolute times of every trace sample (period k: kT + iτ, i = 0..L)."""
-        L, T = self.config["sim.steps_per_period"], self.config["sim.period"]
-        i = np.arange(L + 1)
-        return np.concatenate([(k * L + i) * (T / L) for k in range(self.periods)]) if self.periods else np.empty(0)
-
-    def summary(self) -> dict[str, Any]:
-        s = {
-            "verdict": self.verdict,
-            "message": self.message,
-            "periods_completed": self.periods,
-            "periods_requested": self.config["sim.periods"],
-            "rms_error": self.rms if self.periods else None,
-            "average_sparsity": self.average_sparsity if self.periods else None,
-            "nonzero_count_convention": self.config["metrics.nonzero_count"],
-            "n_coeffs": self.config.n_coeffs,
-            "final_state": None if self.x_final is None else [float(v) for v in self.x_final],
-            "controller_median_us": float(np.median(self.controller_us)) if self.controller_us else None,
-            "wall_time_s": self.wall_s,
-            "config": self.config.nested(),
-        }
-        s.update(self.extra)
-        return s
 
 
 def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], None] | None = None,

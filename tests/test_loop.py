@@ -16,7 +16,8 @@ from scipy.linalg import expm
 from cosim.model.basis import Basis, complex_to_real, sample_times
 from cosim.config import resolve
 from cosim.model.dac import Dac
-from cosim.loop import reference_function, run
+from cosim.assemble import reference_function
+from cosim.loop import run
 from cosim.model.lti import PeriodModel, StateSpace
 from cosim.studies.stability import L2LoopMap, critical_mu2
 

@@ -52,7 +52,8 @@ def plain_numpy_fista(Phi, alpha, mu, iterations, theta0):
 def bench_controller(repeats: int):
     from cosim.config import resolve
     from cosim.control.controller import Controller
-    from cosim.loop import build_plant_model, control_settings, reference_function, run
+    from cosim.assemble import build_plant_model, control_settings, reference_function
+    from cosim.loop import run
     from cosim.model.lti import PeriodModel
     cfg = resolve("paper", overrides={"plant.model": "exact"})
     states = run(cfg).x  # a realistic state sequence of the paper run
@@ -145,7 +146,8 @@ def bench_recorder(repeats: int):
     import tempfile
     from pathlib import Path
     from cosim.config import resolve
-    from cosim.loop import make_channel, run
+    from cosim.assemble import make_channel
+    from cosim.loop import run
     from cosim.record.recorder import Recorder
     cfg = resolve("paper")
     run(cfg)  # warm-up: FMU build cache, imports

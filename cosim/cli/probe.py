@@ -31,7 +31,7 @@ def register(subparsers) -> argparse.ArgumentParser:
 def cmd_probe(args) -> int:
     from ..config import parse_assignment, resolve
     from ..plant.fmu import FmuSetupError, describe
-    from ..loop import build_plant_model, make_plant
+    from ..assemble import build_plant_model, make_plant
     desc = describe(args.fmu)
     for line in desc.lines():
         print(line)

@@ -22,7 +22,8 @@ def register(subparsers) -> None:
 
 
 def cmd_run(args) -> int:
-    from ..loop import make_channel, run
+    from ..assemble import make_channel
+    from ..loop import run
     from ..record.files import write_run
     cfg = config_from_args(args)
     out = Path(args.out) if args.out else Path("out") / Path(cfg.source).stem

@@ -56,7 +56,8 @@ from ..config import Config
 from ..control.controller import Controller, group_sizes
 from ..plant.fmu import DacOutput, FmuError
 from ..model.lti import PeriodModel
-from ..loop import build_plant_model, control_settings, diverged, make_plant, reference_function
+from ..assemble import build_plant_model, control_settings, make_plant, reference_function
+from ..loop import diverged
 from ..model.metrics import nonzeros, simpson_weights
 from ..network.channel import CONTROLLER_ID, SENSOR_ID, load_signing_key
 

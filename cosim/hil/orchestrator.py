@@ -48,7 +48,7 @@ import numpy as np
 
 from ..config import SCHEMA, Config, Key
 from ..plant.fmu import PeriodTrace
-from ..loop import Result
+from ..results import Result
 
 HOST = "127.0.0.1"
 

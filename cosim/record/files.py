@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..loop import Result
+from ..results import Result
 
 PERIOD_COLUMNS = ["k", "error_l2", "error_db", "nonzeros", "groups", "state_norm", "controller_us"]
 

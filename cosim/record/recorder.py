@@ -229,7 +229,7 @@ class Recorder:
         if self.strict:
             self._strict_before = rr.strict_mode()
             rr.set_strict_mode(True)
-        from ..loop import reference_function
+        from ..assemble import reference_function
         self.reference = reference_function(cfg)
         self.T = float(cfg["sim.period"])
         self.L = int(cfg["sim.steps_per_period"])

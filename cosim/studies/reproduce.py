@@ -104,7 +104,7 @@ def slots(cfg: Config) -> int:
 
 def reference_coefficients(cfg: Config, n_quad: int = 4096) -> np.ndarray:
     """⟨r, ψ_m⟩ for the configured basis: exact for r ∈ V_M (rectangle rule on n_quad > 2M points)."""
-    from ..loop import reference_function
+    from ..assemble import reference_function
     T = cfg["sim.period"]
     basis = Basis(T, cfg["basis.harmonics"], cfg["basis.kind"])
     t = np.arange(n_quad) * (T / n_quad)

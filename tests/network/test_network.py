@@ -355,10 +355,11 @@ def test_signing_key_files(tmp_path):
 def test_state_link_from_config_loses_states_and_the_controller_keeps_the_last():
     """channel.state_*: the sensor direction has its own lossy link; a lost x[k] leaves the controller
     with the last state received (the accounting counts it)."""
-    import cosim.loop as loop
+    from cosim.assemble import make_channel
     from cosim.config import resolve
+    from cosim.loop import run
     cfg = resolve("paper", overrides={"plant.model": "exact", "sim.periods": 40, "channel.state_loss": 0.3})
-    ch = loop.make_channel(cfg)
+    ch = make_channel(cfg)
     seen = []
     orig = ch.sense
 
@@ -367,7 +368,7 @@ def test_state_link_from_config_loses_states_and_the_controller_keeps_the_last()
         seen.append((x.copy(), got.copy()))
         return got
     ch.sense = spy
-    res = loop.run(cfg, channel=ch)
+    res = run(cfg, channel=ch)
     assert res.periods == 40
     stale = sum(not np.array_equal(x, got) for x, got in seen)
     lost = ch.state_link.stats.lost

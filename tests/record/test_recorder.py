@@ -9,7 +9,8 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 from cosim.config import resolve
-from cosim.loop import make_channel, run
+from cosim.assemble import make_channel
+from cosim.loop import run
 from cosim.record.recorder import Recorder, blueprint, config_toml, read_back
 
 PERIODS = 12

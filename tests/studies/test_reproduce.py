@@ -6,7 +6,7 @@ import pytest
 from cosim.cli import main as cli  # the command as a user types it
 from cosim import resolve, run
 from cosim.studies import reproduce
-from cosim.loop import reference_function
+from cosim.assemble import reference_function
 from cosim.studies.stability import L2LoopMap, critical_mu2
 
 BASE = {"plant.model": "exact", "channel.enabled": False}

@@ -1,0 +1,86 @@
+"""From a configuration to the nodes of Fig. 1: the plant model, the plant node, the controller's settings,
+the reference and the channel.  The single-process loop and the HIL nodes build their pieces here, so
+both run the same plant, DAC, controller and reference for the same configuration.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+
+from .config import Config
+from .control.controller import ControlSettings
+from .model.basis import Basis
+from .model.dac import Dac
+from .model.lti import StateSpace
+from .network.ideal import Channel, IdealChannel
+from .plant.exact import ExactPlant
+
+
+def make_channel(cfg: Config) -> Channel:
+    """``channel.enabled``: real frames over the emulated link (``cosim.network.channel``), else ideal."""
+    if not cfg["channel.enabled"]:
+        return IdealChannel()
+    from .network.channel import NetworkChannel
+    section = {k: v for k, v in cfg.section("channel").items() if k != "enabled"}
+    return NetworkChannel.from_config(section, cfg.n_coeffs, cfg["basis.kind"], cfg["sim.period"], cfg["sim.seed"])
+
+
+def reference_function(cfg: Config) -> Callable[[np.ndarray], np.ndarray]:
+    """r(t) = offset + Σ a sin(ωt) + Σ a cos(ωt) (paper: sin 10t + cos 5t)."""
+    offset, sins, coss = cfg["reference.offset"], cfg["reference.sin"], cfg["reference.cos"]
+
+    def r(t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        out = np.full(t.shape, offset)
+        for a, w in sins:
+            out += a * np.sin(w * t)
+        for a, w in coss:
+            out += a * np.cos(w * t)
+        return out
+    return r
+
+
+def build_plant_model(cfg: Config) -> tuple[StateSpace, Basis, Dac]:
+    plant = StateSpace(cfg["plant.A"], cfg["plant.b"], cfg["plant.c"], cfg["plant.d"])
+    basis = Basis(cfg["sim.period"], cfg["basis.harmonics"], cfg["basis.kind"])
+    dac = Dac(basis, cfg["dac.kind"], cfg["sim.steps_per_period"])
+    return plant, basis, dac
+
+
+def control_settings(cfg: Config) -> ControlSettings:
+    c = cfg.section("control")
+    return ControlSettings(method=c["method"], samples=c["samples"], mu=c["mu"], mu2=c["mu2"],
+                           iterations=c["iterations"], start=c["start"], step=c["step"],
+                           cost_scale=c["cost_scale"], grid=cfg["basis.grid"], truncation=c["truncation"])
+
+
+def builtin_plant_parameters(cfg: Config) -> dict[str, float]:
+    """Parameter values for the project's own plant FMU (A, b, c, d, x0 by element name)."""
+    A = cfg["plant.A"]
+    params = {f"A[{i + 1},{j + 1}]": A[i][j] for i in range(len(A)) for j in range(len(A))}
+    for name in ("b", "c", "x0"):
+        params.update({f"{name}[{i + 1}]": v for i, v in enumerate(cfg[f"plant.{name}"])})
+    params["d"] = cfg["plant.d"]
+    return params
+
+
+def make_plant(cfg: Config, plant: StateSpace, dac: Dac):
+    """The plant node: exact LTI map, or the FMU (built-in plant built on demand).
+
+    ``plant.parameters.NAME`` set the FMU's parameters by name (over the built-in plant's A, b, c, d,
+    x0); ``plant.states`` names the variables the sensor reads.
+    """
+    if cfg["plant.model"] == "exact":
+        return ExactPlant(plant, dac, np.array(cfg["plant.x0"]))
+    from .plant.fmu import FmuPlant
+    path = cfg["plant.fmu"]
+    params: dict[str, Any] = {}
+    if not path:
+        from .plant.build import build_plant_fmu
+        path = build_plant_fmu(fmi_version=cfg["plant.fmi_version"], nx=plant.n_states)
+        params = builtin_plant_parameters(cfg)
+    params.update(cfg.section("plant.parameters"))
+    return FmuPlant(path, dac, interface=cfg["plant.interface"], input_name=cfg["plant.input"],
+                    output_name=cfg["plant.output"], parameters=params,
+                    rtol=cfg["plant.rtol"], atol=cfg["plant.atol"], states=cfg["plant.states"] or None)

@@ -1,0 +1,71 @@
+"""What one closed-loop run produced: ``Result``, one row per completed period, and its summary."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .config import Config
+from .model.metrics import rms, to_db
+from .plant.fmu import PeriodTrace
+
+
+@dataclass
+class Result:
+    """Everything one run produced; per-period arrays have one row per completed period."""
+
+    config: Config
+    verdict: str = "ok"                    # ok | unstable | failed
+    message: str = ""
+    theta: list[np.ndarray] = field(default_factory=list)      # θ[k] (basis coordinates)
+    theta_hat: list[np.ndarray] = field(default_factory=list)  # θ̂[k] applied by the DAC
+    x: list[np.ndarray] = field(default_factory=list)          # x[k] at the start of period k
+    x_final: np.ndarray | None = None
+    nonzeros: list[int] = field(default_factory=list)
+    groups: list[int] = field(default_factory=list)            # nonzero groups (transmitted units)
+    error_sq: list[float] = field(default_factory=list)        # ‖e_k‖₂²
+    traces: list[PeriodTrace] = field(default_factory=list)
+    controller_us: list[float] = field(default_factory=list)
+    wall_s: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def periods(self) -> int:
+        return len(self.error_sq)
+
+    @property
+    def rms(self) -> float:
+        return rms(np.array(self.error_sq), self.config["sim.period"])
+
+    @property
+    def error_db(self) -> np.ndarray:
+        return to_db(np.sqrt(np.array(self.error_sq)))
+
+    @property
+    def average_sparsity(self) -> float:
+        return float(np.mean(self.nonzeros)) if self.nonzeros else float("nan")
+
+    def time_grid(self) -> np.ndarray:
+        """Absolute times of every trace sample (period k: kT + iτ, i = 0..L)."""
+        L, T = self.config["sim.steps_per_period"], self.config["sim.period"]
+        i = np.arange(L + 1)
+        return np.concatenate([(k * L + i) * (T / L) for k in range(self.periods)]) if self.periods else np.empty(0)
+
+    def summary(self) -> dict[str, Any]:
+        s = {
+            "verdict": self.verdict,
+            "message": self.message,
+            "periods_completed": self.periods,
+            "periods_requested": self.config["sim.periods"],
+            "rms_error": self.rms if self.periods else None,
+            "average_sparsity": self.average_sparsity if self.periods else None,
+            "nonzero_count_convention": self.config["metrics.nonzero_count"],
+            "n_coeffs": self.config.n_coeffs,
+            "final_state": None if self.x_final is None else [float(v) for v in self.x_final],
+            "controller_median_us": float(np.median(self.controller_us)) if self.controller_us else None,
+            "wall_time_s": self.wall_s,
+            "config": self.config.nested(),
+        }
+        s.update(self.extra)
+        return s
