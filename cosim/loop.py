@@ -24,7 +24,8 @@ from .config import Config
 from .control.controller import Controller, group_sizes
 from .network.ideal import Channel
 from .results import Result
-from .plant.fmu import DacOutput, FmuError
+from .plant.errors import FmuError
+from .plant.interface import DacOutput
 from .model.metrics import nonzeros, simpson_weights
 
 

@@ -8,7 +8,7 @@ import numpy as np
 
 from .config import Config
 from .model.metrics import rms, to_db
-from .plant.fmu import PeriodTrace
+from .plant.interface import PeriodTrace
 
 
 @dataclass

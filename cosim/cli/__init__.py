@@ -38,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from ..plant.build import FmuBuildError
-    from ..plant.fmu import FmuSetupError
+    from ..plant.errors import FmuSetupError
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

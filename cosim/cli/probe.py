@@ -30,7 +30,8 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 def cmd_probe(args) -> int:
     from ..config import parse_assignment, resolve
-    from ..plant.fmu import FmuSetupError, describe
+    from ..plant.description import describe
+    from ..plant.errors import FmuSetupError
     from ..assemble import build_plant_model, make_plant
     desc = describe(args.fmu)
     for line in desc.lines():

@@ -54,7 +54,8 @@ from channel.udp_forwarder import PortInUseError
 from ..model.basis import real_coordinates
 from ..config import Config
 from ..control.controller import Controller, group_sizes
-from ..plant.fmu import DacOutput, FmuError
+from ..plant.errors import FmuError
+from ..plant.interface import DacOutput
 from ..model.lti import PeriodModel
 from ..assemble import build_plant_model, control_settings, make_plant, reference_function
 from ..loop import diverged

@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from ..config import SCHEMA, Config, Key
-from ..plant.fmu import PeriodTrace
+from ..plant.interface import PeriodTrace
 from ..results import Result
 
 HOST = "127.0.0.1"

@@ -12,7 +12,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from .fmu import DacOutput, PeriodTrace
+from .interface import DacOutput, PeriodTrace
 from ..model.lti import PeriodModel, StateSpace
 
 

@@ -10,12 +10,8 @@ the applied input u on the communication grid t = kT + iτ, i = 0..L (τ = T/L; 
 counters); ``extra_times`` adds outputs at other times of the period (the identification uses it
 for the controller's sample grid).
 
-* Co-Simulation: each communication step sets u(iτ) and — for an FOH DAC — the first input
-  derivative (FMI 2.0 ``fmi2SetRealInputDerivatives``), then ``doStep(t_i, τ)``.  FMI 3.0 CS has no
-  input derivatives, so only a ZOH DAC can drive it exactly.
-* Model Exchange: the project integrates ẋ = f(x, u(t)) itself with scipy's ``solve_ivp``
-  (``method``, ``rtol``, ``atol``) and evaluates u(t) from the DAC at the solver's own times, so
-  any DAC kind (including ``ideal``) is fed exactly as configured.
+How a period is stepped: ``cosim.plant.fmu_cs`` (Co-Simulation) and ``cosim.plant.fmu_me`` (Model
+Exchange, integrated by the project); the model description is read in ``cosim.plant.description``.
 
 Every FMI call goes through fmpy's status check; ``FmuPlant._guard`` turns a failure into
 ``FmuError`` naming the FMI function, the status, the period and the FMU's own log lines (kept in
@@ -25,181 +21,21 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import difflib
 import shutil
 import tempfile
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
 
 from ..model.dac import Dac
+from .description import NO_STATES_HINT, REAL_TYPES, check_binary, discovered_states, resolve_variable, variable_size
+from .errors import FmuError, FmuSetupError, status_name
+from .fmu_cs import advance_cs
+from .fmu_me import advance_me
+from .interface import DacOutput, PeriodTrace
 
-STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
-REAL_TYPES = ("Real", "Float64", "Float32")
 _LOG_KEEP = 2000
-
-
-class FmuError(RuntimeError):
-    """An FMU call failed; carries the FMI function, status, period and the FMU's log lines."""
-
-    def __init__(self, function: str, status: str, k: int | None, log: list[str], hint: str = ""):
-        self.function, self.status, self.k, self.log = function, status, k, list(log)
-        where = f" at period k={k}" if k is not None else ""
-        lines = "".join(f"\n  FMU log: {line}" for line in self.log[-10:]) or "\n  (the FMU logged nothing)"
-        super().__init__(f"{function} returned {status}{where}{lines}" + (f"\n  hint: {hint}" if hint else ""))
-
-
-class FmuSetupError(ValueError):
-    """The FMU cannot be used as configured (missing variable, no binary, no states, ...)."""
-
-
-@dataclass
-class DacOutput:
-    """What the DAC hands the plant for one period: θ̂ (real coordinates) and the step program."""
-
-    theta_real: np.ndarray
-    values: np.ndarray   # u(iτ), i = 0..L−1
-    slopes: np.ndarray   # du/dt on each step (0 for ZOH)
-    dac: Dac
-
-    @classmethod
-    def of(cls, dac: Dac, theta_real: np.ndarray) -> "DacOutput":
-        values, slopes = dac.segments(np.asarray(theta_real, dtype=float))
-        return cls(np.asarray(theta_real, dtype=float), values, slopes, dac)
-
-
-@dataclass
-class PeriodTrace:
-    """y and u on the communication grid of one period, i = 0..L (u at i = L is the left limit).
-
-    ``y_extra``: y at the ``extra_times`` asked of ``advance`` (None otherwise).
-    """
-
-    y: np.ndarray
-    u: np.ndarray
-    y_extra: np.ndarray | None = None
-
-
-# -- the model description ------------------------------------------------------------------------
-def _status_name(s) -> str:
-    return STATUS[s] if isinstance(s, int) and 0 <= s < len(STATUS) else str(s)
-
-
-def resolve_variable(md, name: str, what: str):
-    """The variable called ``name``, or an error listing the closest names."""
-    names = {v.name: v for v in md.modelVariables}
-    if name in names:
-        return names[name]
-    close = difflib.get_close_matches(name, list(names), n=5, cutoff=0.4)
-    raise FmuSetupError(f"{what}: {name!r} is not a variable of the FMU {md.modelName!r}; "
-                        f"closest matches: {', '.join(close) if close else 'none'}")
-
-
-def variable_size(md, var, overrides: dict[str, Any] | None = None) -> int:
-    """Number of scalars of a (FMI 3.0 array) variable: the product of its dimensions."""
-    size = 1
-    by_vr = {v.valueReference: v for v in md.modelVariables}
-    for dim in getattr(var, "dimensions", None) or []:
-        if dim.start is not None:
-            size *= int(dim.start)
-        else:
-            ref = dim.variable or by_vr.get(dim.valueReference)
-            value = (overrides or {}).get(ref.name, ref.start)
-            size *= int(np.prod(np.atleast_1d(np.asarray(str(value).split() if isinstance(value, str) else value,
-                                                         dtype=float)).astype(int)))
-    return size
-
-
-def discovered_states(md) -> list:
-    """Continuous states: the variables that the model description links to a derivative."""
-    return [d.variable.derivative for d in md.derivatives if d.variable.derivative is not None]
-
-
-@dataclass
-class FmuDescription:
-    """What ``cosim probe`` prints: the FMU's interface and capabilities."""
-
-    path: Path
-    model_name: str
-    fmi_version: str
-    generation_tool: str
-    interfaces: list[str]
-    inputs: list[tuple[str, str]]          # (name, type)
-    outputs: list[tuple[str, str]]
-    states: list[str]
-    parameters: list[tuple[str, str, Any, str]]   # (name, type, start, causality)
-    platforms: list[str]
-    capabilities: dict[str, dict[str, Any]] = field(default_factory=dict)
-
-    def lines(self) -> list[str]:
-        out = [f"FMU          {self.path.name}: model {self.model_name!r}, FMI {self.fmi_version}, "
-               f"exported by {self.generation_tool or 'an unnamed tool'}",
-               f"interfaces   {', '.join(self.interfaces) or 'none'}",
-               f"binaries     {', '.join(self.platforms) or 'none'}"]
-        for kind, caps in self.capabilities.items():
-            out.append(f"{kind:12s} " + ", ".join(f"{k}={v}" for k, v in caps.items()))
-        fmt = lambda vs: ", ".join(f"{n} ({t})" for n, t in vs) or "none"  # noqa: E731
-        out.append(f"inputs       {fmt(self.inputs)}")
-        out.append(f"outputs      {fmt(self.outputs)}")
-        out.append(f"states       {', '.join(self.states) if self.states else NO_STATES_HINT}")
-        out.append(f"parameters   {len(self.parameters)}")
-        for name, typ, start, causality in self.parameters:
-            out.append(f"  {name} = {start} ({typ}{', ' + causality if causality != 'parameter' else ''})")
-        return out
-
-
-NO_STATES_HINT = ("none: the model description links no variable to a derivative (ModelStructure/"
-                  "Derivatives), so the sensor cannot read x[k] by itself. Options: name the variables that "
-                  "form the state with plant.states = [\"name\", ...] (they must determine the future "
-                  "output: positions and velocities, integrator outputs); or use the FMU's Model Exchange "
-                  "interface if it has one; or run the exact LTI model (plant.model = \"exact\") with "
-                  "(A, b, c, d) in the config")
-
-
-def describe(path: str | Path) -> FmuDescription:
-    import fmpy
-    from fmpy import read_model_description
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no FMU file at {path}")
-    md = read_model_description(str(path))
-    caps = {}
-    for kind, desc in (("cs", md.coSimulation), ("me", md.modelExchange)):
-        if desc is None:
-            continue
-        c = {"modelIdentifier": desc.modelIdentifier,
-             "getSetState": bool(desc.canGetAndSetFMUstate),
-             "directionalDerivatives": bool(desc.providesDirectionalDerivative),
-             "needsExecutionTool": bool(desc.needsExecutionTool)}
-        if kind == "cs":
-            c["inputDerivatives"] = bool(desc.canInterpolateInputs) and not md.fmiVersion.startswith("3")
-            c["variableStep"] = bool(desc.canHandleVariableCommunicationStepSize)
-        else:
-            c["eventIndicators"] = int(md.numberOfEventIndicators or 0)
-        caps[kind] = c
-    params = [(v.name, v.type, v.start, v.causality) for v in md.modelVariables
-              if v.causality in ("parameter", "structuralParameter")]
-    return FmuDescription(
-        path=path, model_name=md.modelName, fmi_version=md.fmiVersion,
-        generation_tool=md.generationTool or "", interfaces=list(caps),
-        inputs=[(v.name, v.type) for v in md.modelVariables if v.causality == "input"],
-        outputs=[(v.name, v.type) for v in md.modelVariables if v.causality == "output"],
-        states=[v.name for v in discovered_states(md)], parameters=params,
-        platforms=fmpy.supported_platforms(str(path)), capabilities=caps)
-
-
-def check_binary(path: Path, md) -> None:
-    import fmpy
-    platforms = fmpy.supported_platforms(str(path))
-    if fmpy.platform in platforms:
-        return
-    here = fmpy.platform if md.fmiVersion.startswith("2") else fmpy.platform_tuple
-    hint = (" It ships C sources: compile a binary for this platform first "
-            "(e.g. fmpy.util.compile_platform_binary)." if "c-code" in platforms else "")
-    raise FmuSetupError(f"the FMU {path.name} has no binary for this platform ({here}); it has: "
-                        f"{', '.join(p for p in platforms if p != 'c-code') or 'none'}.{hint}")
 
 
 # -- the plant --------------------------------------------------------------------------------------
@@ -296,7 +132,7 @@ class FmuPlant:
         try:
             yield
         except FMICallException as e:
-            raise FmuError(e.function, _status_name(e.status), self.k, self.log, hint=hint) from None
+            raise FmuError(e.function, status_name(e.status), self.k, self.log, hint=hint) from None
 
     def call(self, function: str, *args):
         """One FMI call by fmpy's name (``doStep``, ``setReal``, ...), status checked."""
@@ -308,7 +144,7 @@ class FmuPlant:
         status, category, message = args[-3:]
         text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
         cat = category.decode("utf-8", "replace") if isinstance(category, bytes) else str(category)
-        self.log.append(f"[{_status_name(status)}] {cat}: {text}")
+        self.log.append(f"[{status_name(status)}] {cat}: {text}")
         if len(self.log) > _LOG_KEEP:
             del self.log[: len(self.log) - _LOG_KEEP]
 
@@ -446,35 +282,37 @@ class FmuPlant:
                 self.fmu.fmi2SetContinuousStates(self.fmu.component, buf, n)
 
     def _bind_fast_calls(self):
-        """Pre-built ctypes arguments: the per-step calls then cost one foreign call each (fmpy checks
-        each status and raises FMICallException, translated in ``_guard``)."""
+        """The per-step calls with pre-built ctypes arguments, one foreign call each (fmpy checks each
+        status and raises FMICallException, translated in ``_guard``): ``set_u``/``get_y`` move
+        ``u_buf``/``y_buf``, ``set_du`` the FOH slope in ``du_buf``, ``do_step(t, h)`` for Co-Simulation.
+        ``fmu_cs`` and ``fmu_me`` step a period with them."""
         f, c = self.fmu, self.fmu.component
-        self._u_buf = (ctypes.c_double * 1)()
-        self._y_buf = (ctypes.c_double * 1)()
+        self.u_buf = (ctypes.c_double * 1)()
+        self.y_buf = (ctypes.c_double * 1)()
         vr_u = (ctypes.c_uint32 * 1)(self.u_var.valueReference)
         vr_y = (ctypes.c_uint32 * 1)(self.y_var.valueReference)
         if self.fmi3:
-            self._set_u = lambda: f.fmi3SetFloat64(c, vr_u, 1, self._u_buf, 1)
-            self._get_y = lambda: f.fmi3GetFloat64(c, vr_y, 1, self._y_buf, 1)
+            self.set_u = lambda: f.fmi3SetFloat64(c, vr_u, 1, self.u_buf, 1)
+            self.get_y = lambda: f.fmi3GetFloat64(c, vr_y, 1, self.y_buf, 1)
             if self.interface == "cs":
                 flags = [ctypes.c_bool() for _ in range(3)]
                 last = ctypes.c_double()
-                self._do_step = lambda t, h: f.fmi3DoStep(c, t, h, True, ctypes.byref(flags[0]),
+                self.do_step = lambda t, h: f.fmi3DoStep(c, t, h, True, ctypes.byref(flags[0]),
                                                           ctypes.byref(flags[1]), ctypes.byref(flags[2]),
                                                           ctypes.byref(last))
         else:
-            self._set_u = lambda: f.fmi2SetReal(c, vr_u, 1, self._u_buf)
-            self._get_y = lambda: f.fmi2GetReal(c, vr_y, 1, self._y_buf)
+            self.set_u = lambda: f.fmi2SetReal(c, vr_u, 1, self.u_buf)
+            self.get_y = lambda: f.fmi2GetReal(c, vr_y, 1, self.y_buf)
             if self.interface == "cs":
                 order = (ctypes.c_int * 1)(1)
-                self._du_buf = (ctypes.c_double * 1)()
-                self._set_du = lambda: f.fmi2SetRealInputDerivatives(c, vr_u, 1, order, self._du_buf)
-                self._do_step = lambda t, h: f.fmi2DoStep(c, t, h, True)
+                self.du_buf = (ctypes.c_double * 1)()
+                self.set_du = lambda: f.fmi2SetRealInputDerivatives(c, vr_u, 1, order, self.du_buf)
+                self.do_step = lambda t, h: f.fmi2DoStep(c, t, h, True)
         if self.interface == "me":
             self.n_me = (f.getNumberOfContinuousStates() if self.fmi3 else self.md.numberOfContinuousStates)
             needs = (getattr(self.kind, "needsCompletedIntegratorStep", True) if self.fmi3
                      else not getattr(self.kind, "completedIntegratorStepNotNeeded", False))
-            self._needs_completed = bool(needs)
+            self.needs_completed_step = bool(needs)
 
     # -- the plant node ---------------------------------------------------------------------------
     def state(self) -> np.ndarray:
@@ -491,118 +329,8 @@ class FmuPlant:
         self.k = k
         with self._guard():
             if self.interface == "cs":
-                return self._advance_cs(k, u, extra_times)
-            return self._advance_me(k, u, extra_times)
-
-    def _advance_cs(self, k: int, u: DacOutput, extra_times) -> PeriodTrace:
-        L, tau = u.dac.steps_per_period, u.dac.step
-        y = np.empty(L + 1)
-        ub, yb = self._u_buf, self._y_buf
-        foh = u.dac.kind == "foh"
-        values, slopes = u.values.tolist(), u.slopes.tolist()
-        base = k * L
-        splits: dict[int, list[tuple[float, int]]] = {}
-        on_grid: list[tuple[int, int]] = []
-        if extra_times is not None:
-            for j, t in enumerate(np.asarray(extra_times, dtype=float)):
-                i_near = int(round(t / tau))
-                if abs(t - i_near * tau) <= 1e-9 * tau:
-                    on_grid.append((j, min(max(i_near, 0), L)))
-                elif not self.variable_step:
-                    raise FmuSetupError(
-                        f"the Co-Simulation FMU {self.md.modelName!r} cannot vary its communication step, so y is "
-                        f"only seen on the grid iτ (τ = T/{L}); t = {t:.6g} is off it. Choose sim.steps_per_period "
-                        "so the controller's sample grid lies on the communication grid (a multiple of N for "
-                        "basis.grid = 'open', of N − 1 for 'closed'), or use plant.interface = 'me'")
-                else:
-                    splits.setdefault(int(np.floor(t / tau)), []).append((t - np.floor(t / tau) * tau, j))
-        y_extra = np.empty(0 if extra_times is None else len(extra_times))
-        for i in range(L):
-            ub[0] = values[i]
-            self._set_u()
-            if foh:
-                self._du_buf[0] = slopes[i]
-                self._set_du()
-            if i == 0:
-                self._get_y()
-                y[0] = yb[0]
-            t_i = (base + i) * tau
-            if i in splits:  # identification only: stop inside the step at the requested times
-                done = 0.0
-                for delta, j in sorted(splits[i]):
-                    self._do_step(t_i + done, delta - done)
-                    self._get_y()
-                    y_extra[j] = yb[0]
-                    ub[0] = values[i] + slopes[i] * delta
-                    self._set_u()
-                    if foh:
-                        self._set_du()
-                    done = delta
-                self._do_step(t_i + done, tau - done)
-            else:
-                self._do_step(t_i, tau)
-            self._get_y()
-            y[i + 1] = yb[0]
-        for j, i in on_grid:
-            y_extra[j] = y[i]
-        u_grid = np.append(u.values, u.values[-1] + u.slopes[-1] * tau)
-        return PeriodTrace(y=y, u=u_grid, y_extra=None if extra_times is None else y_extra)
-
-    def _advance_me(self, k: int, u: DacOutput, extra_times) -> PeriodTrace:
-        from scipy.integrate import solve_ivp
-        L, tau = u.dac.steps_per_period, u.dac.step
-        T = u.dac.basis.period
-        t0 = k * T
-        n = self.n_me
-        x_buf = (ctypes.c_double * n)()
-        dx_buf = (ctypes.c_double * n)()
-        f, c = self.fmu, self.fmu.component
-        theta = u.theta_real
-        dac = u.dac
-        u_of = dac.evaluator(theta)
-        set_time = f.fmi3SetTime if self.fmi3 else f.fmi2SetTime
-        set_x = f.fmi3SetContinuousStates if self.fmi3 else f.fmi2SetContinuousStates
-        get_x = f.fmi3GetContinuousStates if self.fmi3 else f.fmi2GetContinuousStates
-        get_dx = f.fmi3GetContinuousStateDerivatives if self.fmi3 else f.fmi2GetDerivatives
-
-        def set_point(t, x):
-            set_time(c, t)
-            x_buf[:] = list(x)
-            set_x(c, x_buf, n)
-            # left limit at the period end: the DAC of period k only knows θ̂[k]
-            self._u_buf[0] = u_of(min(t - t0, T))
-            self._set_u()
-
-        def rhs(t, x):
-            set_point(t, x)
-            get_dx(c, dx_buf, n)
-            return np.frombuffer(dx_buf, dtype=float).copy()
-
-        get_x(c, x_buf, n)
-        x0 = np.frombuffer(x_buf, dtype=float).copy()
-        rel = np.arange(L + 1) * tau
-        if extra_times is not None:
-            rel = np.union1d(rel, np.clip(np.asarray(extra_times, dtype=float), 0.0, T))
-        t_eval = t0 + rel
-        # Hold DACs have kinks at the knots: the step is capped at τ there; ideal is smooth.
-        sol = solve_ivp(rhs, (t_eval[0], t_eval[-1]), x0, method=self.method, t_eval=t_eval,
-                        rtol=self.rtol, atol=self.atol, max_step=tau if dac.kind != "ideal" else np.inf)
-        if not sol.success:
-            raise FmuError("solve_ivp", "error", k, self.log + [sol.message])
-        y_all = np.empty(len(t_eval))
-        for i, t in enumerate(t_eval):
-            set_point(t, sol.y[:, i])
-            self._get_y()
-            y_all[i] = self._y_buf[0]
-        set_point(t_eval[-1], sol.y[:, -1])   # leave the FMU at the period end
-        if self._needs_completed:
-            f.completedIntegratorStep()
-        grid_idx = np.searchsorted(rel, np.arange(L + 1) * tau)
-        y_extra = None
-        if extra_times is not None:
-            y_extra = y_all[np.searchsorted(rel, np.clip(np.asarray(extra_times, dtype=float), 0.0, T))]
-        u_grid = dac.input_at(theta, np.arange(L + 1) * tau)
-        return PeriodTrace(y=y_all[grid_idx], u=u_grid, y_extra=y_extra)
+                return advance_cs(self, k, u, extra_times)
+            return advance_me(self, k, u, extra_times)
 
     def _free(self):
         if self.fmu is None:

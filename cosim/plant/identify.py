@@ -31,7 +31,9 @@ import numpy as np
 
 from ..model.basis import Basis, sample_times
 from ..model.dac import Dac
-from .fmu import DacOutput, FmuPlant, FmuSetupError
+from .errors import FmuSetupError
+from .fmu import FmuPlant
+from .interface import DacOutput
 from ..model.lti import PeriodModel, StateSpace
 
 #: relative superposition/scaling residual above which the plant counts as nonlinear

@@ -8,7 +8,10 @@ import pytest
 from cosim.model.basis import Basis
 from cosim.model.dac import Dac
 from cosim.plant.build import SATURATED_PLANT_DIR, build_fmu, build_plant_fmu
-from cosim.plant.fmu import DacOutput, FmuError, FmuPlant, FmuSetupError, describe
+from cosim.plant.description import describe
+from cosim.plant.errors import FmuError, FmuSetupError
+from cosim.plant.fmu import FmuPlant
+from cosim.plant.interface import DacOutput
 from cosim.model.lti import PeriodModel, paper_plant
 
 T = 2 * np.pi

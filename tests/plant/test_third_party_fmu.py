@@ -21,7 +21,9 @@ import pytest
 from cosim.model.basis import Basis, sample_times
 from cosim.config import resolve
 from cosim.model.dac import Dac
-from cosim.plant.fmu import FmuPlant, FmuSetupError, describe
+from cosim.plant.description import describe
+from cosim.plant.errors import FmuSetupError
+from cosim.plant.fmu import FmuPlant
 from cosim.plant.identify import identify
 from cosim.loop import run
 from cosim.model.lti import StateSpace, paper_plant
