@@ -67,6 +67,6 @@ def cmd_run(args) -> int:
         paths["recording"] = out / "run.rrd"
     print("  wrote " + ", ".join(str(p) for p in paths.values()))
     if args.view and recorder:
-        from ..record.recorder import view
+        from ..record.viewer import view
         view(paths["recording"])
     return 0 if result.verdict != "failed" else 1

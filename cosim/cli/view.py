@@ -13,7 +13,7 @@ def register(subparsers) -> None:
 
 
 def cmd_view(args) -> int:
-    from ..record.recorder import view
+    from ..record.viewer import view
     path = Path(args.dir)
     rrd = path if path.suffix == ".rrd" else path / "run.rrd"
     if not rrd.is_file():

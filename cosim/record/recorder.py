@@ -1,19 +1,19 @@
-"""Stream a run into a rerun recording (``run.rrd``) that explains itself, and read it back.
+"""Stream a run into a rerun recording (``run.rrd``) that explains itself.
 
 Usage (the loop's ``on_period`` hook)::
 
-    channel = cosim.loop.make_channel(cfg)          # optional: lets the recorder see link events live
+    channel = cosim.assemble.make_channel(cfg)        # optional: lets the recorder see link events live
     rec = Recorder(out / "run.rrd", cfg, channel=channel)
     result = cosim.loop.run(cfg, channel=channel, on_period=rec.period)
     rec.finish(result, channel)
 
 The file is opened with ``RecordingStream.save(path, default_blueprint=...)`` at construction, so the
-layout of :func:`blueprint` is stored in the file and ``rerun run.rrd`` opens on it.  Periods are
+layout of ``cosim.record.blueprint.blueprint`` is stored in the file and ``rerun run.rrd`` opens on it.  Periods are
 buffered and handed to the SDK (which streams them into the file) every ``flush_every`` periods and
 on finish/close, so a run that stops half-way — verdict ``unstable``/``failed``, or an exception (use
 the recorder as a context manager) — leaves a readable file with every completed period; a process
 killed outright loses at most the last ``flush_every`` periods (the file then has no footer, which
-:func:`read_back` reports).
+``cosim.record.readback.read_back`` reports).
 
 Content (entity paths; timelines ``sim_time`` = simulated seconds, ``period`` = k):
 
@@ -47,8 +47,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 import time
 import uuid
 from pathlib import Path
@@ -56,154 +54,17 @@ from typing import Any
 
 import numpy as np
 import rerun as rr
-import rerun.blueprint as rrb
 
 from ..config import Config
+from .blueprint import COLORS, blueprint
+from .columns import tensor_column
+from .metadata import config_toml, jsonable, versions
 from ..model.metrics import to_db
 
 SIGNALS = ("y", "r", "u", "e")
 PERIOD_SCALARS = ("metrics/nonzeros", "metrics/groups", "metrics/error_db", "metrics/controller_us")
 LINK_SCALARS = ("link/frame_bytes", "link/wire_bits", "link/payload_bits")
 BAD_FATES = ("late", "lost", "rejected")
-
-_COLORS = {"y": [31, 119, 180], "r": [255, 127, 14], "u": [44, 160, 44], "e": [214, 39, 40],
-           "events": [228, 26, 28], "theta": [31, 119, 180], "theta_hat": [148, 103, 189]}
-
-
-# ------------------------------------------------------------------------------------------- layout
-def blueprint(period: float = 2 * math.pi, window_periods: float = 3.0) -> rrb.Blueprint:
-    """Default layout: signals left; coefficients, metrics and texts right; time panel on sim_time.
-
-    The signal plots show ``window_periods`` periods before the time cursor (and one after); the
-    per-period metrics show the whole run.  The time panel follows the newest data, so a finished run
-    opens on its last period.
-    """
-    rng = rrb.TimeRange(start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window_periods * period),
-                        end=rrb.TimeRangeBoundary.cursor_relative(seconds=period))
-    window = rrb.TimeAxis(view_range=rng)
-    whole = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
-                                                  end=rrb.TimeRangeBoundary.infinite()))
-
-    def ts(name: str, contents: list[str], axis=whole) -> rrb.TimeSeriesView:
-        origin = "/" + contents[0].strip("/").split("/")[0]
-        return rrb.TimeSeriesView(name=name, origin=origin, contents=contents, axis_x=axis)
-
-    signals = rrb.Vertical(
-        ts("y and r (× link events)", ["/signals/y", "/signals/r", "/signals/events"], window),
-        ts("u (DAC output)", ["/signals/u"], window),
-        ts("e = y − r", ["/signals/e"], window),
-        row_shares=[2, 1, 1],
-    )
-    coefficients = rrb.Horizontal(
-        rrb.BarChartView(name="θ[k] (controller)", origin="/coefficients/theta"),
-        rrb.BarChartView(name="θ̂[k] (applied by the DAC)", origin="/coefficients/theta_hat"),
-    )
-    metrics = rrb.Tabs(
-        ts("‖θ[k]‖₀", ["/metrics/nonzeros", "/metrics/groups"]),
-        ts("‖e_k‖ dB", ["/metrics/error_db"]),
-        ts("frame bytes", ["/link/frame_bytes"]),
-        ts("wire bits", ["/link/wire_bits", "/link/payload_bits"]),
-        ts("controller µs", ["/metrics/controller_us"]),
-    )
-    texts = rrb.Tabs(
-        rrb.TextLogView(name="link events", origin="/", contents=["/link/events", "/run/log"]),
-        rrb.TextDocumentView(name="summary", origin="/run/summary"),
-        rrb.TextDocumentView(name="config", origin="/run/config"),
-        rrb.TextDocumentView(name="metadata", origin="/run/metadata"),
-    )
-    right = rrb.Vertical(coefficients, metrics, texts, row_shares=[2, 2, 2])
-    return rrb.Blueprint(
-        rrb.Horizontal(signals, right, column_shares=[3, 2]),
-        rrb.TimePanel(timeline="sim_time", play_state="following", state="collapsed"),
-        rrb.SelectionPanel(state="collapsed"),
-        rrb.BlueprintPanel(state="collapsed"),
-    )
-
-
-# ------------------------------------------------------------------------------------------- metadata
-def config_toml(cfg: Config) -> str:
-    """The resolved config as TOML (keys whose value is none are written as comments)."""
-    def value(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, float):
-            return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(value(x) for x in v) + "]"
-        if isinstance(v, (int, np.integer)):
-            return str(int(v))
-        return json.dumps(str(v), ensure_ascii=False)
-
-    lines = [f"# cosim-ncs configuration (source: {cfg.source or 'n/a'})"]
-    for section, keys in cfg.nested().items():
-        lines += ["", f"[{section}]"]
-        for k, v in keys.items():
-            lines.append(f"# {k} = none" if v is None else f"{k} = {value(v)}")
-    return "\n".join(lines) + "\n"
-
-
-def versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-    out = {"python": sys.version.split()[0]}
-    for name in ("cosim-ncs", "fmpy", "numpy", "scipy", "pymavlink", "rerun-sdk"):
-        try:
-            out[name] = version(name)
-        except PackageNotFoundError:
-            out[name] = "not installed"
-    return out
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        f = float(obj)
-        return f if math.isfinite(f) else str(f)
-    if obj is None or isinstance(obj, (bool, int, str)):
-        return obj
-    return str(obj)
-
-
-class _ArrowBatch:
-    """A ready-made arrow array in the ``ComponentBatchLike`` shape ``ComponentColumn`` expects."""
-
-    def __init__(self, array) -> None:
-        self.array = array
-
-    def as_arrow_array(self):
-        return self.array
-
-
-_TENSOR: dict[str, Any] = {}
-
-
-def _tensor_column(rows: np.ndarray) -> rr.ComponentColumn:
-    """``BarChart:values`` for n periods at once: n rows of 1-D float64 tensors (shape [N]), the same
-    arrow layout ``rr.BarChart(values)`` produces for one row."""
-    import pyarrow as pa
-    from rerun._unions import build_dense_union
-    if not _TENSOR:
-        vb = next(b for b in rr.BarChart(np.zeros(2)).as_component_batches()
-                  if str(b.component_descriptor()).endswith(":values"))
-        _TENSOR.update(descriptor=vb.component_descriptor(), type=vb.as_arrow_array().type)
-    dt = _TENSOR["type"]
-    rows = np.ascontiguousarray(rows, dtype=np.float64)
-    n, width = rows.shape
-    shape = pa.ListArray.from_arrays(pa.array(np.arange(n + 1, dtype=np.int32)),
-                                     pa.array(np.full(n, width, dtype=np.uint64)), type=dt.field("shape").type)
-    names = pa.nulls(n, type=dt.field("names").type)
-    inner = pa.ListArray.from_arrays(pa.array(np.arange(0, n * width + 1, width, dtype=np.int32)),
-                                     pa.array(rows.ravel()))
-    buffer = build_dense_union(dt.field("buffer").type, "F64", inner)
-    array = pa.StructArray.from_arrays([shape, names, buffer], fields=list(dt)).cast(dt)
-    return rr.ComponentColumn(_TENSOR["descriptor"], _ArrowBatch(array))
-
 
 # ------------------------------------------------------------------------------------------- recorder
 class Recorder:
@@ -260,13 +121,13 @@ class Recorder:
     def _log_static(self) -> None:
         log = self._log
         for s in SIGNALS:
-            log(f"signals/{s}", rr.SeriesLines(colors=_COLORS[s], names=s), static=True)
+            log(f"signals/{s}", rr.SeriesLines(colors=COLORS[s], names=s), static=True)
         # bar chart x axis (m = −M..M, or real-basis positions) and colour, static; values per period
         for name in ("theta", "theta_hat"):
-            proto = rr.BarChart(np.zeros(self._abscissa.size), abscissa=self._abscissa, color=_COLORS[name])
+            proto = rr.BarChart(np.zeros(self._abscissa.size), abscissa=self._abscissa, color=COLORS[name])
             log(f"coefficients/{name}", [b for b in proto.as_component_batches()
                                          if not str(b.component_descriptor()).endswith(":values")], static=True)
-        log("signals/events", rr.SeriesPoints(colors=_COLORS["events"], names="link event",
+        log("signals/events", rr.SeriesPoints(colors=COLORS["events"], names="link event",
                                               markers="cross", marker_sizes=12.0), static=True)
         for path, name in (("metrics/nonzeros", f"‖θ‖₀ ({self.cfg['metrics.nonzero_count']})"),
                            ("metrics/groups", "nonzero groups"), ("metrics/error_db", "‖e_k‖₂ [dB]"),
@@ -283,7 +144,7 @@ class Recorder:
         md += [f"| {k} | {v} |" for k, v in meta.items() if k != "versions"]
         md += ["", "## versions", "", "| package | version |", "| --- | --- |"]
         md += [f"| {k} | {v} |" for k, v in meta["versions"].items()]
-        md += ["", "```json", json.dumps(_jsonable(meta), indent=2), "```"]
+        md += ["", "```json", json.dumps(jsonable(meta), indent=2), "```"]
         log("run/metadata", rr.TextDocument("\n".join(md), media_type=rr.MediaType.MARKDOWN), static=True)
         rr.send_recording_name(f"{self.cfg.source or 'run'} · {self.cfg['plant.model']} · "
                                f"{self.cfg['control.method']} · seed {self.cfg['sim.seed']}", recording=self.rec)
@@ -375,7 +236,7 @@ class Recorder:
         (the SDK's ``BarChart`` converter refuses batches); per-period ``log`` if that is refused."""
         if self.bulk_bars:
             try:
-                col = _tensor_column(rows)
+                col = tensor_column(rows)
                 self.rec.send_columns(path, indexes=[rr.TimeColumn("period", sequence=ks),
                                                      rr.TimeColumn("sim_time", duration=ks * self.T)],
                                       columns=[col], strict=True)
@@ -486,7 +347,7 @@ class Recorder:
                   f"- wall time: {result.wall_s:.3f} s (recorder {self.overhead_s:.3f} s)",
                   f"- link events: {self.n_events}"]
         lines += [f"- {line}" for line in result.extra.get("report_lines", [])]
-        lines += ["", "```json", json.dumps(_jsonable(s), indent=2, ensure_ascii=False), "```"]
+        lines += ["", "```json", json.dumps(jsonable(s), indent=2, ensure_ascii=False), "```"]
         return "\n".join(lines)
 
     def close(self) -> None:
@@ -515,95 +376,3 @@ class Recorder:
         self.close()
 
 
-# ------------------------------------------------------------------------------------------- reading back
-def read_back(path: str | Path) -> dict[str, Any]:
-    """What an .rrd holds, via ``rerun.chunk.RrdReader`` (works on files without a footer too).
-
-    Returns ``{"path", "application_id", "recording_id", "footer": bool (False: the writer never
-    closed the file, e.g. a killed run), "blueprint": bool, "blueprints": n,
-    "timelines": [...], "entities": {path: {"rows", "static_rows", "chunks", "timelines"}},
-    "texts": {path: last text of a TextDocument/TextLog}, "n_chunks"}``. Entities starting with
-    ``__`` (recording properties) are under ``"properties"``.
-    """
-    import warnings
-    from rerun.chunk import RrdReader
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"no recording at {str(path)!r}")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")     # "RRD file has no footer": a run that was killed
-        reader = RrdReader(path)
-    recs = reader.recordings()
-    try:
-        footer = bool(recs) and reader.store(store=recs[0]) is not None
-    except (RuntimeError, ValueError):
-        footer = False
-    out: dict[str, Any] = {"path": str(path), "footer": footer, "blueprint": bool(reader.blueprints()),
-                           "blueprints": len(reader.blueprints()), "entities": {}, "properties": {},
-                           "timelines": [], "texts": {}, "n_chunks": 0}
-    if not recs:
-        out.update(application_id=None, recording_id=None)
-        return out
-    out.update(application_id=recs[0].application_id, recording_id=recs[0].recording_id)
-    timelines: set[str] = set()
-    for chunk in reader.stream(store=recs[0]):
-        out["n_chunks"] += 1
-        ent = chunk.entity_path.lstrip("/")
-        group = out["properties"] if ent.startswith("__") else out["entities"]
-        e = group.setdefault(ent, {"rows": 0, "static_rows": 0, "chunks": 0, "timelines": []})
-        e["chunks"] += 1
-        if chunk.is_static:
-            e["static_rows"] += chunk.num_rows
-        else:
-            e["rows"] += chunk.num_rows
-        names = [n for n in chunk.timeline_names if n not in ("log_tick", "log_time")] \
-            if hasattr(chunk, "timeline_names") else []
-        e["timelines"] = sorted(set(e["timelines"]) | set(names))
-        timelines |= set(chunk.timeline_names)
-        text = _last_text(chunk)
-        if text is not None:
-            out["texts"][ent] = text
-    out["timelines"] = sorted(timelines)
-    return out
-
-
-def _last_text(chunk) -> str | None:
-    batch = chunk.to_record_batch()
-    for name in batch.schema.names:
-        if name.endswith(":text") and ("TextDocument" in name or "TextLog" in name):
-            col = batch.column(name).to_pylist()
-            vals = [v for v in col if v]
-            if vals:
-                v = vals[-1]
-                return v[-1] if isinstance(v, list) else v
-    return None
-
-
-def rerun_executable() -> str:
-    """The ``rerun`` viewer binary shipped with rerun-sdk (``RERUN_CLI_PATH`` overrides), so the process
-    :func:`view` returns is the viewer itself (``python -m rerun`` would be a wrapper around it)."""
-    import os
-    if os.environ.get("RERUN_CLI_PATH"):
-        return os.environ["RERUN_CLI_PATH"]
-    try:
-        import rerun_cli
-        exe = Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
-        if exe.exists():
-            return str(exe)
-    except ImportError:
-        pass
-    import shutil
-    found = shutil.which("rerun")
-    if not found:
-        raise FileNotFoundError("the rerun viewer was not found (pip install rerun-sdk)")
-    return found
-
-
-def view(path: str | Path, wait: bool = False) -> subprocess.Popen:
-    """Open ``path`` in the native rerun viewer (the ``rerun`` binary shipped with rerun-sdk)."""
-    p = Path(path)
-    if not p.exists():
-        raise FileNotFoundError(f"no recording at {str(p)!r} (run `cosim run --out DIR` first)")
-    proc = subprocess.Popen([rerun_executable(), str(p)])
-    if wait:
-        proc.wait()
-    return proc

@@ -20,7 +20,7 @@ import pytest
 from channel.framing import FrameCodec, install_mavutil_dialect
 from channel.link import LinkConfig
 from channel.udp_forwarder import UdpForwarder
-from cosim.record.recorder import read_back
+from cosim.record.readback import read_back
 from cosim.config import resolve
 from cosim.hil.orchestrator import HIL_KEYS, assemble, hil_settings, run_hil
 from cosim.hil.nodes import ControlReceiver, read_records

@@ -11,7 +11,10 @@ from rerun.chunk import RrdReader
 from cosim.config import resolve
 from cosim.assemble import make_channel
 from cosim.loop import run
-from cosim.record.recorder import Recorder, blueprint, config_toml, read_back
+from cosim.record.blueprint import blueprint
+from cosim.record.metadata import config_toml
+from cosim.record.readback import read_back
+from cosim.record.recorder import Recorder
 
 PERIODS = 12
 SIGNALS = ("signals/y", "signals/r", "signals/u", "signals/e")

@@ -1,0 +1,59 @@
+"""The layout a recording opens on (stored in the ``.rrd`` by ``Recorder``): signals on the left;
+coefficients, per-period metrics and texts on the right; the time panel on ``sim_time``."""
+from __future__ import annotations
+
+import math
+
+import rerun.blueprint as rrb
+
+COLORS = {"y": [31, 119, 180], "r": [255, 127, 14], "u": [44, 160, 44], "e": [214, 39, 40],
+           "events": [228, 26, 28], "theta": [31, 119, 180], "theta_hat": [148, 103, 189]}
+
+
+def blueprint(period: float = 2 * math.pi, window_periods: float = 3.0) -> rrb.Blueprint:
+    """Default layout: signals left; coefficients, metrics and texts right; time panel on sim_time.
+
+    The signal plots show ``window_periods`` periods before the time cursor (and one after); the
+    per-period metrics show the whole run.  The time panel follows the newest data, so a finished run
+    opens on its last period.
+    """
+    rng = rrb.TimeRange(start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window_periods * period),
+                        end=rrb.TimeRangeBoundary.cursor_relative(seconds=period))
+    window = rrb.TimeAxis(view_range=rng)
+    whole = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
+                                                  end=rrb.TimeRangeBoundary.infinite()))
+
+    def ts(name: str, contents: list[str], axis=whole) -> rrb.TimeSeriesView:
+        origin = "/" + contents[0].strip("/").split("/")[0]
+        return rrb.TimeSeriesView(name=name, origin=origin, contents=contents, axis_x=axis)
+
+    signals = rrb.Vertical(
+        ts("y and r (× link events)", ["/signals/y", "/signals/r", "/signals/events"], window),
+        ts("u (DAC output)", ["/signals/u"], window),
+        ts("e = y − r", ["/signals/e"], window),
+        row_shares=[2, 1, 1],
+    )
+    coefficients = rrb.Horizontal(
+        rrb.BarChartView(name="θ[k] (controller)", origin="/coefficients/theta"),
+        rrb.BarChartView(name="θ̂[k] (applied by the DAC)", origin="/coefficients/theta_hat"),
+    )
+    metrics = rrb.Tabs(
+        ts("‖θ[k]‖₀", ["/metrics/nonzeros", "/metrics/groups"]),
+        ts("‖e_k‖ dB", ["/metrics/error_db"]),
+        ts("frame bytes", ["/link/frame_bytes"]),
+        ts("wire bits", ["/link/wire_bits", "/link/payload_bits"]),
+        ts("controller µs", ["/metrics/controller_us"]),
+    )
+    texts = rrb.Tabs(
+        rrb.TextLogView(name="link events", origin="/", contents=["/link/events", "/run/log"]),
+        rrb.TextDocumentView(name="summary", origin="/run/summary"),
+        rrb.TextDocumentView(name="config", origin="/run/config"),
+        rrb.TextDocumentView(name="metadata", origin="/run/metadata"),
+    )
+    right = rrb.Vertical(coefficients, metrics, texts, row_shares=[2, 2, 2])
+    return rrb.Blueprint(
+        rrb.Horizontal(signals, right, column_shares=[3, 2]),
+        rrb.TimePanel(timeline="sim_time", play_state="following", state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+    )
