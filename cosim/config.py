@@ -248,7 +248,7 @@ SCHEMA: dict[str, Key] = {
 
 def _channel_check(name: str):
     def check(key, v):
-        from .network.channel import check_channel_key
+        from .network.settings import check_channel_key
         try:
             return check_channel_key(name, v)
         except ValueError as e:
@@ -257,7 +257,7 @@ def _channel_check(name: str):
 
 
 def _channel_keys() -> dict[str, Key]:
-    from .network.channel import CHANNEL_HELP, CHANNEL_KEYS
+    from .network.settings import CHANNEL_HELP, CHANNEL_KEYS
     defaults = {**CHANNEL_KEYS, "enabled": True}  # the paper default sends real frames over an ideal link
     return {f"channel.{k}": Key(v, _channel_check(k), CHANNEL_HELP[k]) for k, v in defaults.items()}
 

@@ -60,7 +60,7 @@ from ..model.lti import PeriodModel
 from ..assemble import build_plant_model, control_settings, make_plant, reference_function
 from ..loop import diverged
 from ..model.metrics import nonzeros, simpson_weights
-from ..network.channel import CONTROLLER_ID, SENSOR_ID, load_signing_key
+from ..network.settings import CONTROLLER_ID, SENSOR_ID, load_signing_key
 
 POLL_S = 0.05          # longest wait between checks of the stop flag
 MAX_DATAGRAM = 65535

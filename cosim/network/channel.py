@@ -42,8 +42,7 @@ rejected, it keeps using the last state received (a stale x[k'], k' < k; zeros b
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
-from pathlib import Path
+from dataclasses import asdict
 from typing import Any
 
 import numpy as np
@@ -52,192 +51,9 @@ from channel.codec import CodecConfig, CodecError, EncodedPacket, decode, encode
 from channel.framing import FrameCodec, FrameError, Reassembler
 from channel.link import Link, LinkConfig
 
-DROPOUT_POLICIES = ("hold", "zero")
-FATES = ("delivered", "late", "lost", "rejected")
-CONTROLLER_ID = (1, 1)   # (system_id, component_id) of the controller's frames
-SENSOR_ID = (2, 1)       # idem, the sensor's
-SIGNING_T0 = 1           # first signing timestamp: deterministic, +1 per frame (FrameCodec)
-
-# -- configuration keys (flat names; the project schema prefixes them with "channel.") -------------------
-CHANNEL_KEYS: dict[str, Any] = {
-    "enabled": False, "rate_bps": None, "delay_s": 0.0, "jitter_s": 0.0, "loss": 0.0, "burst": None,
-    "loss_bad": 1.0, "duplicate": 0.0, "reorder": 0.0, "reorder_delay_s": 0.0, "corrupt": 0.0,
-    "queue_bytes": None, "index_coding": "auto", "value_coding": "float32", "value_bits": 12,
-    "budget_bits": None, "signing_key_file": "", "dropout": "hold", "deadline_s": 0.0,
-    "state_rate_bps": None, "state_delay_s": 0.0, "state_loss": 0.0, "state_deadline_s": 0.0,
-}
-
-CHANNEL_HELP: dict[str, str] = {
-    "enabled": "send θ[k] over the simulated network (false = the paper's ideal channel)",
-    "rate_bps": "bottleneck rate in bit/s, counting frame + 28 IP/UDP bytes; none = infinitely fast",
-    "delay_s": "propagation delay in seconds",
-    "jitter_s": "extra delay ~ Uniform[0, jitter_s) seconds (never reorders by itself)",
-    "loss": "loss probability per datagram (in the good state when burst is set)",
-    "burst": "Gilbert-Elliott burst loss [p_good_to_bad, p_bad_to_good]; none = independent loss",
-    "loss_bad": "loss probability in the bad state of the burst model",
-    "duplicate": "probability a datagram is delivered twice (the copy is never applied twice)",
-    "reorder": "probability a datagram is held back by reorder_delay_s",
-    "reorder_delay_s": "how long a reordered datagram is held back, in seconds",
-    "corrupt": "probability per datagram of one flipped bit (caught by the CRC, counted as rejected)",
-    "queue_bytes": "bytes that may wait behind the datagram in service; none = unbounded queue",
-    "index_coding": "support coding: auto, fixed, bitmap or enumerative",
-    "value_coding": "value coding: float32, float16 or uniform",
-    "value_bits": "bits per value b for uniform value coding (2..24)",
-    "budget_bits": "payload bit budget per period (smallest coefficients dropped); none = unlimited",
-    "signing_key_file": "MAVLink 2 signing key file (32 raw bytes or 64 hex chars); empty = unsigned",
-    "dropout": "what the DAC plays when θ[k] did not arrive in time: hold (last θ̂) or zero",
-    "deadline_s": "θ[k] is applied on [kT, (k+1)T) if all its frames arrived by kT + deadline_s (0..T)",
-    "state_rate_bps": "sensor → controller link (PLANT_STATE frames): rate in bit/s; none = infinitely fast",
-    "state_delay_s": "sensor → controller link: propagation delay in seconds",
-    "state_loss": "sensor → controller link: loss probability per frame",
-    "state_deadline_s": "the controller uses x[k] if it arrived by kT + state_deadline_s, else the last x received",
-}
-
-
-def _bad(key: str, value: Any, allowed: str) -> ValueError:
-    return ValueError(f"channel.{key} = {value!r}: must be {allowed}")
-
-
-def _is_none(value: Any) -> bool:
-    return value is None or value == "" or (isinstance(value, str) and value.lower() == "none")
-
-
-def _num(key: str, value: Any, allowed: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise _bad(key, value, allowed)
-    return float(value)
-
-
-def _int(key: str, value: Any, allowed: str) -> int:
-    if isinstance(value, float) and value.is_integer():
-        value = int(value)
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise _bad(key, value, allowed)
-    return value
-
-
-def load_signing_key(path: str | Path) -> bytes:
-    """32-byte key from a file holding 32 raw bytes or 64 hex digits (surrounding whitespace allowed)."""
-    p = Path(path)
-    expected = "32 raw bytes or 64 hexadecimal characters"
-    try:
-        raw = p.read_bytes()
-    except OSError as err:
-        raise ValueError(f"channel.signing_key_file = {str(p)!r}: cannot read it ({err.strerror}); "
-                         f"expected a file of {expected}") from None
-    if len(raw) == 32:
-        return raw
-    text = raw.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    raise ValueError(f"channel.signing_key_file = {str(p)!r}: holds {len(raw)} bytes that are not a key; "
-                     f"expected {expected}")
-
-
-def check_channel_key(key: str, value: Any) -> Any:
-    """Validate one channel key (flat name) and return its normalised value; ValueError names key, value
-    and what is allowed. "none"/"" mean None for the optional keys (TOML has no null)."""
-    if key not in CHANNEL_KEYS:
-        raise ValueError(f"unknown channel key {key!r}; keys: {', '.join(CHANNEL_KEYS)}")
-    if key == "enabled":
-        if not isinstance(value, bool):
-            raise _bad(key, value, "true or false")
-        return value
-    if key in ("rate_bps", "state_rate_bps", "budget_bits", "queue_bytes", "burst") and _is_none(value):
-        return None
-    if key in ("rate_bps", "state_rate_bps"):
-        v = _num(key, value, "a number > 0 (bit/s) or none")
-        if v <= 0:
-            raise _bad(key, value, "a number > 0 (bit/s) or none")
-        return v
-    if key in ("delay_s", "jitter_s", "reorder_delay_s", "deadline_s", "state_delay_s", "state_deadline_s"):
-        v = _num(key, value, "a finite number of seconds ≥ 0")
-        if v < 0:
-            raise _bad(key, value, "a finite number of seconds ≥ 0")
-        return v
-    if key in ("loss", "loss_bad", "duplicate", "reorder", "corrupt", "state_loss"):
-        v = _num(key, value, "a probability in [0, 1]")
-        if not 0.0 <= v <= 1.0:
-            raise _bad(key, value, "a probability in [0, 1]")
-        return v
-    if key == "burst":
-        allowed = "none or [p_good_to_bad, p_bad_to_good], both in [0, 1]"
-        if not isinstance(value, (list, tuple)) or len(value) != 2:
-            raise _bad(key, value, allowed)
-        ps = tuple(_num(key, p, allowed) for p in value)
-        if not all(0.0 <= p <= 1.0 for p in ps):
-            raise _bad(key, value, allowed)
-        return ps
-    if key in ("queue_bytes", "budget_bits"):
-        allowed = "an integer ≥ 0 or none"
-        v = _int(key, value, allowed)
-        if v < 0:
-            raise _bad(key, value, allowed)
-        return v
-    if key == "index_coding":
-        options = ("auto", "fixed", "bitmap", "enumerative")
-        if value not in options:
-            raise _bad(key, value, "one of " + ", ".join(options))
-        return value
-    if key == "value_coding":
-        options = ("float32", "float16", "uniform")
-        if value not in options:
-            raise _bad(key, value, "one of " + ", ".join(options))
-        return value
-    if key == "value_bits":
-        v = _int(key, value, "an integer in [2, 24]")
-        if not 2 <= v <= 24:
-            raise _bad(key, value, "an integer in [2, 24]")
-        return v
-    if key == "signing_key_file":
-        if not isinstance(value, str):
-            raise _bad(key, value, "a file path (string), or empty for unsigned frames")
-        if value:
-            load_signing_key(value)
-        return value
-    if key == "dropout":
-        if value not in DROPOUT_POLICIES:
-            raise _bad(key, value, "one of " + ", ".join(DROPOUT_POLICIES))
-        return value
-    raise AssertionError(key)  # every key is handled above
-
-
-# -- accounting ----------------------------------------------------------------------------------------
-@dataclass
-class FrameRecord:
-    """One datagram the controller sent; ``fate`` is "pending" until it settles."""
-    id: int                       # Link datagram id
-    k: int
-    frag_index: int
-    n_bytes: int                  # MAVLink frame length
-    fate: str = "pending"         # delivered | late | lost | rejected | pending
-    reason: str | None = None     # rejected: FrameError reason (field) / "codec:<field>" / ...; lost: cause
-    t_arrival: float | None = None
-
-
-@dataclass
-class PeriodRecord:
-    """What period k sent and what the DAC applied."""
-    k: int
-    status: str = "applied"       # applied | incomplete | encode_error   (incomplete → dropout)
-    dropout: bool = False         # the dropout policy was applied in this period
-    payload_bits: int = 0         # EncodedPacket.data_bits
-    payload_bytes: int = 0
-    frame_bytes: int = 0          # sum of MAVLink frame lengths
-    wire_bits: int = 0            # (frame bytes + overhead per datagram) × 8
-    n_frames: int = 0
-    n_nonzero: int = 0            # nonzero groups of θ[k] before coding (complex: pairs m = 0..M)
-    n_values: int = 0             # real values of θ[k] before the budget (complex: 2·pairs − [θ_0 ≠ 0])
-    n_sent: int = 0               # groups in the packet, after the budget
-    dropped: int = 0              # groups the budget dropped
-    value_bits: int = 0           # bits per value actually used (uniform: the budget may lower b)
-    quant_error: float | None = None  # ‖θ̂[k] − θ[k]‖₂ when θ̂[k] was delivered (coding + budget error)
-    applied_error: float = 0.0    # ‖applied − θ[k]‖₂ (the dropout vector when not delivered)
-    error: str | None = None      # encode error message
-    frames: list[FrameRecord] = field(default_factory=list)
+from .accounting import FATES, FrameRecord, PeriodRecord
+from .settings import (CHANNEL_KEYS, CONTROLLER_ID, DROPOUT_POLICIES, SENSOR_ID, SIGNING_T0, bad_value,
+                       check_channel_key, load_signing_key)
 
 
 def _check_deadline(name: str, value: float, period_s: float) -> float:
@@ -316,7 +132,7 @@ class NetworkChannel:
             v[key] = check_channel_key(key, value)
         for key in ("deadline_s", "state_deadline_s"):
             if v[key] > period_s:
-                raise _bad(key, v[key], f"in [0, T = {period_s:g}] seconds")
+                raise bad_value(key, v[key], f"in [0, T = {period_s:g}] seconds")
         link = LinkConfig(rate_bps=v["rate_bps"], queue_bytes=v["queue_bytes"], delay_s=v["delay_s"],
                           jitter_s=v["jitter_s"], loss=v["loss"], burst=v["burst"], loss_bad=v["loss_bad"],
                           duplicate=v["duplicate"], reorder=v["reorder"], reorder_delay_s=v["reorder_delay_s"],

@@ -25,7 +25,7 @@ from cosim.config import resolve
 from cosim.hil.orchestrator import HIL_KEYS, assemble, hil_settings, run_hil
 from cosim.hil.nodes import ControlReceiver, read_records
 from cosim.loop import run
-from cosim.network.channel import CONTROLLER_ID
+from cosim.network.settings import CONTROLLER_ID
 from channel.codec import CodecConfig, encode
 
 LO = "127.0.0.1"

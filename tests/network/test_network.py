@@ -9,8 +9,8 @@ import pytest
 from channel.codec import CodecConfig, encode
 from channel.framing import FrameCodec
 from channel.link import LinkConfig
-from cosim.network.channel import (CHANNEL_HELP, CHANNEL_KEYS, CONTROLLER_ID, NetworkChannel, check_channel_key,
-                           load_signing_key)
+from cosim.network.channel import NetworkChannel
+from cosim.network.settings import CHANNEL_HELP, CHANNEL_KEYS, CONTROLLER_ID, check_channel_key, load_signing_key
 
 T = 2 * math.pi
 N = 101

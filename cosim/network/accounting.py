@@ -1,0 +1,41 @@
+"""Frame and period accounting of the control direction: every datagram the controller sent ends with
+exactly one fate (``FATES``), and each period records what was sent and what the DAC applied."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+FATES = ("delivered", "late", "lost", "rejected")
+
+
+@dataclass
+class FrameRecord:
+    """One datagram the controller sent; ``fate`` is "pending" until it settles."""
+    id: int                       # Link datagram id
+    k: int
+    frag_index: int
+    n_bytes: int                  # MAVLink frame length
+    fate: str = "pending"         # delivered | late | lost | rejected | pending
+    reason: str | None = None     # rejected: FrameError reason (field) / "codec:<field>" / ...; lost: cause
+    t_arrival: float | None = None
+
+
+@dataclass
+class PeriodRecord:
+    """What period k sent and what the DAC applied."""
+    k: int
+    status: str = "applied"       # applied | incomplete | encode_error   (incomplete → dropout)
+    dropout: bool = False         # the dropout policy was applied in this period
+    payload_bits: int = 0         # EncodedPacket.data_bits
+    payload_bytes: int = 0
+    frame_bytes: int = 0          # sum of MAVLink frame lengths
+    wire_bits: int = 0            # (frame bytes + overhead per datagram) × 8
+    n_frames: int = 0
+    n_nonzero: int = 0            # nonzero groups of θ[k] before coding (complex: pairs m = 0..M)
+    n_values: int = 0             # real values of θ[k] before the budget (complex: 2·pairs − [θ_0 ≠ 0])
+    n_sent: int = 0               # groups in the packet, after the budget
+    dropped: int = 0              # groups the budget dropped
+    value_bits: int = 0           # bits per value actually used (uniform: the budget may lower b)
+    quant_error: float | None = None  # ‖θ̂[k] − θ[k]‖₂ when θ̂[k] was delivered (coding + budget error)
+    applied_error: float = 0.0    # ‖applied − θ[k]‖₂ (the dropout vector when not delivered)
+    error: str | None = None      # encode error message
+    frames: list[FrameRecord] = field(default_factory=list)
