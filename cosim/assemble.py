@@ -8,12 +8,15 @@ from typing import Any, Callable
 
 import numpy as np
 
+from channel.codec import CodecConfig
+
 from .config import Config
 from .control.controller import ControlSettings
 from .model.basis import Basis
 from .model.dac import Dac
 from .model.lti import StateSpace
 from .network.ideal import Channel, IdealChannel
+from .network.settings import load_signing_key
 from .plant.exact import ExactPlant
 
 
@@ -84,3 +87,11 @@ def make_plant(cfg: Config, plant: StateSpace, dac: Dac):
     return FmuPlant(path, dac, interface=cfg["plant.interface"], input_name=cfg["plant.input"],
                     output_name=cfg["plant.output"], parameters=params,
                     rtol=cfg["plant.rtol"], atol=cfg["plant.atol"], states=cfg["plant.states"] or None)
+
+
+def codec_settings(cfg: Config) -> tuple[CodecConfig, bytes | None]:
+    """The codec (``channel.index_coding`` … ``channel.budget_bits``) and the signing key of ``cfg``."""
+    c = cfg.section("channel")
+    codec = CodecConfig(c["index_coding"], c["value_coding"], c["value_bits"], c["budget_bits"])
+    key = load_signing_key(c["signing_key_file"]) if c["signing_key_file"] else None
+    return codec, key

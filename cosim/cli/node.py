@@ -49,7 +49,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 
 
 def _node_socket(args, what: str) -> socket.socket:
-    from ..hil.nodes import bind_udp, parse_address
+    from ..hil.transport import bind_udp, parse_address
     if args.listen_fd is not None:
         return socket.socket(fileno=args.listen_fd)
     if not args.listen:
@@ -59,7 +59,8 @@ def _node_socket(args, what: str) -> socket.socket:
 
 def cmd_node(args) -> int:
     from channel.udp_forwarder import PortInUseError
-    from ..hil.nodes import ControllerNode, PlantNode, Records, StopFlag, parse_address
+    from ..hil.nodes import ControllerNode, PlantNode
+    from ..hil.transport import Records, StopFlag, parse_address
     stop = StopFlag(watch_parent=args.exit_with_parent).install()
     try:
         cfg = config_from_args(args)

@@ -1,6 +1,6 @@
 """The plant node and the controller node as separate processes over UDP (hardware-in-the-loop style).
 
-The nodes are the single-process loop's own pieces (``cosim.loop``: ``make_plant``, ``Controller``, the
+The nodes are the single-process loop's own pieces (``cosim.assemble``: ``make_plant``, ``Controller``, the
 DAC, the codec and ``FrameCodec``), split at the wire. The plant is the clock master::
 
     t_k     = t0 + k T / s                    wall clock (time.monotonic), s = hil.time_scale
@@ -34,199 +34,33 @@ records file and flushes it, so whatever happened before a crash or Ctrl-C is ke
 """
 from __future__ import annotations
 
-import errno
-import json
 import os
 import select
-import signal
 import socket
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from channel.codec import CodecConfig, CodecError, decode, encode
-from channel.framing import FrameCodec, FrameError, Reassembler
-from channel.udp_forwarder import PortInUseError
+from channel.codec import encode
+from channel.framing import FrameCodec, FrameError
 
-from ..model.basis import real_coordinates
+from ..assemble import build_plant_model, codec_settings, control_settings, make_plant, reference_function
 from ..config import Config
 from ..control.controller import Controller, group_sizes
+from ..loop import diverged
+from ..model.basis import real_coordinates
+from ..model.lti import PeriodModel
+from ..model.metrics import nonzeros, simpson_weights
 from ..plant.errors import FmuError
 from ..plant.interface import DacOutput
-from ..model.lti import PeriodModel
-from ..assemble import build_plant_model, control_settings, make_plant, reference_function
-from ..loop import diverged
-from ..model.metrics import nonzeros, simpson_weights
-from ..network.settings import CONTROLLER_ID, SENSOR_ID, load_signing_key
-
-POLL_S = 0.05          # longest wait between checks of the stop flag
-MAX_DATAGRAM = 65535
-
-
-# ---------------------------------------------------------------------------------------- small helpers
-def parse_address(text: str) -> tuple[str, int]:
-    """``"127.0.0.1:14550"`` → ``("127.0.0.1", 14550)``."""
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise ValueError(f"address {text!r} must be HOST:PORT with PORT in 0..65535, e.g. 127.0.0.1:14550")
-    return ("127.0.0.1" if host == "localhost" else host), int(port)
-
-
-def bind_udp(addr: tuple[str, int], what: str) -> socket.socket:
-    """A bound UDP socket; a port in use raises PortInUseError naming ``what`` and the address."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(addr)
-    except OSError as exc:
-        s.close()
-        if exc.errno == errno.EADDRINUSE:
-            raise PortInUseError(errno.EADDRINUSE, f"{what}: UDP port {addr[1]} on {addr[0]} is already in use "
-                                 "(another cosim node, forwarder or ground station?): stop it, choose another "
-                                 "port, or use port 0 for an ephemeral one") from None
-        raise OSError(exc.errno, f"{what}: cannot bind UDP {addr[0]}:{addr[1]}: {exc.strerror}") from None
-    return s
-
-
-def vec(theta: np.ndarray) -> dict[str, list[float]] | list[float]:
-    """JSON form of a vector (floats round-trip exactly through json)."""
-    theta = np.asarray(theta)
-    if np.iscomplexobj(theta):
-        return {"re": theta.real.tolist(), "im": theta.imag.tolist()}
-    return theta.astype(float).tolist()
-
-
-def unvec(v) -> np.ndarray:
-    if isinstance(v, dict):
-        return np.array(v["re"]) + 1j * np.array(v["im"])
-    return np.array(v, dtype=float)
-
-
-class Records:
-    """Append-only JSON-lines file, flushed after every line (None = discard)."""
-
-    def __init__(self, path: str | Path | None):
-        self._f = open(path, "a", buffering=1) if path else None
-
-    def write(self, **rec: Any) -> None:
-        if self._f is not None:
-            self._f.write(json.dumps(rec, allow_nan=True) + "\n")
-            self._f.flush()
-
-    def close(self) -> None:
-        if self._f is not None:
-            self._f.close()
-
-
-def read_records(path: str | Path) -> list[dict]:
-    """Lines of a records file; a torn last line (process killed mid-write) is skipped."""
-    out = []
-    p = Path(path)
-    if not p.is_file():
-        return out
-    for line in p.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return out
-
-
-class StopFlag:
-    """Set by SIGINT/SIGTERM, or when the parent process is gone (``watch_parent``)."""
-
-    def __init__(self, watch_parent: bool = False):
-        self.reason: str | None = None
-        self._ppid = os.getppid() if watch_parent else None
-
-    def install(self) -> StopFlag:
-        def handler(signum, _frame):
-            self.reason = signal.Signals(signum).name
-        signal.signal(signal.SIGINT, handler)
-        signal.signal(signal.SIGTERM, handler)
-        return self
-
-    def __bool__(self) -> bool:
-        if self.reason is None and self._ppid is not None and os.getppid() != self._ppid:
-            self.reason = "parent_exited"
-        return self.reason is not None
-
-
-def _codec_settings(cfg: Config) -> tuple[CodecConfig, bytes | None]:
-    c = cfg.section("channel")
-    codec = CodecConfig(c["index_coding"], c["value_coding"], c["value_bits"], c["budget_bits"])
-    key = load_signing_key(c["signing_key_file"]) if c["signing_key_file"] else None
-    return codec, key
+from ..network.receiver import ControlReceiver
+from ..network.settings import CONTROLLER_ID, SENSOR_ID
+from .transport import MAX_DATAGRAM, POLL_S, Records, StopFlag, vec
 
 
 # ---------------------------------------------------------------------------------------- plant side
-class ControlReceiver:
-    """Plant-side receiver of SPARSE_CONTROL datagrams: parse, reassemble, decode (never raises).
-
-    The rules are those of ``cosim.network.channel.NetworkChannel``: a frame of an earlier period, or of the
-    current one after its decision, is ``late``; a frame claiming a period not yet begun, a PLANT_STATE,
-    or anything FrameCodec/Reassembler/decode refuses is ``rejected`` (with its reason); a fragment of an
-    already complete packet is ``ignored``.
-    """
-
-    def __init__(self, n_coeffs: int, basis_kind: str, signing_key: bytes | None):
-        self.n_coeffs, self.basis_kind = n_coeffs, basis_kind
-        self._rx = FrameCodec(*CONTROLLER_ID, signing_key=signing_key)
-        self._reassembler = Reassembler()
-        self.k = -1
-        self.open = False
-        self.theta_hat: np.ndarray | None = None
-        self.counts = dict.fromkeys(("accepted", "late", "rejected", "ignored"), 0)
-        self.rejected_by: dict[str, int] = {}
-        self.period_frames = 0                   # valid frames (any period) seen since begin()
-
-    def begin(self, k: int) -> None:
-        self.k, self.open, self.theta_hat, self.period_frames = k, True, None, 0
-
-    def close(self) -> np.ndarray | None:
-        self.open = False
-        return self.theta_hat
-
-    def _reject(self, reason: str) -> str:
-        self.counts["rejected"] += 1
-        self.rejected_by[reason] = self.rejected_by.get(reason, 0) + 1
-        return "rejected"
-
-    def feed(self, data: bytes) -> str:
-        try:
-            frame = self._rx.parse(data)
-        except FrameError as err:
-            return self._reject(f"{err.reason.value}({err.field})")
-        if frame.message != "SPARSE_CONTROL":
-            return self._reject("unexpected_message")
-        if frame.k > self.k:
-            return self._reject("future_period")
-        self.period_frames += 1
-        if frame.k < self.k or not self.open:
-            self.counts["late"] += 1
-            return "late"
-        if self.theta_hat is not None:
-            self.counts["ignored"] += 1
-            return "ignored"
-        try:
-            packet = self._reassembler.add(frame)
-            if packet is None:
-                self.counts["accepted"] += 1
-                return "accepted"
-            theta_hat = decode(packet)
-            if theta_hat.size != self.n_coeffs or packet.basis != self.basis_kind:
-                raise CodecError("n_coeffs", f"packet has N={theta_hat.size} ({packet.basis})")
-        except FrameError as err:
-            return self._reject(f"{err.reason.value}({err.field})")
-        except CodecError as err:
-            return self._reject(f"codec({err.field})")
-        self.counts["accepted"] += 1
-        self.theta_hat = theta_hat
-        return "complete"
-
-
 class PlantNode:
     """Plant, DAC, sensor and decoder; the clock master of the two-process loop."""
 
@@ -241,7 +75,7 @@ class PlantNode:
         self.Tw = self.T / self.time_scale
         self.budget_s = min(cfg["channel.deadline_s"] / self.time_scale + allowance_s, self.Tw)
         self.allowance_s = allowance_s
-        _, key = _codec_settings(cfg)
+        _, key = codec_settings(cfg)
         self.rx = ControlReceiver(cfg.n_coeffs, cfg["basis.kind"], key)
         self.tx = FrameCodec(*SENSOR_ID, signing_key=key)
         self.reference = reference_function(cfg)
@@ -388,7 +222,7 @@ class ControllerNode:
         self.draws_per_period = int(settings.method == "l1" or (settings.method == "l2-truncated"
                                                                  and schedule is None))
         self.kind = basis.kind
-        self.codec, key = _codec_settings(cfg)
+        self.codec, key = codec_settings(cfg)
         self.tx = FrameCodec(*CONTROLLER_ID, signing_key=key)
         self.rx = FrameCodec(*SENSOR_ID, signing_key=key)
         self.peer_timeout_s = peer_lost_periods * basis.period / time_scale

@@ -103,7 +103,7 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
     """Run the two-node loop; returns the assembled Result (also written to ``out``, with run.rrd
     unless ``record`` is false)."""
     from channel.udp_forwarder import PortInUseError, UdpForwarder
-    from .nodes import bind_udp
+    from .transport import bind_udp
     from ..network.channel import NetworkChannel
     from ..record.files import write_run
     out.mkdir(parents=True, exist_ok=True)
@@ -238,7 +238,7 @@ def _stats(values: list[float | None]) -> dict[str, float | None]:
 def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info: dict[str, Any] | None = None,
              interrupted: bool = False) -> Result:
     """One Result from ``out/plant.jsonl`` and ``out/controller.jsonl`` (whatever they hold)."""
-    from .nodes import read_records, unvec
+    from .transport import read_records, unvec
     info = info or {}
     plant_recs = read_records(out / "plant.jsonl")
     ctrl_recs = read_records(out / "controller.jsonl")

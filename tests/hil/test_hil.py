@@ -23,7 +23,8 @@ from channel.udp_forwarder import UdpForwarder
 from cosim.record.readback import read_back
 from cosim.config import resolve
 from cosim.hil.orchestrator import HIL_KEYS, assemble, hil_settings, run_hil
-from cosim.hil.nodes import ControlReceiver, read_records
+from cosim.hil.transport import read_records
+from cosim.network.receiver import ControlReceiver
 from cosim.loop import run
 from cosim.network.settings import CONTROLLER_ID
 from channel.codec import CodecConfig, encode
