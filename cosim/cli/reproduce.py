@@ -9,7 +9,8 @@ import argparse
 from pathlib import Path
 
 from ..studies.figures import BASE_SETTINGS
-from ..studies.reproduce import DEFAULT_OUT, DEFAULT_SEEDS, PAPER, build_report, render
+from ..studies.reproduce import DEFAULT_OUT, DEFAULT_SEEDS, PAPER, build_report
+from ..studies.reproduce_report import render
 from .args import add_config_args, config_from_args
 
 
