@@ -14,9 +14,10 @@ from .config import Config
 from .control.controller import ControlSettings
 from .model.basis import Basis
 from .model.dac import Dac
-from .model.lti import StateSpace
+from .model.lti import PeriodModel, StateSpace
 from .network.ideal import Channel, IdealChannel
 from .network.settings import load_signing_key
+from .plant.errors import FmuSetupError
 from .plant.exact import ExactPlant
 
 
@@ -87,6 +88,29 @@ def make_plant(cfg: Config, plant: StateSpace, dac: Dac):
     return FmuPlant(path, dac, interface=cfg["plant.interface"], input_name=cfg["plant.input"],
                     output_name=cfg["plant.output"], parameters=params,
                     rtol=cfg["plant.rtol"], atol=cfg["plant.atol"], states=cfg["plant.states"] or None)
+
+
+def controller_model(cfg: Config, plant_ss: StateSpace, dac: Dac, open_plant: Callable[[], Any]):
+    """``plant.model_source``: the controller's model from (A, b, c, d) or identified from the FMU.
+
+    auto: config for the exact plant and the built-in FMU, identify for any ``plant.fmu``.
+    """
+    source = cfg["plant.model_source"]
+    if source == "auto":
+        source = "identify" if (cfg["plant.model"] == "fmu" and cfg["plant.fmu"]) else "config"
+    if source == "config":
+        return PeriodModel(plant_ss, dac)
+    if cfg["plant.model"] != "fmu":
+        raise FmuSetupError("plant.model_source = 'identify' needs plant.model = 'fmu'")
+    from .model.basis import sample_times
+    from .plant.identify import identify
+    times = sample_times(dac.basis.period, dac.basis.n_coeffs, cfg["basis.grid"])
+    plant = open_plant()
+    try:
+        known = None if cfg["plant.fmu"] else plant_ss
+        return identify(plant, dac, times, known=known, seed=cfg["sim.seed"])
+    finally:
+        plant.close()
 
 
 def codec_settings(cfg: Config) -> tuple[CodecConfig, bytes | None]:

@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from .assemble import build_plant_model, control_settings, make_channel, make_plant, reference_function
+from .assemble import build_plant_model, control_settings, controller_model, make_channel, make_plant, reference_function
 from .model.basis import real_coordinates
 from .config import Config
 from .control.controller import Controller, group_sizes
@@ -51,7 +51,6 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
         truncation_schedule = l1.groups
     reference = reference_function(cfg)
     result = Result(config=cfg)
-    from .plant.identify import controller_model  # (A, b, c, d) from config, or G, H identified from the FMU
     try:
         model = controller_model(cfg, plant_ss, dac, lambda: make_plant(cfg, plant_ss, dac))
     except FmuError as err:

@@ -25,11 +25,11 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, replace
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
-from ..model.basis import Basis, sample_times
+from ..model.basis import Basis
 from ..model.dac import Dac
 from .errors import FmuSetupError
 from .fmu import FmuPlant
@@ -225,24 +225,3 @@ def identify(plant: FmuPlant, dac: Dac, times: np.ndarray | None = None, amplitu
 def plant_state_after_reset(plant: FmuPlant) -> np.ndarray:
     plant.reset()
     return plant.state()
-
-
-def controller_model(cfg, plant_ss: StateSpace, dac: Dac, open_plant: Callable[[], FmuPlant]):
-    """``plant.model_source``: the controller's model from (A, b, c, d) or identified from the FMU.
-
-    auto: config for the exact plant and the built-in FMU, identify for any ``plant.fmu``.
-    """
-    source = cfg["plant.model_source"]
-    if source == "auto":
-        source = "identify" if (cfg["plant.model"] == "fmu" and cfg["plant.fmu"]) else "config"
-    if source == "config":
-        return PeriodModel(plant_ss, dac)
-    if cfg["plant.model"] != "fmu":
-        raise FmuSetupError("plant.model_source = 'identify' needs plant.model = 'fmu'")
-    times = sample_times(dac.basis.period, dac.basis.n_coeffs, cfg["basis.grid"])
-    plant = open_plant()
-    try:
-        known = None if cfg["plant.fmu"] else plant_ss
-        return identify(plant, dac, times, known=known, seed=cfg["sim.seed"])
-    finally:
-        plant.close()
