@@ -56,7 +56,9 @@ def control_settings(cfg: Config) -> ControlSettings:
     c = cfg.section("control")
     return ControlSettings(method=c["method"], samples=c["samples"], mu=c["mu"], mu2=c["mu2"],
                            iterations=c["iterations"], start=c["start"], step=c["step"],
-                           cost_scale=c["cost_scale"], grid=cfg["basis.grid"], truncation=c["truncation"])
+                           cost_scale=c["cost_scale"], grid=cfg["basis.grid"], truncation=c["truncation"],
+                           delay_compensation=c["delay_compensation"], delay_s=c["delay_s"],
+                           delay_quantile=c["delay_quantile"], pre_arrival=cfg["channel.dropout"])
 
 
 def builtin_plant_parameters(cfg: Config) -> dict[str, float]:

@@ -105,6 +105,15 @@ def choice(*options):
     return check
 
 
+def _compute_time(key, v):
+    if v == "measured":
+        return v
+    try:
+        return nonnegative(key, v)
+    except ConfigError:
+        raise ConfigError(f"{key} = {v!r}: expected seconds ≥ 0 or \"measured\"") from None
+
+
 def text(key, v):
     if not isinstance(v, str):
         raise ConfigError(f"{key} = {v!r}: expected a string")
@@ -203,6 +212,18 @@ SCHEMA: dict[str, Key] = {
                               "(ℓ1 samples weighted by the grid spacing h, L2 as written)"),
     "control.truncation": Key("shadow", choice("shadow", "history"),
                               "l2-truncated: s_k from ℓ1 at the same state (shadow) or an ℓ1 run's history"),
+    "control.compute_s": Key(0.0, _compute_time,
+                             "controller compute time c_k in simulated seconds: θ[k] leaves at kT + σ_k + c_k "
+                             "(σ_k: when x[k] arrived); a number (deterministic) or \"measured\" (the wall time of "
+                             "the controller step)"),
+    "control.delay_compensation": Key("none", choice("none", "fixed", "measured"),
+                                      "model the actuation delay d_k in the controller (the pre-arrival command "
+                                      "as a known term): none (the paper), fixed (control.delay_s) or measured "
+                                      "(control.delay_quantile of the delays applied so far)"),
+    "control.delay_s": Key(0.0, nonnegative, "fixed delay estimate d in seconds (0..T); also the measured mode's "
+                                             "estimate before the first delay is known"),
+    "control.delay_quantile": Key(0.9, probability, "measured mode: the quantile of the past actuation delays "
+                                                    "the controller assumes"),
     "reference.offset": Key(0.0, _number, "constant part of r(t)"),
     "reference.sin": Key([[1.0, 10.0]], harmonic_terms, "[[amplitude, omega], ...] sine terms of r(t)"),
     "reference.cos": Key([[1.0, 5.0]], harmonic_terms, "[[amplitude, omega], ...] cosine terms of r(t)"),
@@ -384,9 +405,18 @@ def _cross_checks(v: dict[str, Any]):
             if abs(w) > omega_max * (1 + 1e-12):
                 raise ConfigError(f"{key}[{i}] omega = {w}: above the band limit ω_M = 2πM/T = {omega_max:g} "
                                   "rad/s; the paper assumes r_k ∈ V_M (raise basis.harmonics)")
-    for key in ("channel.deadline_s", "channel.state_deadline_s"):
-        if v[key] > v["sim.period"]:
+    for key in ("channel.deadline_s", "channel.state_deadline_s", "control.delay_s"):
+        if v[key] is not None and v[key] > v["sim.period"]:
             raise ConfigError(f"{key} = {v[key]}: must be in [0, T = {v['sim.period']:g}] s")
+    if isinstance(v["control.compute_s"], float) and v["control.compute_s"] >= v["sim.period"]:
+        raise ConfigError(f"control.compute_s = {v['control.compute_s']}: must be in [0, T = {v['sim.period']:g}) s "
+                          "(θ[k] has to leave within its period)")
+    if v["control.delay_compensation"] != "none":
+        source = v["plant.model_source"]
+        if source == "identify" or (source == "auto" and v["plant.model"] == "fmu" and v["plant.fmu"]):
+            raise ConfigError(f"control.delay_compensation = {v['control.delay_compensation']!r} needs the plant "
+                              "model (A, b, c, d) for the delayed maps G_d: set plant.model_source = 'config' with "
+                              "plant.A, plant.b, plant.c, plant.d, or control.delay_compensation = 'none'")
     if v["channel.signing_key_file"] and not Path(v["channel.signing_key_file"]).is_file():
         raise ConfigError(f"channel.signing_key_file = {v['channel.signing_key_file']!r}: no such file "
                           "(expected 32 raw bytes or 64 hex characters)")

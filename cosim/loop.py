@@ -7,7 +7,11 @@
     y_k  = P(u_k) on [kT, (k+1)T)   plant: FMU or the exact LTI map
 
 The nodes only exchange vectors (θ, θ̂, x) and the DAC's step program, so a network channel slots in
-between controller and DAC without changing either.  A run that diverges (‖x[k]‖ over the bound or
+between controller and DAC without changing either.  Time on the wire is time at the plant: x[k]
+reaches the controller at kT + σ_k, θ[k] leaves after the compute time c_k (``control.compute_s``),
+and the actuator switches to θ̂[k] at the first knot at or after its arrival, playing the previous
+command before it (``cosim.plant.actuator``).  The ideal channel has σ_k = 0, arrival at kT + c_k,
+and with c_k = 0 (the default) the paper's loop exactly.  A run that diverges (‖x[k]‖ over the bound or
 not finite) stops with verdict ``unstable``; a run whose plant fails stops with verdict ``failed``
 and keeps every period completed before the failure.
 """
@@ -25,7 +29,7 @@ from .control.controller import Controller, group_sizes
 from .network.ideal import Channel
 from .results import Result
 from .plant.errors import FmuError
-from .plant.interface import DacOutput
+from .plant.actuator import Actuator
 from .model.metrics import nonzeros, simpson_weights
 
 
@@ -67,17 +71,22 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
     grid = dac.knot_times
     bound = cfg["sim.divergence_bound"]
     count = cfg["metrics.nonzero_count"]
+    compute = cfg["control.compute_s"]
+    actuator = Actuator(dac, cfg["channel.dropout"], basis.kind)
     plant = make_plant(cfg, plant_ss, dac)
     try:
         x = plant.state()
         with np.errstate(over="ignore", invalid="ignore"):
             for k in range(cfg["sim.periods"]):
-                x_seen = channel.sense(k, x)
+                sensed = channel.sense(k, x)                      # x[k] (or older) at kT + σ_k
                 t0 = time.perf_counter_ns()
-                theta = controller.step(k, x_seen)
+                theta = controller.step(k, sensed.x)
                 controller_us = (time.perf_counter_ns() - t0) / 1e3
-                theta_hat = channel.transfer(k, theta)
-                trace = plant.advance(k, DacOutput.of(dac, real_coordinates(theta_hat, basis.kind)))
+                compute_s = controller_us * 1e-6 if compute == "measured" else compute
+                arrival = channel.transfer(k, theta, sensed.at_s + compute_s)   # sent at kT + σ_k + c_k
+                u = actuator.program(arrival.theta_hat, arrival.at_s)
+                controller.observe_delay(actuator.actuation_delay_s)
+                trace = plant.advance(k, u)
                 x_next = plant.state()
                 e = trace.y - reference(k * T + grid)
                 divergence = diverged(k, x_next, e, bound)
@@ -85,7 +94,9 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
                     result.verdict, result.message = "unstable", divergence
                     break
                 result.theta.append(theta)
-                result.theta_hat.append(theta_hat)
+                result.theta_hat.append(actuator.played)
+                result.timing.append((sensed.at_s, sensed.at_s + compute_s, arrival.at_s,
+                                      actuator.actuation_delay_s))
                 result.x.append(x)
                 result.controller_us.append(controller_us)
                 result.nonzeros.append(nonzeros(theta, count))

@@ -27,6 +27,8 @@ class Result:
     error_sq: list[float] = field(default_factory=list)        # ‖e_k‖₂²
     traces: list[PeriodTrace] = field(default_factory=list)
     controller_us: list[float] = field(default_factory=list)
+    # (σ_k: x[k] at the controller, send: θ[k] to the link, arrival of θ̂[k] or None, actuation delay jτ or None)
+    timing: list[tuple[float, float, float | None, float | None]] = field(default_factory=list)
     wall_s: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -52,6 +54,19 @@ class Result:
         i = np.arange(L + 1)
         return np.concatenate([(k * L + i) * (T / L) for k in range(self.periods)]) if self.periods else np.empty(0)
 
+    def timing_summary(self) -> dict[str, Any] | None:
+        """Actuation delays d_k (θ̂[k] took over at kT + d_k), over the periods whose θ̂ arrived."""
+        if not self.timing:
+            return None
+        d = np.array([t[3] for t in self.timing if t[3] is not None], dtype=float)
+        send = np.array([t[1] for t in self.timing], dtype=float)
+        stat = (lambda a, f: float(f(a)) if a.size else None)
+        return {"periods_applied": int(d.size), "periods_not_arrived": len(self.timing) - int(d.size),
+                "periods_delayed": int(np.count_nonzero(d > 0)),
+                "actuation_delay_s": {"mean": stat(d, np.mean), "median": stat(d, np.median),
+                                      "max": stat(d, np.max), "min": stat(d, np.min)},
+                "send_s": {"mean": stat(send, np.mean), "max": stat(send, np.max)}}
+
     def summary(self) -> dict[str, Any]:
         s = {
             "verdict": self.verdict,
@@ -64,6 +79,7 @@ class Result:
             "n_coeffs": self.config.n_coeffs,
             "final_state": None if self.x_final is None else [float(v) for v in self.x_final],
             "controller_median_us": float(np.median(self.controller_us)) if self.controller_us else None,
+            "timing": self.timing_summary(),
             "wall_time_s": self.wall_s,
             "config": self.config.nested(),
         }

@@ -22,6 +22,7 @@ conjugate symmetry is built in; θ is handed out in the configured basis.
 """
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass, replace
 from typing import Callable, Sequence
 
@@ -30,10 +31,12 @@ import numpy as np
 from ..model.basis import real_to_complex, sample_times
 from . import native
 from .fista import fista, lipschitz
+from ..model.delay import DelayedPeriodModel, pre_arrival_map, switch_knot
 from ..model.lti import PeriodModel
 
 METHODS = ("l1", "l2", "l2-truncated")
 _REFERENCE_BLOCK = 64
+_DELAY_CACHE = 64          # switch knots whose delayed maps are kept
 
 
 @dataclass(frozen=True)
@@ -48,6 +51,10 @@ class ControlSettings:
     cost_scale: str = "sum"       # "sum" | "integral" | "nyquist"
     grid: str = "closed"          # "closed" | "open"
     truncation: str = "shadow"    # l2-truncated: "shadow" (ℓ1 at the same state) | "history"
+    delay_compensation: str = "none"   # "none" | "fixed" | "measured"  (see DelayCompensation)
+    delay_s: float = 0.0          # fixed estimate d (and the measured mode's prior)
+    delay_quantile: float = 0.9   # measured mode: quantile of the past actuation delays
+    pre_arrival: str = "hold"     # what the actuator plays before θ[k] arrives (channel.dropout)
 
 
 def group_sizes(theta_real: np.ndarray, kind: str) -> np.ndarray:
@@ -115,6 +122,7 @@ class Controller:
         self.L_bound = lipschitz(self.G)
         self.theta_prev = np.zeros(n)
         self.schedule = truncation_schedule
+        self.w_l2 = w_l2
         if settings.method != "l1":
             # θ₂ = (μ₂I + w GᵀG)⁻¹ w Gᵀ (r − Hx), solved once for the gain K₂.
             self.K2 = l2_gain(G, settings.mu2, w_l2 ** 2)
@@ -125,6 +133,10 @@ class Controller:
         self._reference_block = -1
         self._reference_cache = np.empty((0, basis.n_coeffs))
         self.last_l1_groups: int | None = None
+        self.delay = DelayCompensation(real_model, settings, self.times) if settings.delay_compensation != "none" \
+            else None
+        self.theta_sent = np.zeros(n)     # θ[k−1], real coordinates: what the actuator plays until θ[k] arrives
+        self.last_delay_knot = 0
 
     # -- one period ------------------------------------------------------------------------------
     def reference_samples(self, k: int) -> np.ndarray:
@@ -148,16 +160,28 @@ class Controller:
         s = self.settings
         idx = self.draw_samples()
         self.last_samples = idx
-        Phi = self.G[idx]
-        alpha = self.w_l1 * self.reference_samples(k)[idx] - self.H[idx] @ x
-        L = lipschitz(Phi) if s.step == "sampled" else self.L_bound
+        if self.delay is None or self.last_delay_knot == 0:
+            Phi = self.G[idx]
+            alpha = self.w_l1 * self.reference_samples(k)[idx] - self.H[idx] @ x
+            L_bound = self.L_bound
+        else:   # θ[k] acts from d̂ on; before it the pre-arrival command's share is a known term
+            maps = self.delay.maps(self.last_delay_knot)
+            Phi = self.w_l1 * maps.G_post[idx]
+            known = maps.G_prev[idx] @ (self.delay.P @ self.theta_sent)
+            alpha = self.w_l1 * (self.reference_samples(k)[idx] - known) - self.H[idx] @ x
+            L_bound = maps.L_bound(self.w_l1)
+        L = lipschitz(Phi) if s.step == "sampled" else L_bound
         theta0 = self.theta_prev if s.start == "warm" else None
         theta = self.solve(Phi, alpha, s.mu, s.iterations, L, theta0, groups=self.kind)
         self.theta_prev = theta
         return theta
 
     def l2(self, k: int, x: np.ndarray) -> np.ndarray:
-        return self.K2 @ (self.reference_samples(k) - self.H_l2 @ x)
+        if self.delay is None or self.last_delay_knot == 0:
+            return self.K2 @ (self.reference_samples(k) - self.H_l2 @ x)
+        maps = self.delay.maps(self.last_delay_knot)
+        known = maps.G_prev @ (self.delay.P @ self.theta_sent)
+        return maps.K2(self.settings.mu2, self.w_l2 ** 2) @ (self.reference_samples(k) - self.H_l2 @ x - known)
 
     def step_real(self, k: int, x: np.ndarray) -> np.ndarray:
         """θ[k] in real cos/sin coordinates."""
@@ -175,6 +199,67 @@ class Controller:
         return truncate_groups(theta2, self.kind, keep)
 
     def step(self, k: int, x: np.ndarray) -> np.ndarray:
+        if self.delay is not None:
+            self.last_delay_knot = self.delay.knot()
         theta = self.step_real(k, x)
+        self.theta_sent = theta
         return real_to_complex(theta) if self.kind == "complex" else theta
+
+    def observe_delay(self, delay_s: float | None) -> None:
+        """The actuation delay of the period just played (None: θ[k] never arrived), as an acknowledgement
+        would report it; the measured compensation estimates d from these."""
+        if self.delay is not None and delay_s is not None:
+            self.delay.observed.append(float(delay_s))
+
+
+class DelayCompensation:
+    """The controller's model of a delayed actuation: y = H x + G_prev(d̂) θ_pre + G_d(d̂) θ (``model.delay``).
+
+    d̂ is ``delay_s`` (fixed) or the ``delay_quantile`` of the actuation delays observed so far (measured;
+    ``delay_s`` until the first one), rounded up to the DAC knot the actuator would switch at.  θ_pre =
+    P θ[k−1]: the controller assumes its last command arrived (it cannot know otherwise).
+    """
+
+    def __init__(self, model: PeriodModel, settings: ControlSettings, times: np.ndarray):
+        self.settings, self.times = settings, times
+        self.dac = model.dac
+        self.delayed = DelayedPeriodModel(model)
+        self.P = pre_arrival_map(model.dac, settings.pre_arrival)
+        self.observed: list[float] = []
+        self._maps: OrderedDict[int, DelayedMaps] = OrderedDict()
+
+    def estimate_s(self) -> float:
+        s = self.settings
+        if s.delay_compensation == "measured" and self.observed:
+            return float(np.quantile(self.observed, s.delay_quantile))
+        return s.delay_s
+
+    def knot(self) -> int:
+        return switch_knot(self.estimate_s(), self.dac.step, self.dac.steps_per_period)
+
+    def maps(self, j: int) -> "DelayedMaps":
+        if j not in self._maps:
+            G_post = self.delayed.G_post(self.times, j * self.dac.step)
+            self._maps[j] = DelayedMaps(G_post, self.delayed.model.G(self.times) - G_post)
+            if len(self._maps) > _DELAY_CACHE:
+                self._maps.popitem(last=False)
+        self._maps.move_to_end(j)
+        return self._maps[j]
+
+
+@dataclass
+class DelayedMaps:
+    """G_d and G_prev at the sample times for one switch knot, with the gains derived from them."""
+    G_post: np.ndarray
+    G_prev: np.ndarray
+
+    def L_bound(self, w: float) -> float:
+        if not hasattr(self, "_L"):
+            self._L = lipschitz(w * self.G_post)
+        return self._L
+
+    def K2(self, mu2: float, weight: float) -> np.ndarray:
+        if not hasattr(self, "_K2"):
+            self._K2 = l2_gain(self.G_post, mu2, weight)
+        return self._K2
 

@@ -8,8 +8,10 @@ DAC, the codec and ``FrameCodec``), split at the wire. The plant is the clock ma
     controller: on PLANT_STATE(k): θ[k] = K(k, x[k]); encode; send SPARSE_CONTROL fragments (→ link → plant)
     plant:      θ̂[k] = the decoded packet if all its fragments arrived by
                 d_k = t_send + min(channel.deadline_s / s + hil.deadline_s, T / s),
-                else the dropout policy (channel.dropout: hold | zero); then advance the plant over
-                [kT, (k+1)T) and compute ‖e_k‖² exactly as ``cosim.loop.run`` does.
+                else nothing; the actuator plays the previous command until θ̂[k]'s arrival
+                (wall time after x[k] was sent × s, in simulated seconds; the knot at or after it) and
+                θ̂[k] from there (``cosim.plant.actuator``, channel.dropout: hold | last_value | zero);
+                then advance the plant over [kT, (k+1)T) and compute ‖e_k‖² exactly as ``cosim.loop.run``.
 
 ``channel.deadline_s`` is the simulated-time deadline of the single-process model (scaled by 1/s like
 every link delay); ``hil.deadline_s`` is a wall-clock allowance for what the simulated model idealises
@@ -54,7 +56,7 @@ from ..model.basis import real_coordinates
 from ..model.lti import PeriodModel
 from ..model.metrics import nonzeros, simpson_weights
 from ..plant.errors import FmuError
-from ..plant.interface import DacOutput
+from ..plant.actuator import Actuator
 from ..network.receiver import ControlReceiver
 from ..network.settings import CONTROLLER_ID, SENSOR_ID
 from .transport import MAX_DATAGRAM, POLL_S, Records, StopFlag, vec
@@ -73,7 +75,9 @@ class PlantNode:
         plant_ss, self.basis, self.dac = build_plant_model(cfg)
         self.T = self.basis.period
         self.Tw = self.T / self.time_scale
-        self.budget_s = min(cfg["channel.deadline_s"] / self.time_scale + allowance_s, self.Tw)
+        deadline_s = self.T if cfg["channel.deadline_s"] is None else cfg["channel.deadline_s"]
+        self.budget_s = min(deadline_s / self.time_scale + allowance_s, self.Tw)
+        self.actuator = Actuator(self.dac, cfg["channel.dropout"], self.basis.kind)
         self.allowance_s = allowance_s
         _, key = codec_settings(cfg)
         self.rx = ControlReceiver(cfg.n_coeffs, cfg["basis.kind"], key)
@@ -126,9 +130,6 @@ class PlantNode:
         weights = simpson_weights(L, self.dac.step)
         grid = self.dac.knot_times
         bound = cfg["sim.divergence_bound"]
-        dtype = np.complex128 if self.basis.kind == "complex" else np.float64
-        zero = np.zeros(cfg.n_coeffs, dtype=dtype)
-        last_applied = zero
         verdict, message = "ok", ""
         quiet_periods, peer_lost = 0, False
         x = self.plant.state()
@@ -158,11 +159,10 @@ class PlantNode:
                         status = "late"
                     else:
                         status = "missed" if theta_hat is None else "applied"
-                    if theta_hat is not None:
-                        applied = theta_hat
-                    else:
-                        applied = zero if cfg["channel.dropout"] == "zero" else last_applied
-                    last_applied = applied
+                    # θ̂[k] acts from its arrival: wall time after x[k] was sent, in simulated seconds
+                    arrival_s = None if theta_hat is None else (t_done - t_send) * s
+                    dac_output = self.actuator.program(theta_hat, arrival_s)
+                    applied = self.actuator.played
                     # peer bookkeeping: any valid frame this period counts as a sign of life
                     quiet_periods = 0 if self.rx.period_frames else quiet_periods + 1
                     if not peer_lost and quiet_periods >= self.peer_lost_periods:
@@ -175,7 +175,6 @@ class PlantNode:
                         peer_lost = False
                         self.records.write(event="peer_back", k=k)
                         print(f"cosim node plant: controller frames are back at k={k}", file=sys.stderr, flush=True)
-                    dac_output = DacOutput.of(self.dac, real_coordinates(applied, self.basis.kind))
                     t_adv = time.monotonic()
                     trace = self.plant.advance(k, dac_output)
                     x_next = self.plant.state()
@@ -191,6 +190,7 @@ class PlantNode:
                         latency_s=None if t_done is None else t_done - t_send,
                         slack_s=None if t_done is None else deadline - t_done, advance_s=advance_s,
                         peer_lost=peer_lost, x=vec(x), x_next=vec(x_next), theta_hat=vec(applied),
+                        arrival_s=arrival_s, actuation_delay_s=self.actuator.actuation_delay_s,
                         error_sq=float(weights @ (e * e)), y=trace.y.tolist(), u=trace.u.tolist())
                     x = x_next
         except FmuError as err:
@@ -226,6 +226,9 @@ class ControllerNode:
         self.tx = FrameCodec(*CONTROLLER_ID, signing_key=key)
         self.rx = FrameCodec(*SENSOR_ID, signing_key=key)
         self.peer_timeout_s = peer_lost_periods * basis.period / time_scale
+        # a configured compute time c is emulated: θ[k] leaves c/s wall seconds after x[k] arrived
+        compute = cfg["control.compute_s"]
+        self.compute_wall_s = 0.0 if compute == "measured" else compute / time_scale
         self.sock.setblocking(False)
 
     def _skip_to(self, k: int, next_k: int) -> None:
@@ -285,6 +288,8 @@ class ControllerNode:
             except ValueError as err:
                 rec.update(status="encode_error", error=str(err), t_tx=time.monotonic(), n_frames=0)
             else:
+                while time.monotonic() < t_rx + self.compute_wall_s:
+                    time.sleep(max(0.0, t_rx + self.compute_wall_s - time.monotonic()))
                 t_tx = time.monotonic()          # frames handed to the socket (before the first send)
                 for f in frames:
                     try:

@@ -103,6 +103,11 @@ class PeriodModel:
         """ν × N: the state at t = T from zero state for each basis function."""
         return self.basis.columns_from_half(self._end_state_half())
 
+    def state(self, t: float) -> np.ndarray:
+        """ν × N: x(t) for t ∈ [0, T] from zero state for each basis function (the DAC's full program)."""
+        half = self._ideal_state_half(t) if self.dac.kind == "ideal" else self._hold_state_half(t)[0]
+        return self.basis.columns_from_half(half)
+
     # -- ideal DAC: closed form -------------------------------------------------------------------
     @cached_property
     def _resolvent_b(self) -> np.ndarray:

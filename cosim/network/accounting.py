@@ -23,7 +23,7 @@ class FrameRecord:
 class PeriodRecord:
     """What period k sent and what the DAC applied."""
     k: int
-    status: str = "applied"       # applied | incomplete | encode_error   (incomplete → dropout)
+    status: str = "applied"       # applied | incomplete | encode_error | compute_overrun  (all but applied → dropout)
     dropout: bool = False         # the dropout policy was applied in this period
     payload_bits: int = 0         # EncodedPacket.data_bits
     payload_bytes: int = 0
@@ -36,6 +36,7 @@ class PeriodRecord:
     dropped: int = 0              # groups the budget dropped
     value_bits: int = 0           # bits per value actually used (uniform: the budget may lower b)
     quant_error: float | None = None  # ‖θ̂[k] − θ[k]‖₂ when θ̂[k] was delivered (coding + budget error)
-    applied_error: float = 0.0    # ‖applied − θ[k]‖₂ (the dropout vector when not delivered)
+    send_s: float = 0.0           # θ[k] handed to the link at kT + send_s (state arrival + compute time)
+    arrival_s: float | None = None  # θ̂[k] complete (its last frame arrived) at kT + arrival_s; None: not in time
     error: str | None = None      # encode error message
     frames: list[FrameRecord] = field(default_factory=list)

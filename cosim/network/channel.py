@@ -52,6 +52,7 @@ from channel.framing import FrameCodec, FrameError, Reassembler
 from channel.link import Link, LinkConfig
 
 from .accounting import FATES, FrameRecord, PeriodRecord
+from .ideal import Arrival, Sensed
 from .settings import (CHANNEL_KEYS, CONTROLLER_ID, DROPOUT_POLICIES, SENSOR_ID, SIGNING_T0, bad_value,
                        check_channel_key, load_signing_key)
 
@@ -68,8 +69,8 @@ class NetworkChannel:
 
     def __init__(self, n_coeffs: int, basis_kind: str, period_s: float, codec: CodecConfig | None = None,
                  link: LinkConfig | None = None, state_link: LinkConfig | None = None,
-                 signing_key: bytes | None = None, dropout: str = "hold", deadline_s: float = 0.0,
-                 state_deadline_s: float = 0.0) -> None:
+                 signing_key: bytes | None = None, dropout: str = "hold", deadline_s: float | None = None,
+                 state_deadline_s: float | None = None) -> None:
         if basis_kind not in ("real", "complex"):
             raise ValueError(f"basis_kind = {basis_kind!r}: must be 'real' or 'complex'")
         if basis_kind == "complex" and n_coeffs % 2 == 0:
@@ -87,8 +88,11 @@ class NetworkChannel:
                 raise ValueError(f"budget_bits = {self.codec.budget_bits}: even an empty packet needs {empty} "
                                  f"bits with index_coding={self.codec.index_coding!r} (n = {n})")
         self.dropout = dropout
-        self.deadline_s = _check_deadline("deadline_s", deadline_s, self.period_s)
-        self.state_deadline_s = _check_deadline("state_deadline_s", state_deadline_s, self.period_s)
+        # none = the end of the period: a command (a state) counts whenever it arrives within period k
+        self.deadline_s = _check_deadline("deadline_s", self.period_s if deadline_s is None else deadline_s,
+                                          self.period_s)
+        self.state_deadline_s = _check_deadline("state_deadline_s", self.period_s if state_deadline_s is None
+                                                else state_deadline_s, self.period_s)
         self.signed = signing_key is not None
         self.link = Link(link or LinkConfig())
         self.state_link = Link(state_link or LinkConfig(seed=(link.seed + 1) if link else 1))
@@ -98,11 +102,9 @@ class NetworkChannel:
         self._sensor_tx = FrameCodec(*SENSOR_ID, signing_key=signing_key, timestamp=ts)
         self._sensor_rx = FrameCodec(*SENSOR_ID, signing_key=signing_key)
         self._reassembler = Reassembler()
-        dtype = np.complex128 if basis_kind == "complex" else np.float64
-        self._zero = np.zeros(self.n_coeffs, dtype=dtype)
-        self._last_applied = self._zero
         self._k = -1                                   # period being decided
         self._complete: dict[int, np.ndarray] = {}     # decoded θ̂ of the current period
+        self._complete_at: dict[int, float] = {}       # ... and the arrival of the frame that completed it
         self._rx_frag_ids: dict[int, list[int]] = {}   # datagram ids of the fragments reassembled per k
         self._frames: dict[int, FrameRecord] = {}      # by Link id
         self._pending: set[int] = set()
@@ -131,7 +133,7 @@ class NetworkChannel:
         for key, value in section.items():
             v[key] = check_channel_key(key, value)
         for key in ("deadline_s", "state_deadline_s"):
-            if v[key] > period_s:
+            if v[key] is not None and v[key] > period_s:
                 raise bad_value(key, v[key], f"in [0, T = {period_s:g}] seconds")
         link = LinkConfig(rate_bps=v["rate_bps"], queue_bytes=v["queue_bytes"], delay_s=v["delay_s"],
                           jitter_s=v["jitter_s"], loss=v["loss"], burst=v["burst"], loss_bad=v["loss_bad"],
@@ -154,45 +156,46 @@ class NetworkChannel:
         return self._tx
 
     # -------------------------------------------------------------------------------- control path
-    def transfer(self, k: int, theta: np.ndarray) -> np.ndarray:
-        """Send θ[k] at kT, receive until kT + deadline_s, return the vector the DAC plays in period k."""
+    def transfer(self, k: int, theta: np.ndarray, send_s: float = 0.0) -> Arrival:
+        """Send θ[k] at kT + ``send_s``, receive until kT + deadline_s; θ̂[k] and when its last frame arrived
+        (``Arrival(None, None)`` when it did not arrive complete within the deadline)."""
         if k <= self._k:
             raise ValueError(f"transfer(k={k}) after period {self._k}: periods must increase")
         self._k = k
         t_k = k * self.period_s
-        rec = PeriodRecord(k=k)
+        rec = PeriodRecord(k=k, send_s=float(send_s))
         theta = np.asarray(theta)
-        try:
-            packet = encode(theta, self.basis_kind, self.codec)
-        except ValueError as err:
-            packet = None
-            rec.status, rec.error = "encode_error", str(err)
+        packet = None
+        if not (math.isfinite(send_s) and 0.0 <= send_s < self.period_s):
+            rec.status, rec.error = "compute_overrun", (f"θ[{k}] would leave {send_s:.6g} s after kT, not within the "
+                                                       f"period T = {self.period_s:g} s: not sent")
+        else:
+            try:
+                packet = encode(theta, self.basis_kind, self.codec)
+            except ValueError as err:
+                rec.status, rec.error = "encode_error", str(err)
         if packet is not None:
-            self._send(t_k, k, packet, theta, rec)
+            self._send(t_k + send_s, k, packet, theta, rec)
         # min(): with deadline_s = T the horizon must not pass the next send time (k+1)T by rounding
         for d in self.link.deliver_until(min(t_k + self.deadline_s, (k + 1) * self.period_s)):
             self._receive(d)
         self._settle_lost()
 
         theta_hat = self._complete.pop(k, None)
+        arrived = self._complete_at.pop(k, None)
         self._complete.clear()
-        if theta_hat is not None:
-            rec.quant_error = float(np.linalg.norm(theta_hat - theta))
-            applied = theta_hat
-        else:
+        self._complete_at.clear()
+        self.periods.append(rec)
+        if theta_hat is None:
             if rec.status == "applied":
                 rec.status = "incomplete"
             rec.dropout = True
-            applied = self._zero if self.dropout == "zero" else self._last_applied
-        if np.all(np.isfinite(theta)) and theta.shape == applied.shape:
-            rec.applied_error = float(np.linalg.norm(applied - theta))
-        else:
-            rec.applied_error = math.nan
-        self._last_applied = applied
-        self.periods.append(rec)
-        return applied.copy()
+            return Arrival(None, None)
+        rec.quant_error = float(np.linalg.norm(theta_hat - theta))
+        rec.arrival_s = arrived - t_k
+        return Arrival(theta_hat.copy(), rec.arrival_s)
 
-    def _send(self, t_k: float, k: int, packet: EncodedPacket, theta: np.ndarray, rec: PeriodRecord) -> None:
+    def _send(self, t_send: float, k: int, packet: EncodedPacket, theta: np.ndarray, rec: PeriodRecord) -> None:
         half = theta if self.basis_kind == "real" else theta[self.n_coeffs // 2:]
         rec.n_nonzero = int(np.count_nonzero(half))
         rec.n_values = rec.n_nonzero if self.basis_kind == "real" else 2 * rec.n_nonzero - int(half[0] != 0)
@@ -203,7 +206,7 @@ class NetworkChannel:
         frames = self._tx.control_frames(k, packet)
         overhead = self.link.cfg.overhead_bytes
         for i, frame in enumerate(frames):
-            id_ = self.link.send(t_k, frame, tag=("control", k, i))
+            id_ = self.link.send(t_send, frame, tag=("control", k, i))
             fr = FrameRecord(id=id_, k=k, frag_index=i, n_bytes=len(frame))
             self._frames[id_] = fr
             self._pending.add(id_)
@@ -261,6 +264,7 @@ class NetworkChannel:
                     self._set_fate(fr, "rejected", f"codec({err.field})", fr.t_arrival)
             return "rejected", f"codec({err.field})"
         self._complete[frame.k] = theta_hat
+        self._complete_at[frame.k] = d.t_arrival
         return "delivered", None
 
     def _set_fate(self, fr: FrameRecord, fate: str, reason: str | None, t: float | None) -> None:
@@ -274,9 +278,10 @@ class NetworkChannel:
                 self._set_fate(self._frames[id_], "lost", f.cause, None)
 
     # -------------------------------------------------------------------------------- sensor path
-    def sense(self, k: int, x: np.ndarray) -> np.ndarray:
-        """Send x[k] at kT over the state link; return the newest state received by kT + state_deadline_s
-        (x[k] itself over an ideal link; a stale x[k'] if x[k] is lost, late or rejected; zeros if none yet)."""
+    def sense(self, k: int, x: np.ndarray) -> Sensed:
+        """Send x[k] at kT over the state link; the controller has x[k] when its frame arrives, if by
+        kT + state_deadline_s; otherwise, at the deadline, the newest state it received (a stale x[k'] if
+        x[k] is lost, late or rejected; zeros if none yet).  Over an ideal link: x[k] at kT."""
         if k <= self._sense_k:
             raise ValueError(f"sense(k={k}) after period {self._sense_k}: periods must increase")
         self._sense_k = k
@@ -284,6 +289,7 @@ class NetworkChannel:
         t_k = k * self.period_s
         self.state_link.send(t_k, self._sensor_tx.state_frame(k, x), tag=("state", k))
         self.state_counts["sent"] += 1
+        fresh_at = None
         for d in self.state_link.deliver_until(min(t_k + self.state_deadline_s, (k + 1) * self.period_s)):
             if d.duplicate:
                 self.state_counts["duplicate"] += 1
@@ -300,13 +306,16 @@ class NetworkChannel:
             if d.duplicate:
                 continue
             self.state_counts["fresh" if frame.k == k else "stale"] += 1
+            if frame.k == k and fresh_at is None:
+                fresh_at = d.t_arrival - t_k
             if self._x_last_k is None or frame.k > self._x_last_k:
                 self._x_last, self._x_last_k = np.array(frame.x, dtype=np.float64), frame.k
+        at = self.state_deadline_s if fresh_at is None else fresh_at
         if self._x_last is None:
             self.state_age.append(None)
-            return np.zeros_like(x)
+            return Sensed(np.zeros_like(x), at)
         self.state_age.append(k - self._x_last_k)
-        return self._x_last.copy()
+        return Sensed(self._x_last.copy(), at)
 
     # -------------------------------------------------------------------------------- reports
     def totals(self) -> dict[str, Any]:

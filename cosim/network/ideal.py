@@ -1,26 +1,43 @@
 """The paper's ideal channel, and the interface every channel offers the loop.
 
-A channel sits between the controller and the DAC (``transfer``: θ[k] → θ̂[k]) and between the sensor
-and the controller (``sense``: x[k] → what the controller sees); ``cosim.network.channel.NetworkChannel``
-is the real wire path.
+A channel sits between the sensor and the controller (``sense``: x[k] → the state the controller has,
+and when) and between the controller and the actuator (``transfer``: θ[k] sent at ``send_s`` → θ̂[k]
+and the instant its last frame arrived, or nothing).  Times are offsets from the period start kT in
+simulated seconds.  ``cosim.network.channel.NetworkChannel`` is the real wire path; the ideal channel
+delivers everything unchanged at the instant it is sent.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
 
+@dataclass(frozen=True)
+class Sensed:
+    """The state the controller computes θ[k] from (x[k], or an older one) and when it has it."""
+    x: np.ndarray
+    at_s: float
+
+
+@dataclass(frozen=True)
+class Arrival:
+    """θ̂[k] as decoded at the plant, and the arrival of its last frame; None: not within period k."""
+    theta_hat: np.ndarray | None
+    at_s: float | None
+
+
 class Channel(Protocol):
-    def transfer(self, k: int, theta: np.ndarray) -> np.ndarray: ...
-    def sense(self, k: int, x: np.ndarray) -> np.ndarray: ...
+    def sense(self, k: int, x: np.ndarray) -> Sensed: ...
+    def transfer(self, k: int, theta: np.ndarray, send_s: float = 0.0) -> Arrival: ...
 
 
 class IdealChannel:
     """The paper's assumption: θ[k] and x[k] arrive unchanged, without delay or loss."""
 
-    def transfer(self, k: int, theta: np.ndarray) -> np.ndarray:
-        return theta
+    def sense(self, k: int, x: np.ndarray) -> Sensed:
+        return Sensed(x, 0.0)
 
-    def sense(self, k: int, x: np.ndarray) -> np.ndarray:
-        return x
+    def transfer(self, k: int, theta: np.ndarray, send_s: float = 0.0) -> Arrival:
+        return Arrival(theta, send_s)

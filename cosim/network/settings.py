@@ -6,7 +6,9 @@ import math
 from pathlib import Path
 from typing import Any
 
-DROPOUT_POLICIES = ("hold", "zero")
+from ..model.delay import PRE_ARRIVAL_RULES
+
+DROPOUT_POLICIES = PRE_ARRIVAL_RULES          # what the actuator plays until θ̂[k] arrives
 CONTROLLER_ID = (1, 1)   # (system_id, component_id) of the controller's frames
 SENSOR_ID = (2, 1)       # idem, the sensor's
 SIGNING_T0 = 1           # first signing timestamp: deterministic, +1 per frame (FrameCodec)
@@ -15,8 +17,8 @@ CHANNEL_KEYS: dict[str, Any] = {
     "enabled": False, "rate_bps": None, "delay_s": 0.0, "jitter_s": 0.0, "loss": 0.0, "burst": None,
     "loss_bad": 1.0, "duplicate": 0.0, "reorder": 0.0, "reorder_delay_s": 0.0, "corrupt": 0.0,
     "queue_bytes": None, "index_coding": "auto", "value_coding": "float32", "value_bits": 12,
-    "budget_bits": None, "signing_key_file": "", "dropout": "hold", "deadline_s": 0.0,
-    "state_rate_bps": None, "state_delay_s": 0.0, "state_loss": 0.0, "state_deadline_s": 0.0,
+    "budget_bits": None, "signing_key_file": "", "dropout": "hold", "deadline_s": None,
+    "state_rate_bps": None, "state_delay_s": 0.0, "state_loss": 0.0, "state_deadline_s": None,
 }
 
 CHANNEL_HELP: dict[str, str] = {
@@ -37,12 +39,15 @@ CHANNEL_HELP: dict[str, str] = {
     "value_bits": "bits per value b for uniform value coding (2..24)",
     "budget_bits": "payload bit budget per period (smallest coefficients dropped); none = unlimited",
     "signing_key_file": "MAVLink 2 signing key file (32 raw bytes or 64 hex chars); empty = unsigned",
-    "dropout": "what the DAC plays when θ[k] did not arrive in time: hold (last θ̂) or zero",
-    "deadline_s": "θ[k] is applied on [kT, (k+1)T) if all its frames arrived by kT + deadline_s (0..T)",
+    "dropout": "what the actuator plays until θ̂[k] has arrived (all period if it never does): hold (the last "
+               "command's waveform goes on), last_value (its last u held) or zero",
+    "deadline_s": "θ̂[k] acts from its arrival (the knot at or after it) if all its frames arrived by kT + "
+                  "deadline_s (0..T); none = T, the end of the period",
     "state_rate_bps": "sensor → controller link (PLANT_STATE frames): rate in bit/s; none = infinitely fast",
     "state_delay_s": "sensor → controller link: propagation delay in seconds",
     "state_loss": "sensor → controller link: loss probability per frame",
-    "state_deadline_s": "the controller uses x[k] if it arrived by kT + state_deadline_s, else the last x received",
+    "state_deadline_s": "the controller computes on x[k] when it arrives, if by kT + state_deadline_s (0..T), "
+                        "else at that deadline on the last x received; none = T",
 }
 
 
@@ -98,7 +103,8 @@ def check_channel_key(key: str, value: Any) -> Any:
         if not isinstance(value, bool):
             raise bad_value(key, value, "true or false")
         return value
-    if key in ("rate_bps", "state_rate_bps", "budget_bits", "queue_bytes", "burst") and _is_none(value):
+    if key in ("rate_bps", "state_rate_bps", "budget_bits", "queue_bytes", "burst", "deadline_s",
+               "state_deadline_s") and _is_none(value):
         return None
     if key in ("rate_bps", "state_rate_bps"):
         v = _num(key, value, "a number > 0 (bit/s) or none")

@@ -3,7 +3,9 @@
     x[k+1] = A_T x[k] + Γ_T θ̂[k],     y(kT + iτ) = H(iτ) x[k] + G(iτ) θ̂[k],  i = 0..L
 
 with A_T, Γ_T, H, G from ``lti.PeriodModel`` for the configured DAC (so it is exact for an ideal,
-ZOH or FOH DAC alike).  Same interface as ``fmu_plant.FmuPlant``; used for verification against the
+ZOH or FOH DAC alike).  When θ̂[k] takes over at knot j (a delayed arrival), the pre-arrival command
+θ_pre plays before it and the maps of ``cosim.model.delay`` add the switched part:
+y = H x + G θ_pre + G_j (θ̂ − θ_pre), x[k+1] = A_T x + Γ_T θ_pre + Γ_j (θ̂ − θ_pre).  Same interface as ``fmu_plant.FmuPlant``; used for verification against the
 FMU and for fast parameter sweeps.
 """
 from __future__ import annotations
@@ -13,6 +15,7 @@ from dataclasses import replace
 import numpy as np
 
 from .interface import DacOutput, PeriodTrace
+from ..model.delay import DelayedPeriodModel
 from ..model.lti import PeriodModel, StateSpace
 
 
@@ -25,16 +28,22 @@ class ExactPlant:
         self.H_grid, self.G_grid = model.H(grid), model.G(grid)
         self.x = np.array(x0, dtype=float)
         self.n_states = plant.n_states
+        self.delayed = DelayedPeriodModel(model)
 
     def state(self) -> np.ndarray:
         return self.x.copy()
 
     def advance(self, k: int, u: DacOutput) -> PeriodTrace:
         theta = u.theta_real
-        y = self.H_grid @ self.x + self.G_grid @ theta
-        self.x = self.A_T @ self.x + self.Gamma_T @ theta
-        u_grid = u.dac.input_at(theta, u.dac.knot_times)
-        return PeriodTrace(y=y, u=u_grid)
+        if u.switch == 0:
+            y = self.H_grid @ self.x + self.G_grid @ theta
+            self.x = self.A_T @ self.x + self.Gamma_T @ theta
+        else:
+            pre = u.pre_real
+            y_post, x_post = self.delayed.post_on_knots(u.switch, theta - pre, self.G_grid)
+            y = self.H_grid @ self.x + self.G_grid @ pre + y_post
+            self.x = self.A_T @ self.x + self.Gamma_T @ pre + x_post
+        return PeriodTrace(y=y, u=u.input_at(u.dac.knot_times))
 
     def close(self):
         pass

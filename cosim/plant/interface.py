@@ -4,6 +4,7 @@ the one and returns the other, so the loop and the HIL plant node treat them ali
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -12,17 +13,60 @@ from ..model.dac import Dac
 
 @dataclass
 class DacOutput:
-    """What the DAC hands the plant for one period: θ̂ (real coordinates) and the step program."""
+    """What the DAC hands the plant for one period: the step program, and the vectors behind it.
+
+    Steps i < ``switch`` play ``pre_real`` (the command the actuator had before θ̂[k] arrived), steps
+    i ≥ ``switch`` play ``theta_real`` (θ̂[k], real coordinates); ``switch`` = 0 is the whole period
+    (no delay), ``switch`` = L none of it.  Both vectors go through the same DAC, so the program is
+    Ψθ_pre on [0, jτ] and Ψθ̂ after (``cosim.model.delay``).
+    """
 
     theta_real: np.ndarray
-    values: np.ndarray   # u(iτ), i = 0..L−1
+    values: np.ndarray   # u(iτ⁺) at the start of step i = 0..L−1
     slopes: np.ndarray   # du/dt on each step (0 for ZOH)
     dac: Dac
+    switch: int = 0
+    pre_real: np.ndarray | None = None
 
     @classmethod
     def of(cls, dac: Dac, theta_real: np.ndarray) -> "DacOutput":
         values, slopes = dac.segments(np.asarray(theta_real, dtype=float))
         return cls(np.asarray(theta_real, dtype=float), values, slopes, dac)
+
+    @classmethod
+    def switched(cls, dac: Dac, theta_real: np.ndarray, switch: int, pre_real: np.ndarray) -> "DacOutput":
+        """``pre_real`` on steps < ``switch``, ``theta_real`` from knot ``switch`` on."""
+        if switch <= 0:
+            return cls.of(dac, theta_real)
+        theta_real = np.asarray(theta_real, dtype=float)
+        pre_real = np.asarray(pre_real, dtype=float)
+        values, slopes = dac.segments(theta_real)
+        pv, ps = dac.segments(pre_real)
+        values[:switch], slopes[:switch] = pv[:switch], ps[:switch]
+        return cls(theta_real, values, slopes, dac, min(switch, dac.steps_per_period), pre_real)
+
+    @property
+    def switch_time(self) -> float:
+        """jτ: when θ̂ takes over, from the period start."""
+        return self.switch * self.dac.step
+
+    def evaluator(self) -> Callable[[float], float]:
+        """u(t) for one scalar t ∈ [0, T] (left limits at knots), for ODE right-hand sides."""
+        post = self.dac.evaluator(self.theta_real)
+        if self.switch == 0:
+            return post
+        pre, t_switch = self.dac.evaluator(self.pre_real), self.switch_time
+        return lambda t: pre(t) if t <= t_switch else post(t)
+
+    def input_at(self, t: np.ndarray) -> np.ndarray:
+        """u at times t ∈ [0, T] of the period (left limits at knots, see ``Dac.segment_of``)."""
+        t = np.asarray(t, dtype=float)
+        u = self.dac.input_at(self.theta_real, t)
+        if self.switch == 0:
+            return u
+        before = (t <= self.switch_time) if self.switch > 0 else np.zeros(t.shape, bool)
+        u[before] = self.dac.input_at(self.pre_real, t[before])
+        return u
 
 
 @dataclass

@@ -107,19 +107,31 @@ def test_control_receiver_rules():
 
 # ------------------------------------------------------------------------------------------ two processes
 def test_agrees_with_single_process_run(tmp_path):
-    """Ideal link, generous deadline: the same θ, x and error sequence as cosim.loop.run, bit for bit."""
-    cfg = cfg_of(**{"sim.periods": 20})
+    """A deterministic link (fixed delay, no jitter or loss): the same switch knots, θ, x and error sequence
+    as cosim.loop.run, bit for bit.
+
+    The link delay is 2.05 knots (τ = T/40), so θ̂[k] switches at knot 3 in the single-process run; the two
+    processes add their real latency (OS, compute, forwarder: 2–3.5 ms of wall time measured here) × time
+    scale on top, and agree as long as that stays under 0.95 knot: 0.95 τ / 20 = 7.5 ms of wall time per
+    period — the stated tolerance of this test.
+    """
+    L = 40
+    tau = T / L
+    cfg = cfg_of(**{"sim.periods": 20, "sim.steps_per_period": L, "channel.delay_s": 2.05 * tau})
     ref = run(cfg)
-    res = run_hil(cfg, tmp_path, settings(cfg, time_scale=50, deadline_s=T / 50), quiet=True,
+    assert [t[3] for t in ref.timing] == [3 * tau] * 20       # the knot at or after the arrival 2.05τ
+    res = run_hil(cfg, tmp_path, settings(cfg, time_scale=20, deadline_s=T / 20), quiet=True,
                   stderr=subprocess.DEVNULL)
     assert_children_gone(tmp_path)
     h = res.extra["hil"]
     assert res.verdict == "ok" and res.periods == 20 and h["deadline_misses"] == 0, h
+    assert [t[3] for t in res.timing] == [3 * tau] * 20, [t[2] for t in res.timing]
     for k in range(20):
         assert np.array_equal(res.theta[k], ref.theta[k]), k
         assert np.array_equal(res.theta_hat[k], ref.theta_hat[k]), k
         assert np.array_equal(res.x[k], ref.x[k]), k
     assert res.error_sq == ref.error_sq and np.array_equal(res.x_final, ref.x_final)
+    assert res.rms == ref.rms
     assert h["latency_s"]["median"] > 0 and h["latency_s"]["p99"] >= h["latency_s"]["median"]
     assert h["frames"]["lost"] == 0 and h["frames"]["sent"] == h["frames"]["accepted"]
     s = json.loads((tmp_path / "summary.json").read_text())
@@ -136,9 +148,12 @@ def test_agrees_with_single_process_run(tmp_path):
 
 
 def test_fmu_plant_two_processes(tmp_path):
-    cfg = resolve(overrides={"plant.model": "fmu", "sim.periods": 8})
+    """The FMU plant in the plant node, delayed switches as above (tolerance 7.5 ms of wall time)."""
+    L = 40
+    cfg = resolve(overrides={"plant.model": "fmu", "sim.periods": 8, "sim.steps_per_period": L,
+                             "channel.delay_s": 2.05 * T / L})
     ref = run(cfg)
-    res = run_hil(cfg, tmp_path, settings(cfg, time_scale=50, deadline_s=T / 50), quiet=True,
+    res = run_hil(cfg, tmp_path, settings(cfg, time_scale=20, deadline_s=T / 20), quiet=True,
                   stderr=subprocess.DEVNULL)
     assert_children_gone(tmp_path)
     assert res.verdict == "ok" and res.periods == 8 and res.extra["hil"]["deadline_misses"] == 0
@@ -159,7 +174,7 @@ def test_lossy_link_applies_dropout_policy(tmp_path, policy):
     status = res.extra["period_columns"]["status"]
     misses = [k for k, s in enumerate(status) if s != "applied"]
     assert len(misses) == h["deadline_misses"] > 0
-    for k in misses:
+    for k in misses:   # a period without θ̂[k] plays the rule's vector all period
         expect = np.zeros_like(res.theta_hat[k]) if policy == "zero" or k == 0 else res.theta_hat[k - 1]
         assert np.array_equal(res.theta_hat[k], expect), k
     assert h["latency_s"]["n"] == 30 - len(misses)

@@ -57,7 +57,9 @@ def test_ideal_float32_is_exact_to_float32(basis):
     ch = channel(basis)
     for k in range(20):
         theta = sparse_complex(rng) if basis == "complex" else sparse_real(rng)
-        hat = ch.transfer(k, theta)
+        arrival = ch.transfer(k, theta)
+        hat = arrival.theta_hat
+        assert arrival.at_s == 0.0                     # an ideal link delivers at the send time, kT
         assert hat.dtype == theta.dtype and hat.shape == theta.shape
         np.testing.assert_array_equal(values(hat, basis), values(theta, basis).astype(np.float32))
         if basis == "complex":
@@ -81,32 +83,31 @@ def test_uniform_error_within_codec_bound(basis, b):
         peak = float(np.max(np.abs(v)))
         S = np.float32(peak)
         S = float(S if float(S) >= peak else np.nextafter(S, np.float32(np.inf)))   # max|v| rounded up
-        hat = ch.transfer(k, theta)
+        hat = ch.transfer(k, theta).theta_hat
         assert np.max(np.abs(values(hat, basis) - v)) <= S / (2 * levels) + 4 * 2.0**-53 * S
         assert ch.periods[k].value_bits == b
     assert_balanced(ch)
 
 
 # ------------------------------------------------------------------------------------------ loss
-@pytest.mark.parametrize("policy", ["hold", "zero"])
-def test_independent_loss_dropout_exactly_on_lost_periods(policy):
+def test_independent_loss_dropout_exactly_on_lost_periods():
+    """A period whose packet lost a frame delivers nothing (the actuator's pre-arrival rule plays)."""
     rng = np.random.default_rng(7)
-    ch = channel(link=LinkConfig(loss=0.2, seed=11), dropout=policy)
-    previous = np.zeros(N, complex)
+    ch = channel(link=LinkConfig(loss=0.2, seed=11))
     lost_periods = 0
     for k in range(200):
         theta = sparse_complex(rng, pairs=rng.choice(np.arange(1, M + 1), 4, replace=False))
-        hat = ch.transfer(k, theta)
+        arrival = ch.transfer(k, theta)
         rec = ch.periods[k]
         any_lost = any(ch.link.fate(f.id).state == "lost" for f in rec.frames)
         assert rec.dropout == any_lost
         if any_lost:
             lost_periods += 1
-            assert rec.status == "incomplete" and rec.quant_error is None
-            np.testing.assert_array_equal(hat, previous if policy == "hold" else np.zeros(N))
+            assert rec.status == "incomplete" and rec.quant_error is None and rec.arrival_s is None
+            assert arrival.theta_hat is None and arrival.at_s is None
         else:
-            np.testing.assert_allclose(hat, theta, rtol=1e-6, atol=1e-6)
-        previous = hat
+            np.testing.assert_allclose(arrival.theta_hat, theta, rtol=1e-6, atol=1e-6)
+            assert arrival.at_s == rec.arrival_s == 0.0
     t = assert_balanced(ch)
     assert t["dropout_periods"] == lost_periods == t["lost"] == t["lost_by_cause"]["random"]
     assert 20 < lost_periods < 60
@@ -132,6 +133,7 @@ def test_tight_rate_late_iff_serialisation_exceeds_deadline(deadline):
         assert fr.fate == ("delivered" if on_time else "late")
         assert rec.dropout == (not on_time)
         assert fr.t_arrival == pytest.approx(rec.k * T + tx, abs=1e-9)
+        assert rec.arrival_s == (pytest.approx(tx, abs=1e-9) if on_time else None)   # θ̂ acts from its arrival
     assert_balanced(ch)
 
 
@@ -201,8 +203,7 @@ def test_corrupt_everything_rejected_no_exception():
     rng = np.random.default_rng(2)
     ch = channel(link=LinkConfig(corrupt=1.0, seed=4), dropout="zero")
     for k in range(50):
-        hat = ch.transfer(k, sparse_complex(rng, dense=k % 5 == 0))
-        assert not np.any(hat)
+        assert ch.transfer(k, sparse_complex(rng, dense=k % 5 == 0)).theta_hat is None
     t = assert_balanced(ch)
     assert t["rejected"] == t["sent"] and t["delivered"] == 0 and t["dropout_periods"] == 50
     reasons = t["rejected_by_reason"]
@@ -213,9 +214,23 @@ def test_corrupt_everything_rejected_no_exception():
 def test_encode_error_applies_dropout():
     ch = channel("real")
     ch.transfer(0, np.ones(N))
-    hat = ch.transfer(1, np.full(N, np.inf))
+    assert ch.transfer(1, np.full(N, np.inf)).theta_hat is None
     assert ch.periods[1].status == "encode_error" and ch.periods[1].dropout
-    np.testing.assert_allclose(hat, np.ones(N))
+    assert_balanced(ch)
+
+
+def test_command_sent_after_the_state_and_the_compute_time():
+    """θ[k] leaves at kT + send_s and arrives after the link's serialisation; a send past T is an overrun."""
+    rate = 8000.0
+    ch = channel("real", link=LinkConfig(rate_bps=rate, delay_s=0.05))
+    theta = np.zeros(N)
+    theta[3] = 1.0
+    a = ch.transfer(0, theta, send_s=0.2)
+    (fr,) = ch.periods[0].frames
+    assert a.at_s == pytest.approx(0.2 + (fr.n_bytes + 28) * 8 / rate + 0.05, abs=1e-12)
+    assert ch.periods[0].send_s == 0.2
+    b = ch.transfer(1, theta, send_s=T)
+    assert b.theta_hat is None and ch.periods[1].status == "compute_overrun" and not ch.periods[1].frames
     assert_balanced(ch)
 
 
@@ -238,11 +253,11 @@ def test_signing_verified_and_forgeries_rejected():
         theta = sparse_complex(rng)
         if k in (5, 9):                       # forgeries for period k, arriving just before the genuine frame
             fake = encode(np.zeros(N, complex), "complex", CodecConfig())
-            send(k * T - 1e-3, forger.control_frames(k, fake)[0])
-            send(k * T - 1e-3, unsigned.control_frames(k, fake)[0])
+            send(k * T, forger.control_frames(k, fake)[0])
+            send(k * T, unsigned.control_frames(k, fake)[0])
         if k == 12:
-            send(k * T - 1e-3, captured[3])   # replay of a genuine frame of period 3
-        hat = ch.transfer(k, theta)
+            send(k * T, captured[3])   # replay of a genuine frame of period 3
+        hat = ch.transfer(k, theta).theta_hat
         np.testing.assert_allclose(hat, theta, rtol=1e-6, atol=1e-6)
         assert ch.periods[k].status == "applied"
     t = assert_balanced(ch)
@@ -257,7 +272,7 @@ def test_duplicates_counted_never_applied_twice():
         ch = channel(link=LinkConfig(duplicate=1.0, seed=1), signing_key=key)
         for k in range(10):
             theta = sparse_complex(rng, dense=k == 3)
-            np.testing.assert_allclose(ch.transfer(k, theta), theta, rtol=1e-6, atol=1e-6)
+            np.testing.assert_allclose(ch.transfer(k, theta).theta_hat, theta, rtol=1e-6, atol=1e-6)
         t = assert_balanced(ch)
         assert t["delivered"] == t["sent"] and t["duplicate"] == t["sent"]
         if key is not None:
@@ -274,7 +289,7 @@ def test_dense_vectors_fragment_and_reassemble(basis, reorder):
     for k in range(10):
         theta = sparse_complex(rng, dense=True) if basis == "complex" else sparse_real(rng, dense=True)
         assert np.count_nonzero(values(theta, basis)) >= N
-        hat = ch.transfer(k, theta)
+        hat = ch.transfer(k, theta).theta_hat
         assert ch.periods[k].n_frames >= 2
         np.testing.assert_array_equal(values(hat, basis), values(theta, basis).astype(np.float32))
     t = assert_balanced(ch)
@@ -286,12 +301,14 @@ def test_sense_ideal_is_identical_and_lost_state_is_held():
     ch = channel()
     for k in range(5):
         x = np.array([1.0 / 3.0 + k, -2e-7 * k])
-        np.testing.assert_array_equal(ch.sense(k, x), x)
-    ch = channel(state_link=LinkConfig(loss=0.5, seed=3))
+        sensed = ch.sense(k, x)
+        np.testing.assert_array_equal(sensed.x, x)
+        assert sensed.at_s == 0.0
+    ch = channel(state_link=LinkConfig(loss=0.5, seed=3), state_deadline_s=0.0)
     last = None
     for k in range(40):
         x = np.array([float(k), -float(k)])
-        got = ch.sense(k, x)
+        got = ch.sense(k, x).x
         fate = ch.state_link.fate(k).state
         if fate == "delivered":
             np.testing.assert_array_equal(got, x)
@@ -365,7 +382,7 @@ def test_state_link_from_config_loses_states_and_the_controller_keeps_the_last()
 
     def spy(k, x):
         got = orig(k, x)
-        seen.append((x.copy(), got.copy()))
+        seen.append((x.copy(), got.x.copy()))
         return got
     ch.sense = spy
     res = run(cfg, channel=ch)
