@@ -58,7 +58,8 @@ def control_settings(cfg: Config) -> ControlSettings:
                            iterations=c["iterations"], start=c["start"], step=c["step"],
                            cost_scale=c["cost_scale"], grid=cfg["basis.grid"], truncation=c["truncation"],
                            delay_compensation=c["delay_compensation"], delay_s=c["delay_s"],
-                           delay_quantile=c["delay_quantile"], pre_arrival=cfg["channel.dropout"])
+                           delay_quantile=c["delay_quantile"], delay_window=c["delay_window"],
+                           pre_arrival=cfg["channel.dropout"])
 
 
 def builtin_plant_parameters(cfg: Config) -> dict[str, float]:

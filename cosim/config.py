@@ -222,6 +222,9 @@ SCHEMA: dict[str, Key] = {
                                       "(control.delay_quantile of the delays applied so far)"),
     "control.delay_s": Key(0.0, nonnegative, "fixed delay estimate d in seconds (0..T); also the measured mode's "
                                              "estimate before the first delay is known"),
+    "control.delay_window": Key("action", choice("action", "period"),
+                                "compensation: fit θ[k] on the interval it acts on, (kT + d, (k+1)T + d] (action), "
+                                "or on period k only (period)"),
     "control.delay_quantile": Key(0.9, probability, "measured mode: the quantile of the past actuation delays "
                                                     "the controller assumes"),
     "reference.offset": Key(0.0, _number, "constant part of r(t)"),

@@ -55,6 +55,7 @@ class ControlSettings:
     delay_s: float = 0.0          # fixed estimate d (and the measured mode's prior)
     delay_quantile: float = 0.9   # measured mode: quantile of the past actuation delays
     pre_arrival: str = "hold"     # what the actuator plays before θ[k] arrives (channel.dropout)
+    delay_window: str = "action"  # "action" | "period": the samples θ[k] is fitted on (DelayCompensation)
 
 
 def group_sizes(theta_real: np.ndarray, kind: str) -> np.ndarray:
@@ -164,11 +165,10 @@ class Controller:
             Phi = self.G[idx]
             alpha = self.w_l1 * self.reference_samples(k)[idx] - self.H[idx] @ x
             L_bound = self.L_bound
-        else:   # θ[k] acts from d̂ on; before it the pre-arrival command's share is a known term
+        else:   # θ[k] acts from d̂ on; the pre-arrival command's share is a known term
             maps = self.delay.maps(self.last_delay_knot)
-            Phi = self.w_l1 * maps.G_post[idx]
-            known = maps.G_prev[idx] @ (self.delay.P @ self.theta_sent)
-            alpha = self.w_l1 * (self.reference_samples(k)[idx] - known) - self.H[idx] @ x
+            Phi = self.w_l1 * maps.R[idx]
+            alpha = self.w_l1 * maps.target(self, k, x, self.delay.P @ self.theta_sent)[idx]
             L_bound = maps.L_bound(self.w_l1)
         L = lipschitz(Phi) if s.step == "sampled" else L_bound
         theta0 = self.theta_prev if s.start == "warm" else None
@@ -180,8 +180,7 @@ class Controller:
         if self.delay is None or self.last_delay_knot == 0:
             return self.K2 @ (self.reference_samples(k) - self.H_l2 @ x)
         maps = self.delay.maps(self.last_delay_knot)
-        known = maps.G_prev @ (self.delay.P @ self.theta_sent)
-        return maps.K2(self.settings.mu2, self.w_l2 ** 2) @ (self.reference_samples(k) - self.H_l2 @ x - known)
+        return maps.K2(self.settings.mu2, self.w_l2 ** 2) @ maps.target(self, k, x, self.delay.P @ self.theta_sent)
 
     def step_real(self, k: int, x: np.ndarray) -> np.ndarray:
         """θ[k] in real cos/sin coordinates."""
@@ -213,11 +212,19 @@ class Controller:
 
 
 class DelayCompensation:
-    """The controller's model of a delayed actuation: y = H x + G_prev(d̂) θ_pre + G_d(d̂) θ (``model.delay``).
+    """The controller's model of a delayed actuation (``cosim.model.delay``): θ[k] takes over at d̂.
 
     d̂ is ``delay_s`` (fixed) or the ``delay_quantile`` of the actuation delays observed so far (measured;
-    ``delay_s`` until the first one), rounded up to the DAC knot the actuator would switch at.  θ_pre =
-    P θ[k−1]: the controller assumes its last command arrived (it cannot know otherwise).
+    ``delay_s`` until the first one), rounded up to the DAC knot the actuator switches at.  Before d̂ the
+    pre-arrival command θ_pre = P θ[k−1] plays (the controller assumes its last command arrived; it cannot
+    know otherwise), a known term.  Which samples θ[k] is fitted on (``delay_window``):
+
+    * ``period`` — period k only: y_k(t_n) = H x[k] + G_prev θ_pre + G_d θ for every grid point t_n; the
+      points t_n ≤ d̂ do not depend on θ (their rows are zero);
+    * ``action`` — the interval θ[k] acts on, (kT + d̂, (k+1)T + d̂]: grid points t_n > d̂ of period k as
+      above, and t_n ≤ d̂ of period k+1, where θ[k] still plays as the next pre-arrival command:
+      y_{k+1}(t_n) = H(t_n) x[k+1] + G(t_n) P θ with x[k+1] = A_T x + (Γ_T − Γ_d) θ_pre + Γ_d θ.
+      With d̂ = 0 both are the paper's problem.
     """
 
     def __init__(self, model: PeriodModel, settings: ControlSettings, times: np.ndarray):
@@ -239,27 +246,47 @@ class DelayCompensation:
 
     def maps(self, j: int) -> "DelayedMaps":
         if j not in self._maps:
-            G_post = self.delayed.G_post(self.times, j * self.dac.step)
-            self._maps[j] = DelayedMaps(G_post, self.delayed.model.G(self.times) - G_post)
+            self._maps[j] = self._build(j)
             if len(self._maps) > _DELAY_CACHE:
                 self._maps.popitem(last=False)
         self._maps.move_to_end(j)
         return self._maps[j]
 
+    def _build(self, j: int) -> "DelayedMaps":
+        d, model, t = j * self.dac.step, self.delayed.model, self.times
+        G, H = model.G(t), model.H(t)
+        G_post = self.delayed.G_post(t, d)
+        R, known, Hx = G_post.copy(), G - G_post, H.copy()
+        nxt = np.zeros(t.size, dtype=bool)
+        if self.settings.delay_window == "action":
+            nxt = t <= d
+            Gamma_d = self.delayed.Gamma_post(d)
+            R[nxt] = H[nxt] @ Gamma_d + G[nxt] @ self.P
+            known[nxt] = H[nxt] @ (model.Gamma_T - Gamma_d)
+            Hx[nxt] = H[nxt] @ model.A_T
+        return DelayedMaps(R, known, Hx, nxt)
+
 
 @dataclass
 class DelayedMaps:
-    """G_d and G_prev at the sample times for one switch knot, with the gains derived from them."""
-    G_post: np.ndarray
-    G_prev: np.ndarray
+    """One switch knot's fitting problem on the N grid points: rows R θ ≈ r − Hx x − known θ_pre."""
+    R: np.ndarray           # N × N: each point's response to θ[k]
+    known: np.ndarray       # N × N: ... to θ_pre
+    Hx: np.ndarray          # N × ν: ... to x[k]
+    next_period: np.ndarray  # points taken from period k+1 (their reference is r_{k+1})
+
+    def target(self, ctrl: "Controller", k: int, x: np.ndarray, theta_pre: np.ndarray) -> np.ndarray:
+        r = ctrl.reference_samples(k)
+        if self.next_period.any():
+            r = np.where(self.next_period, ctrl.reference_samples(k + 1), r)
+        return r - self.Hx @ x - self.known @ theta_pre
 
     def L_bound(self, w: float) -> float:
         if not hasattr(self, "_L"):
-            self._L = lipschitz(w * self.G_post)
+            self._L = lipschitz(w * self.R)
         return self._L
 
     def K2(self, mu2: float, weight: float) -> np.ndarray:
         if not hasattr(self, "_K2"):
-            self._K2 = l2_gain(self.G_post, mu2, weight)
+            self._K2 = l2_gain(self.R, mu2, weight)
         return self._K2
-
