@@ -13,7 +13,11 @@ from .args import add_config_args, config_from_args
 def register(subparsers) -> None:
     s = subparsers.add_parser("stability", help="spectral radius of the L2 loop against μ₂, both grids")
     add_config_args(s)
-    s.add_argument("--out", metavar="DIR", help="write DIR/stability.json and DIR/stability.png")
+    s.add_argument("--out", metavar="DIR", help="write DIR/stability.json and DIR/stability.png (with --delay "
+                                                "also DIR/stability_delay.csv and .png)")
+    s.add_argument("--delay", action="store_true",
+                   help="the loop with an actuation delay d: ρ against d (knots) at control.mu2, without and with "
+                        "compensation (control.delay_window, channel.dropout), and on a μ₂ × d grid")
     s.set_defaults(func=cmd_stability)
 
 
@@ -38,4 +42,43 @@ def cmd_stability(args) -> int:
                                                        "steps_per_period": cfg["sim.steps_per_period"]}, indent=2))
         plot_radius(mus, curves, report, out / "stability.png")
         print(f"wrote {out / 'stability.json'}, {out / 'stability.png'}")
+    if args.delay:
+        delay_report(cfg, Path(args.out) if args.out else None)
     return 0
+
+
+def delay_report(cfg, out: Path | None) -> dict:
+    """ρ(F(μ₂, d)) of ``cosim.studies.delay_stability``: the curve at control.mu2 and a μ₂ × d grid."""
+    import csv
+    import numpy as np
+    from ..studies.delay_stability import (DelayedL2LoopMap, largest_stable_delay, plot_radius_vs_delay,
+                                           radius_vs_delay)
+    loop = DelayedL2LoopMap(cfg)
+    L = cfg["sim.steps_per_period"]
+    knots = np.arange(0, L + 1, max(1, L // 200))
+    delays = knots * (cfg["sim.period"] / L)
+    mu2 = cfg["control.mu2"]
+    curves, limits = {}, {}
+    for label, comp in (("uncompensated", False), (f"compensated ({cfg['control.delay_window']} window)", True)):
+        rho = radius_vs_delay(loop, mu2, knots, comp)
+        curves[label], limits[label] = rho, largest_stable_delay(delays, rho)
+        lim = limits[label]
+        print(f"delay, {label:34s}: ρ(F) at μ₂ = {mu2:g} from {rho[0]:.4f} (d = 0) to {rho.max():.4f} (max); "
+              + ("unstable already at d = 0" if lim is None else
+                 f"stable for every scanned d ≤ {lim:.4g} s" + (" (the whole period)" if lim >= delays[-1] else
+                                                              f", first unstable at {delays[np.argmax(rho >= 1)]:.4g} s")))
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        mus = np.logspace(-5, 0, 11)
+        grid_knots = knots[:: max(1, len(knots) // 40)]
+        with (out / "stability_delay.csv").open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["mu2", "delay_s", "rho_uncompensated", "rho_compensated"])
+            for m in mus:
+                for j in grid_knots:
+                    w.writerow([f"{m:.6g}", f"{j * cfg['sim.period'] / L:.6g}",
+                                f"{loop.spectral_radius(m, int(j), False):.6g}",
+                                f"{loop.spectral_radius(m, int(j), True):.6g}"])
+        plot_radius_vs_delay(out / "stability_delay.png", delays, curves, mu2)
+        print(f"wrote {out / 'stability_delay.csv'}, {out / 'stability_delay.png'}")
+    return {"mu2": mu2, "largest_stable_delay_s": limits}
