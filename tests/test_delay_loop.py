@@ -163,3 +163,17 @@ def test_bad_delay_settings_stop_before_anything_is_written(tmp_path, capsys, ke
 def test_compensation_needs_the_plant_model():
     with pytest.raises(ConfigError, match="plant.model_source"):
         resolve(overrides={"control.delay_compensation": "fixed", "plant.model_source": "identify"})
+
+
+def test_recording_marks_the_delayed_switches(tmp_path):
+    from cosim.assemble import make_channel
+    from cosim.record.readback import read_back
+    from cosim.record.recorder import Recorder
+    cfg = resolve(overrides={"plant.model": "exact", "sim.periods": 6, "channel.delay_s": 0.4})
+    ch = make_channel(cfg)
+    with Recorder(tmp_path / "run.rrd", cfg, channel=ch, strict=True) as rec:
+        res = run(cfg, channel=ch, on_period=rec.period)
+        rec.finish(res, ch)
+    rb = read_back(tmp_path / "run.rrd")
+    assert rb["entities"]["signals/switch"]["rows"] == 6
+    assert rb["entities"]["metrics/actuation_delay_s"]["rows"] == 6

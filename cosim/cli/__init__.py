@@ -8,6 +8,7 @@
     cosim node plant|controller ...                    one node of a HIL run
     cosim figures --out DIR [--fmu]                     the paper's Figs. 2-4 (PNG + CSV)
     cosim reproduce [--out docs/reproduction.md]       check each numerical claim of the paper
+    cosim delays [--out docs]                          RMS against link rate and delay (± compensation)
     cosim probe FILE.fmu [--identify]                  an FMU's interface (and identified model)
     cosim keys          every configuration key with its default and meaning
 
@@ -21,10 +22,10 @@ import argparse
 import sys
 
 from ..config import ConfigError
-from . import figures, frame, hil, keys, node, probe, reproduce, run, stability, view
+from . import delays, figures, frame, hil, keys, node, probe, reproduce, run, stability, view
 
 #: the order of ``cosim --help``
-COMMANDS = (run, view, stability, frame, keys, probe, figures, reproduce, node, hil)
+COMMANDS = (run, view, stability, frame, keys, probe, figures, reproduce, delays, node, hil)
 
 
 def build_parser() -> argparse.ArgumentParser:

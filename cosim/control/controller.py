@@ -19,6 +19,13 @@ by the grid spacing h (J1 as the Riemann sum h Σ of the integral it approximate
 
 All computation is in the real cos/sin coordinates (``basis``), where the complex basis's
 conjugate symmetry is built in; θ is handed out in the configured basis.
+
+Delay compensation (``control.delay_compensation``, ``DelayCompensation``): when θ[k] takes over only at
+an actuation delay d̂ after kT and the previous command plays before it, the rows of the fitted problem
+are the exact delayed maps of ``cosim.model.delay`` instead of G, and the pre-arrival command's share is
+a known term subtracted from α; both the ℓ1 and the L2 law use them.  Off by default (the paper's
+problem).  It is not a guaranteed improvement: docs/delays.md measures it, ``cosim stability --delay``
+shows where it destabilises the L2 loop.
 """
 from __future__ import annotations
 
@@ -172,7 +179,10 @@ class Controller:
             L_bound = maps.L_bound(self.w_l1)
         L = lipschitz(Phi) if s.step == "sampled" else L_bound
         theta0 = self.theta_prev if s.start == "warm" else None
-        theta = self.solve(Phi, alpha, s.mu, s.iterations, L, theta0, groups=self.kind)
+        if L <= 0.0:    # θ acts on none of the fitted samples (delay compensation with d̂ = T): only μ‖θ‖₁ is left
+            theta = np.zeros(Phi.shape[1])
+        else:
+            theta = self.solve(Phi, alpha, s.mu, s.iterations, L, theta0, groups=self.kind)
         self.theta_prev = theta
         return theta
 

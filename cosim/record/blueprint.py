@@ -7,7 +7,7 @@ import math
 import rerun.blueprint as rrb
 
 COLORS = {"y": [31, 119, 180], "r": [255, 127, 14], "u": [44, 160, 44], "e": [214, 39, 40],
-           "events": [228, 26, 28], "theta": [31, 119, 180], "theta_hat": [148, 103, 189]}
+           "events": [228, 26, 28], "switch": [152, 78, 163], "theta": [31, 119, 180], "theta_hat": [148, 103, 189]}
 
 
 def blueprint(period: float = 2 * math.pi, window_periods: float = 3.0) -> rrb.Blueprint:
@@ -29,7 +29,7 @@ def blueprint(period: float = 2 * math.pi, window_periods: float = 3.0) -> rrb.B
 
     signals = rrb.Vertical(
         ts("y and r (× link events)", ["/signals/y", "/signals/r", "/signals/events"], window),
-        ts("u (DAC output)", ["/signals/u"], window),
+        ts("u (DAC output; ◆ θ̂[k] takes over)", ["/signals/u", "/signals/switch"], window),
         ts("e = y − r", ["/signals/e"], window),
         row_shares=[2, 1, 1],
     )
@@ -43,6 +43,7 @@ def blueprint(period: float = 2 * math.pi, window_periods: float = 3.0) -> rrb.B
         ts("frame bytes", ["/link/frame_bytes"]),
         ts("wire bits", ["/link/wire_bits", "/link/payload_bits"]),
         ts("controller µs", ["/metrics/controller_us"]),
+        ts("actuation delay s", ["/metrics/actuation_delay_s"]),
     )
     texts = rrb.Tabs(
         rrb.TextLogView(name="link events", origin="/", contents=["/link/events", "/run/log"]),

@@ -23,15 +23,17 @@ Content (entity paths; timelines ``sim_time`` = simulated seconds, ``period`` = 
                                                       ``send_columns`` per entity per batch of periods;
                                                       i = L of period k and i = 0 of k+1 share a time)
 ``signals/events``             sim_time               marker at (kT, y(kT)) for every link event
+``signals/switch``             sim_time               marker at (kT + d_k, u) where a delayed θ̂[k] took over
 ``coefficients/theta``,        period + sim_time=kT   bar charts: |θ_m| over m = −M..M (complex basis)
 ``coefficients/theta_hat``                            or the real coefficients over positions 0..N−1
 ``metrics/nonzeros``,          period + sim_time=kT   ‖θ[k]‖₀ (``metrics.nonzero_count``), nonzero
 ``/groups``, ``/error_db``,                           groups, ‖e_k‖₂ in dB, controller time per period
-``/controller_us``
+``/controller_us``, ``/actuation_delay_s``          ... and the actuation delay d_k (θ̂[k] arrived periods)
 ``link/frame_bytes``,          period + sim_time=kT   MAVLink bytes, bits on the wire, payload bits per
 ``/wire_bits``,                                       period (only with a network channel)
 ``/payload_bits``
-``link/events``                period + sim_time=kT   TextLog: dropout periods, late/lost/rejected frames
+``link/events``                period + sim_time=kT   TextLog: dropout periods, late/lost/rejected frames,
+                                                      delayed switches
 ``run/config``                 static                 TextDocument: the resolved config as TOML
 ``run/metadata``               static                 TextDocument: seed, versions, source, recording id
 ``run/summary``                static                 TextDocument (on finish): verdict + summary
@@ -127,11 +129,14 @@ class Recorder:
             proto = rr.BarChart(np.zeros(self._abscissa.size), abscissa=self._abscissa, color=COLORS[name])
             log(f"coefficients/{name}", [b for b in proto.as_component_batches()
                                          if not str(b.component_descriptor()).endswith(":values")], static=True)
+        log("signals/switch", rr.SeriesPoints(colors=COLORS["switch"], names="θ̂[k] takes over",
+                                              markers="diamond", marker_sizes=8.0), static=True)
         log("signals/events", rr.SeriesPoints(colors=COLORS["events"], names="link event",
                                               markers="cross", marker_sizes=12.0), static=True)
         for path, name in (("metrics/nonzeros", f"‖θ‖₀ ({self.cfg['metrics.nonzero_count']})"),
                            ("metrics/groups", "nonzero groups"), ("metrics/error_db", "‖e_k‖₂ [dB]"),
-                           ("metrics/controller_us", "controller [µs]"), ("link/frame_bytes", "MAVLink bytes"),
+                           ("metrics/controller_us", "controller [µs]"),
+                           ("metrics/actuation_delay_s", "actuation delay d_k [s]"), ("link/frame_bytes", "MAVLink bytes"),
                            ("link/wire_bits", "wire bits (with IP/UDP)"), ("link/payload_bits", "θ payload bits")):
             log(path, rr.SeriesLines(names=name), static=True)
         log("run/config", rr.TextDocument(config_toml(self.cfg), media_type="text/plain"), static=True)
@@ -224,6 +229,11 @@ class Recorder:
         self._push("metrics/error_db", k, float(to_db(math.sqrt(result.error_sq[k]))))
         if k < len(result.controller_us):
             self._push("metrics/controller_us", k, result.controller_us[k])
+        delay = result.timing[k][3] if k < len(getattr(result, "timing", [])) else None
+        if delay is not None:
+            self._push("metrics/actuation_delay_s", k, delay)
+            if delay > 0:
+                self._switch(k, delay, trace)
         self._last_k = k
         self._link(result, upto=k + 1)
         self._buffered_periods += 1
@@ -285,6 +295,15 @@ class Recorder:
                                           f"{fr.n_bytes} B) {fate}" + (f": {reason}" if reason else "") + when,
                             "ERROR" if fate == "rejected" else "WARN")
         self._watch = still
+
+    def _switch(self, k: int, delay: float, trace: Any) -> None:
+        """A marker on u(t) where θ̂[k] took over, and a line in the link events."""
+        j = int(round(delay / (self.T / self.L)))
+        self._at(k)
+        self._log("link/events", rr.TextLog(f"period k={k}: θ̂[{k}] took over at kT + {delay:.6g} s (knot {j} of "
+                                            f"{self.L}); the previous command played before", level="DEBUG"))
+        self.rec.set_time("sim_time", duration=k * self.T + delay)
+        self._log("signals/switch", rr.Scalars(float(trace.u[min(j + 1, self.L)])))
 
     def _event(self, result: Any, k: int, text: str, level: str) -> None:
         self._at(k)

@@ -161,5 +161,8 @@ def test_link_events_on_a_lossy_link(tmp_path):
     dropouts = result.extra["channel"]["dropout_periods"]
     assert bad + dropouts > 0, "the seed should produce some losses"
     assert rec.n_events == bad + dropouts
-    assert rb["entities"]["link/events"]["rows"] == rec.n_events + 1    # + the link description at k = 0
+    switches = sum(1 for t in result.timing if t[3])             # θ̂ took over after kT (rate 20 kbit/s)
+    assert switches > 0 and rb["entities"]["signals/switch"]["rows"] == switches
+    # + the link description at k = 0, + a line per delayed switch
+    assert rb["entities"]["link/events"]["rows"] == rec.n_events + 1 + switches
     assert rb["entities"]["signals/events"]["rows"] == rec.n_events
