@@ -177,3 +177,23 @@ def test_recording_marks_the_delayed_switches(tmp_path):
     rb = read_back(tmp_path / "run.rrd")
     assert rb["entities"]["signals/switch"]["rows"] == 6
     assert rb["entities"]["metrics/actuation_delay_s"]["rows"] == 6
+
+
+def test_a_slow_link_costs_tracking_and_compensation_wins_where_the_study_shows_it():
+    """At 2000 bit/s the serialisation (≈ 0.33 s) raises the RMS for every seed.  Compensation (measured,
+    action window) lowers it for all five seeds at 4000 bit/s — docs/delays.md shows that, and also that at
+    2000 bit/s it does not hold for every seed, so the direction is asserted at 4000 only."""
+    base = {"plant.model": "exact"}
+    for seed in range(5):
+        ideal = run(resolve(overrides={**base, "sim.seed": seed})).rms
+        slow = run(resolve(overrides={**base, "sim.seed": seed, "channel.rate_bps": 2000})).rms
+        assert slow > ideal * 1.05, seed
+        plain = run(resolve(overrides={**base, "sim.seed": seed, "channel.rate_bps": 4000})).rms
+        comp = run(resolve(overrides={**base, "sim.seed": seed, "channel.rate_bps": 4000,
+                                      "control.delay_compensation": "measured"})).rms
+        assert comp < plain, seed
+
+
+def test_hil_refuses_measured_compensation(tmp_path, capsys):
+    assert cli(["hil", "--set", "control.delay_compensation=measured", "--out", str(tmp_path / "h")]) == 2
+    assert "control.delay_compensation" in capsys.readouterr().err and not (tmp_path / "h").exists()

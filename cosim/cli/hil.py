@@ -44,6 +44,11 @@ def cmd_hil(args) -> int:
     except ConfigError as e:
         print(f"cosim: configuration error: {e}", file=sys.stderr)
         return 2
+    if cfg["control.delay_compensation"] == "measured":
+        print("cosim: configuration error: control.delay_compensation = 'measured' needs the actuation delays, "
+              "which the HIL controller node does not receive (PLANT_STATE carries k and x only): use 'fixed' with "
+              "control.delay_s", file=sys.stderr)
+        return 2
     out = Path(args.out) if args.out else Path(time.strftime("hil-%Y%m%d-%H%M%S"))
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:

@@ -55,6 +55,13 @@ def cmd_run(args) -> int:
         print(f"  average sparsity    {s['average_sparsity']:.3f} of {cfg.n_coeffs} "
               f"(‖θ‖₀ counts {cfg['metrics.nonzero_count']})")
         print(f"  controller          {s['controller_median_us']:.1f} µs median per period")
+        timing = s.get("timing")
+        if timing and (timing["periods_delayed"] or timing["periods_not_arrived"]):
+            d = timing["actuation_delay_s"]
+            when = (f"θ̂[k] took over {d['mean']:.4g} s after kT on average (max {d['max']:.4g} s)"
+                    if d["mean"] is not None else "no θ̂[k] arrived in its period")
+            print(f"  actuation           {when}; {timing['periods_delayed']} periods delayed, "
+                  f"{timing['periods_not_arrived']} without θ̂ (channel.dropout = {cfg['channel.dropout']})")
         for line in result.extra.get("report_lines", []):
             print(f"  {line}")
     ident = s.get("identification")

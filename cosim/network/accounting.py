@@ -24,7 +24,7 @@ class PeriodRecord:
     """What period k sent and what the DAC applied."""
     k: int
     status: str = "applied"       # applied | incomplete | encode_error | compute_overrun  (all but applied → dropout)
-    dropout: bool = False         # the dropout policy was applied in this period
+    dropout: bool = False         # nothing arrived in time: the pre-arrival rule (channel.dropout) played all period
     payload_bits: int = 0         # EncodedPacket.data_bits
     payload_bytes: int = 0
     frame_bytes: int = 0          # sum of MAVLink frame lengths

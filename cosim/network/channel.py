@@ -3,22 +3,22 @@
 Control direction (controller → plant), once per period k::
 
     θ[k] ─► channel.codec.encode ─► FrameCodec.control_frames ─► Link (simulated time)
-         ─► FrameCodec.parse ─► Reassembler ─► channel.codec.decode ─► θ̂[k]  (or the dropout policy)
+         ─► FrameCodec.parse ─► Reassembler ─► channel.codec.decode ─► θ̂[k] and its arrival time
 
-Timing model (simulated time, t_k = k·T from the integer k, never accumulated):
+Timing model (simulated time, t_k = k·T from the integer k, never accumulated; DESIGN: time on the wire
+is time at the plant):
 
-* The controller computes θ[k] from x[k] at t_k and hands all fragments of its packet to the link at t_k,
-  in order (computation is idealised as instantaneous).
-* The DAC switches only at period boundaries and applies one vector for the whole period [t_k, t_k + T).
-  It applies θ̂[k] if *every* fragment of period k arrived intact by ``t_k + deadline_s``; arrivals up to
-  the deadline are treated as if present at t_k (the switch is idealised: the period is not split).
-  ``deadline_s`` ∈ [0, T]; the default 0 with an ideal link (arrival at exactly t_k) is the paper's
-  no-delay assumption. With a rate-limited link a frame needs at least ``(bytes + 28)·8 / rate_bps``
-  seconds, so it is late unless ``deadline_s`` allows that (plus any queueing behind earlier frames).
-* Otherwise the period applies the dropout policy: ``"zero"`` (θ̂ = 0, u ≡ 0) or ``"hold"`` (the θ̂
-  applied in period k−1, itself possibly held; zeros before anything was applied). A frame of period k
+* The controller hands all fragments of θ[k]'s packet to the link at t_k + ``send_s`` (the loop passes
+  the state's arrival plus the compute time), in order; a ``send_s`` outside [0, T) is a
+  ``compute_overrun``: nothing is sent.
+* θ̂[k] counts if *every* fragment of period k arrived intact by t_k + ``deadline_s`` (default: T, the
+  period's end); ``transfer`` returns it with the arrival of the fragment that completed it
+  (``Arrival``), and the actuator (``cosim.plant.actuator``) switches to it at the first DAC knot at or
+  after that instant.  Otherwise the period delivers nothing (``Arrival(None, None)``, ``dropout``) and
+  the actuator's pre-arrival rule (``channel.dropout``) plays for the whole period.  A frame of period k
   that arrives after the deadline is *late*: it is parsed (to keep the signing state honest), counted and
-  discarded, even if period k is not over yet.
+  discarded, even if period k is not over yet.  With an ideal link and no compute time everything arrives
+  at exactly t_k: the paper's no-delay loop.
 
 Receiver rules (it never raises): a datagram that fails ``FrameCodec.parse``, a fragment the Reassembler
 refuses, a packet ``decode`` refuses (CodecError), a PLANT_STATE on the control link and a fragment that
@@ -35,9 +35,10 @@ made by the link are counted as ``duplicate`` and never enter the balance
 did not send (injected into ``channel.link`` by a test or an attacker) are tallied under ``foreign``.
 
 Sensor direction (plant → controller), :meth:`NetworkChannel.sense`: the sensor sends x[k] as a
-PLANT_STATE frame (float64, exact) at t_k over a second link (ideal by default); the controller uses the
-newest state it has received by ``t_k + state_deadline_s`` (default 0). If x[k]'s frame is lost, late or
-rejected, it keeps using the last state received (a stale x[k'], k' < k; zeros before any state arrived).
+PLANT_STATE frame (float64, exact) at t_k over a second link (ideal by default); the controller has it
+when it arrives (``Sensed.at_s``), if by ``t_k + state_deadline_s`` (default T). If x[k]'s frame is lost,
+late or rejected, the controller computes at that deadline with the last state received (a stale x[k'],
+k' < k; zeros before any state arrived).
 """
 from __future__ import annotations
 
