@@ -24,7 +24,7 @@ from .plant.exact import ExactPlant
 def make_channel(cfg: Config) -> Channel:
     """``channel.enabled``: real frames over the emulated link (``cosim.network.channel``), else ideal."""
     if not cfg["channel.enabled"]:
-        return IdealChannel()
+        return IdealChannel(cfg["sim.period"])
     from .network.channel import NetworkChannel
     section = {k: v for k, v in cfg.section("channel").items() if k != "enabled"}
     return NetworkChannel.from_config(section, cfg.n_coeffs, cfg["basis.kind"], cfg["sim.period"], cfg["sim.seed"])

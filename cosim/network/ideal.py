@@ -8,6 +8,7 @@ delivers everything unchanged at the instant it is sent.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -34,10 +35,19 @@ class Channel(Protocol):
 
 
 class IdealChannel:
-    """The paper's assumption: θ[k] and x[k] arrive unchanged, without delay or loss."""
+    """The paper's assumption: θ[k] and x[k] arrive unchanged, without delay or loss.
+
+    A θ[k] sent ``send_s`` ≥ ``period_s`` after kT (a compute time past the period) is not delivered in
+    period k, as ``NetworkChannel`` counts it a ``compute_overrun``.
+    """
+
+    def __init__(self, period_s: float = math.inf):
+        self.period_s = period_s
 
     def sense(self, k: int, x: np.ndarray) -> Sensed:
         return Sensed(x, 0.0)
 
     def transfer(self, k: int, theta: np.ndarray, send_s: float = 0.0) -> Arrival:
+        if not send_s < self.period_s:
+            return Arrival(None, None)
         return Arrival(theta, send_s)
