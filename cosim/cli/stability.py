@@ -55,7 +55,7 @@ def delay_report(cfg, out: Path | None) -> dict:
                                            radius_vs_delay)
     loop = DelayedL2LoopMap(cfg)
     L = cfg["sim.steps_per_period"]
-    knots = np.arange(0, L + 1, max(1, L // 200))
+    knots = np.arange(0, L + 1, max(1, L // 1000))          # every knot up to L = 1000 (where the actuator switches)
     delays = knots * (cfg["sim.period"] / L)
     mu2 = cfg["control.mu2"]
     curves, limits = {}, {}
@@ -65,6 +65,7 @@ def delay_report(cfg, out: Path | None) -> dict:
         lim = limits[label]
         print(f"delay, {label:34s}: ρ(F) at μ₂ = {mu2:g} from {rho[0]:.4f} (d = 0) to {rho.max():.4f} (max); "
               + ("unstable already at d = 0" if lim is None else
+                 f"stable at d = 0 only, unstable from {delays[1]:.4g} s (one knot)" if lim == 0.0 else
                  f"stable for every scanned d ≤ {lim:.4g} s" + (" (the whole period)" if lim >= delays[-1] else
                                                               f", first unstable at {delays[np.argmax(rho >= 1)]:.4g} s")))
     if out is not None:
