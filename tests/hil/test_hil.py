@@ -111,22 +111,23 @@ def test_agrees_with_single_process_run(tmp_path):
     as cosim.loop.run, bit for bit.
 
     The link delay is 2.05 knots (τ = T/40), so θ̂[k] switches at knot 3 in the single-process run; the two
-    processes add their real latency (OS, compute, forwarder: 2–3.5 ms of wall time measured here) × time
-    scale on top, and agree as long as that stays under 0.95 knot: 0.95 τ / 20 = 7.5 ms of wall time per
-    period — the stated tolerance of this test.
+    processes add their real latency (OS, compute, forwarder: 2–3.5 ms of wall time measured here, spikes
+    past 7 ms on a loaded machine) × time scale on top, and agree as long as that stays under 0.95 knot:
+    0.95 τ / 8 = 19 ms of wall time per period at time scale 8 — the stated tolerance of this test.
     """
     L = 40
     tau = T / L
-    cfg = cfg_of(**{"sim.periods": 20, "sim.steps_per_period": L, "channel.delay_s": 2.05 * tau})
+    n = 12
+    cfg = cfg_of(**{"sim.periods": n, "sim.steps_per_period": L, "channel.delay_s": 2.05 * tau})
     ref = run(cfg)
-    assert [t[3] for t in ref.timing] == [3 * tau] * 20       # the knot at or after the arrival 2.05τ
-    res = run_hil(cfg, tmp_path, settings(cfg, time_scale=20, deadline_s=T / 20), quiet=True,
+    assert [t[3] for t in ref.timing] == [3 * tau] * n        # the knot at or after the arrival 2.05τ
+    res = run_hil(cfg, tmp_path, settings(cfg, time_scale=8, deadline_s=T / 8), quiet=True,
                   stderr=subprocess.DEVNULL)
     assert_children_gone(tmp_path)
     h = res.extra["hil"]
-    assert res.verdict == "ok" and res.periods == 20 and h["deadline_misses"] == 0, h
-    assert [t[3] for t in res.timing] == [3 * tau] * 20, [t[2] for t in res.timing]
-    for k in range(20):
+    assert res.verdict == "ok" and res.periods == n and h["deadline_misses"] == 0, h
+    assert [t[3] for t in res.timing] == [3 * tau] * n, [t[2] for t in res.timing]
+    for k in range(n):
         assert np.array_equal(res.theta[k], ref.theta[k]), k
         assert np.array_equal(res.theta_hat[k], ref.theta_hat[k]), k
         assert np.array_equal(res.x[k], ref.x[k]), k
@@ -135,25 +136,25 @@ def test_agrees_with_single_process_run(tmp_path):
     assert h["latency_s"]["median"] > 0 and h["latency_s"]["p99"] >= h["latency_s"]["median"]
     assert h["frames"]["lost"] == 0 and h["frames"]["sent"] == h["frames"]["accepted"]
     s = json.loads((tmp_path / "summary.json").read_text())
-    assert s["hil"]["deadline_misses"] == 0 and s["periods_completed"] == 20
+    assert s["hil"]["deadline_misses"] == 0 and s["periods_completed"] == n
     header = (tmp_path / "periods.csv").read_text().splitlines()[0].split(",")
     assert {"latency_ms", "slack_ms", "compute_us", "status"} <= set(header)
     # the same kind of recording as cosim run: every signal sample of every period, bars per period
     rb = read_back(tmp_path / "run.rrd")
     assert rb["blueprint"]
-    assert rb["entities"]["signals/y"]["rows"] == 20 * (cfg["sim.steps_per_period"] + 1)
-    assert rb["entities"]["coefficients/theta"]["rows"] == 20
-    for k in (0, 19):  # the replayed traces are the single-process ones
+    assert rb["entities"]["signals/y"]["rows"] == n * (cfg["sim.steps_per_period"] + 1)
+    assert rb["entities"]["coefficients/theta"]["rows"] == n
+    for k in (0, n - 1):  # the replayed traces are the single-process ones
         np.testing.assert_array_equal(res.traces[k].y, ref.traces[k].y)
 
 
 def test_fmu_plant_two_processes(tmp_path):
-    """The FMU plant in the plant node, delayed switches as above (tolerance 7.5 ms of wall time)."""
+    """The FMU plant in the plant node, delayed switches as above (tolerance 19 ms of wall time)."""
     L = 40
     cfg = resolve(overrides={"plant.model": "fmu", "sim.periods": 8, "sim.steps_per_period": L,
                              "channel.delay_s": 2.05 * T / L})
     ref = run(cfg)
-    res = run_hil(cfg, tmp_path, settings(cfg, time_scale=20, deadline_s=T / 20), quiet=True,
+    res = run_hil(cfg, tmp_path, settings(cfg, time_scale=8, deadline_s=T / 8), quiet=True,
                   stderr=subprocess.DEVNULL)
     assert_children_gone(tmp_path)
     assert res.verdict == "ok" and res.periods == 8 and res.extra["hil"]["deadline_misses"] == 0
