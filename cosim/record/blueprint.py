@@ -54,7 +54,18 @@ def blueprint(period: float = 2 * math.pi, window_periods: float = 3.0) -> rrb.B
     right = rrb.Vertical(coefficients, metrics, texts, row_shares=[2, 2, 2])
     return rrb.Blueprint(
         rrb.Horizontal(signals, right, column_shares=[3, 2]),
-        rrb.TimePanel(timeline="sim_time", play_state="following", state="collapsed"),
+        time_panel(),
         rrb.SelectionPanel(state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
     )
+
+
+def time_panel() -> rrb.TimePanel:
+    """The time panel on ``sim_time``, following the newest data where the SDK lets a blueprint say so
+    (``TimePanel(play_state=...)`` in rerun-sdk 0.41; 0.46 has no such argument, and the viewer's own
+    default play state applies)."""
+    import inspect
+    kw = {"timeline": "sim_time", "state": "collapsed"}
+    if "play_state" in inspect.signature(rrb.TimePanel.__init__).parameters:
+        kw["play_state"] = "following"
+    return rrb.TimePanel(**kw)
