@@ -27,7 +27,7 @@ from .model.basis import real_coordinates
 from .config import Config
 from .control.controller import Controller, group_sizes
 from .network.ideal import Channel
-from .results import Result
+from .results import Result, Timing
 from .plant.errors import FmuError
 from .plant.actuator import Actuator
 from .model.metrics import nonzeros, simpson_weights
@@ -95,8 +95,8 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
                     break
                 result.theta.append(theta)
                 result.theta_hat.append(actuator.played)
-                result.timing.append((sensed.at_s, sensed.at_s + compute_s, arrival.at_s,
-                                      actuator.actuation_delay_s))
+                result.timing.append(Timing(sensed.at_s, sensed.at_s + compute_s, arrival.at_s,
+                                            actuator.actuation_delay_s))
                 result.x.append(x)
                 result.controller_us.append(controller_us)
                 result.nonzeros.append(nonzeros(theta, count))

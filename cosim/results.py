@@ -2,13 +2,21 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from .config import Config
 from .model.metrics import rms, to_db
 from .plant.interface import PeriodTrace
+
+
+class Timing(NamedTuple):
+    """When period k's events happened, in seconds after kT."""
+    state_s: float                  # σ_k: x[k] (or the state used) at the controller
+    send_s: float                   # θ[k] handed to the link: σ_k + c_k
+    arrival_s: float | None         # θ̂[k]'s last frame arrived (None: not within the period)
+    actuation_delay_s: float | None  # jτ: θ̂[k] took over at this knot (None: it did not arrive)
 
 
 @dataclass
@@ -27,8 +35,7 @@ class Result:
     error_sq: list[float] = field(default_factory=list)        # ‖e_k‖₂²
     traces: list[PeriodTrace] = field(default_factory=list)
     controller_us: list[float] = field(default_factory=list)
-    # (σ_k: x[k] at the controller, send: θ[k] to the link, arrival of θ̂[k] or None, actuation delay jτ or None)
-    timing: list[tuple[float, float, float | None, float | None]] = field(default_factory=list)
+    timing: list[Timing] = field(default_factory=list)
     wall_s: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -58,8 +65,8 @@ class Result:
         """Actuation delays d_k (θ̂[k] took over at kT + d_k), over the periods whose θ̂ arrived."""
         if not self.timing:
             return None
-        d = np.array([t[3] for t in self.timing if t[3] is not None], dtype=float)
-        send = np.array([t[1] for t in self.timing], dtype=float)
+        d = np.array([t.actuation_delay_s for t in self.timing if t.actuation_delay_s is not None], dtype=float)
+        send = np.array([t.send_s for t in self.timing], dtype=float)
         stat = (lambda a, f: float(f(a)) if a.size else None)
         return {"periods_applied": int(d.size), "periods_not_arrived": len(self.timing) - int(d.size),
                 "periods_delayed": int(np.count_nonzero(d > 0)),

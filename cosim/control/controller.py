@@ -30,7 +30,7 @@ shows where it destabilises the L2 loop.
 from __future__ import annotations
 
 from collections import OrderedDict
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
 import numpy as np
@@ -141,8 +141,8 @@ class Controller:
         self._reference_block = -1
         self._reference_cache = np.empty((0, basis.n_coeffs))
         self.last_l1_groups: int | None = None
-        self.delay = DelayCompensation(real_model, settings, self.times) if settings.delay_compensation != "none" \
-            else None
+        self.delay = DelayCompensation(real_model, settings, self.times, G, H) \
+            if settings.delay_compensation != "none" else None
         self.theta_sent = np.zeros(n)     # θ[k−1], real coordinates: what the actuator plays until θ[k] arrives
         self.last_delay_knot = 0
 
@@ -237,8 +237,12 @@ class DelayCompensation:
       With d̂ = 0 both are the paper's problem.
     """
 
-    def __init__(self, model: PeriodModel, settings: ControlSettings, times: np.ndarray):
+    def __init__(self, model: PeriodModel, settings: ControlSettings, times: np.ndarray,
+                 G: np.ndarray | None = None, H: np.ndarray | None = None):
         self.settings, self.times = settings, times
+        # the undelayed maps at the grid points, from the caller if it has them (unweighted)
+        self.G = model.G(times) if G is None else G
+        self.H = model.H(times) if H is None else H
         self.dac = model.dac
         self.delayed = DelayedPeriodModel(model)
         self.P = pre_arrival_map(model.dac, settings.pre_arrival)
@@ -263,9 +267,8 @@ class DelayCompensation:
         return self._maps[j]
 
     def _build(self, j: int) -> "DelayedMaps":
-        d, model, t = j * self.dac.step, self.delayed.model, self.times
-        G, H = model.G(t), model.H(t)
-        G_post = self.delayed.G_post(t, d)
+        d, model, t, G, H = j * self.dac.step, self.delayed.model, self.times, self.G, self.H
+        G_post = self.delayed.G_post(t, d, G)
         R, known, Hx = G_post.copy(), G - G_post, H.copy()
         nxt = np.zeros(t.size, dtype=bool)
         if self.settings.delay_window == "action":
@@ -284,6 +287,7 @@ class DelayedMaps:
     known: np.ndarray       # N × N: ... to θ_pre
     Hx: np.ndarray          # N × ν: ... to x[k]
     next_period: np.ndarray  # points taken from period k+1 (their reference is r_{k+1})
+    _cache: dict = field(default_factory=dict, repr=False)   # the gains below, by their arguments
 
     def target(self, ctrl: "Controller", k: int, x: np.ndarray, theta_pre: np.ndarray) -> np.ndarray:
         r = ctrl.reference_samples(k)
@@ -292,11 +296,13 @@ class DelayedMaps:
         return r - self.Hx @ x - self.known @ theta_pre
 
     def L_bound(self, w: float) -> float:
-        if not hasattr(self, "_L"):
-            self._L = lipschitz(w * self.R)
-        return self._L
+        key = ("L", w)
+        if key not in self._cache:
+            self._cache[key] = lipschitz(w * self.R)
+        return self._cache[key]
 
     def K2(self, mu2: float, weight: float) -> np.ndarray:
-        if not hasattr(self, "_K2"):
-            self._K2 = l2_gain(self.R, mu2, weight)
-        return self._K2
+        key = ("K2", mu2, weight)
+        if key not in self._cache:
+            self._cache[key] = l2_gain(self.R, mu2, weight)
+        return self._cache[key]

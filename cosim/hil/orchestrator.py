@@ -48,7 +48,7 @@ import numpy as np
 
 from ..config import SCHEMA, Config, Key
 from ..plant.interface import PeriodTrace
-from ..results import Result
+from ..results import Result, Timing
 
 HOST = "127.0.0.1"
 
@@ -267,9 +267,9 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
         res.controller_us.append(c["controller_us"] if c else math.nan)
         comp = (c["t_tx"] - c["t_rx"]) if c else None
         sw = (c["t_rx"] - p["t_send"]) if c else None
-        res.timing.append((math.nan if sw is None else sw * time_scale,
-                           math.nan if c is None else (c["t_tx"] - p["t_send"]) * time_scale,
-                           p.get("arrival_s"), p.get("actuation_delay_s")))
+        res.timing.append(Timing(math.nan if sw is None else sw * time_scale,
+                                 math.nan if c is None else (c["t_tx"] - p["t_send"]) * time_scale,
+                                 p.get("arrival_s"), p.get("actuation_delay_s")))
         cw = (p["t_done"] - c["t_tx"]) if (c and p["t_done"] is not None) else None
         for lst, v in ((lat, p["latency_s"]), (slack, p["slack_s"]), (compute, comp), (swire, sw), (cwire, cw),
                        (lag, p["lag_s"])):

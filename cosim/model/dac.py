@@ -78,7 +78,11 @@ class Dac:
             c0 = float(theta_real[0]) / math.sqrt(T)
             ca, cb = theta_real[1::2] * math.sqrt(2.0 / T), theta_real[2::2] * math.sqrt(2.0 / T)
             return lambda t: c0 + float(ca @ np.cos(w * t) + cb @ np.sin(w * t))
-        values, slopes = (v.tolist() for v in self.segments(theta_real))
+        return self.program_evaluator(*self.segments(theta_real))
+
+    def program_evaluator(self, values: np.ndarray, slopes: np.ndarray) -> Callable[[float], float]:
+        """u(t) for one scalar t of the hold program (value, slope) per step: ``program_at`` for a scalar."""
+        values, slopes = values.tolist(), slopes.tolist()
         tau, last = self.step, self.steps_per_period - 1
 
         def u(t: float) -> float:
@@ -91,6 +95,9 @@ class Dac:
         t = np.asarray(t, dtype=float)
         if self.kind == "ideal":
             return Basis(self.basis.period, self.basis.harmonics, "real").synthesize(theta_real, t)
-        values, slopes = self.segments(theta_real)
+        return self.program_at(*self.segments(theta_real), t)
+
+    def program_at(self, values: np.ndarray, slopes: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """u(t) of a hold program given as (value, slope) per step (left limits at knots)."""
         i, delta = self.segment_of(t)
         return values[i] + slopes[i] * delta

@@ -26,6 +26,7 @@ communication points for that switch, built from powers of e^{Aτ} so a period c
 from __future__ import annotations
 
 import math
+from functools import cached_property
 
 import numpy as np
 from scipy.linalg import expm
@@ -79,10 +80,11 @@ class DelayedPeriodModel:
         self._knot_states: dict[int, np.ndarray] = {}
 
     # -- any instant d ----------------------------------------------------------------------------
-    def G_post(self, times: np.ndarray, d: float) -> np.ndarray:
-        """len(times) × N: the output at ``times`` of each basis function switched on at d."""
+    def G_post(self, times: np.ndarray, d: float, G: np.ndarray | None = None) -> np.ndarray:
+        """len(times) × N: the output at ``times`` of each basis function switched on at d
+        (``G``: the undelayed G at ``times``, when the caller has it already)."""
         times = np.asarray(times, dtype=float)
-        G = self.model.G(times)
+        G = self.model.G(times) if G is None else G
         if d <= 0.0:
             return G
         A, c = self.plant.A, self.plant.c
@@ -111,17 +113,16 @@ class DelayedPeriodModel:
             self._knot_states[j] = self.model.state(j * self.dac.step)
         return self._knot_states[j]
 
+    @cached_property
     def _powers(self) -> tuple[np.ndarray, np.ndarray]:
         """e^{A mτ} and cᵀ e^{A mτ} for m = 0..L (products of e^{Aτ}: m·ν³ flops, relative error ~mε)."""
-        if not hasattr(self, "_pow"):
-            L, n = self.dac.steps_per_period, self.plant.n_states
-            Ad = self.plant.segment_exp(self.dac.step)[0]
-            P = np.empty((L + 1, n, n))
-            P[0] = np.eye(n)
-            for m in range(1, L + 1):
-                P[m] = P[m - 1] @ Ad
-            self._pow = (P, P.transpose(0, 2, 1) @ self.plant.c)
-        return self._pow
+        L, n = self.dac.steps_per_period, self.plant.n_states
+        Ad = self.plant.segment_exp(self.dac.step)[0]
+        P = np.empty((L + 1, n, n))
+        P[0] = np.eye(n)
+        for m in range(1, L + 1):
+            P[m] = P[m - 1] @ Ad
+        return P, P.transpose(0, 2, 1) @ self.plant.c
 
     def post_on_knots(self, j: int, theta: np.ndarray, G_knots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(y at the L+1 knots, x(T)) of the vector ``theta`` switched on at knot j, from zero state.
@@ -132,7 +133,7 @@ class DelayedPeriodModel:
         L = self.dac.steps_per_period
         if j <= 0:
             return G_knots @ theta, self.model.Gamma_T @ theta
-        P, C = self._powers()
+        P, C = self._powers
         z = self.knot_state(j) @ theta
         y = np.zeros(L + 1)
         y[j + 1:] = G_knots[j + 1:] @ theta - C[1:L - j + 1] @ z

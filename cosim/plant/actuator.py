@@ -63,7 +63,7 @@ class Actuator:
         theta_real = real_coordinates(theta_hat, self.kind)
         j = switch_knot(arrival_s, self.dac.step, self.dac.steps_per_period)
         self.switch, self.playing, self.played = j, theta_real, theta_hat
-        return DacOutput.of(self.dac, theta_real) if j == 0 else DacOutput.switched(self.dac, theta_real, j, pre)
+        return DacOutput.switched(self.dac, theta_real, j, pre)
 
     @property
     def actuation_delay_s(self) -> float | None:

@@ -52,6 +52,8 @@ class DacOutput:
 
     def evaluator(self) -> Callable[[float], float]:
         """u(t) for one scalar t ∈ [0, T] (left limits at knots), for ODE right-hand sides."""
+        if self.dac.kind != "ideal":        # a hold DAC's program is its (value, slope) per step, spliced
+            return self.dac.program_evaluator(self.values, self.slopes)
         post = self.dac.evaluator(self.theta_real)
         if self.switch == 0:
             return post
@@ -61,11 +63,12 @@ class DacOutput:
     def input_at(self, t: np.ndarray) -> np.ndarray:
         """u at times t ∈ [0, T] of the period (left limits at knots, see ``Dac.segment_of``)."""
         t = np.asarray(t, dtype=float)
+        if self.dac.kind != "ideal":
+            return self.dac.program_at(self.values, self.slopes, t)
         u = self.dac.input_at(self.theta_real, t)
-        if self.switch == 0:
-            return u
-        before = (t <= self.switch_time) if self.switch > 0 else np.zeros(t.shape, bool)
-        u[before] = self.dac.input_at(self.pre_real, t[before])
+        if self.switch > 0:
+            before = t <= self.switch_time
+            u[before] = self.dac.input_at(self.pre_real, t[before])
         return u
 
 

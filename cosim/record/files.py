@@ -34,8 +34,7 @@ def period_rows(result: Result) -> list[dict]:
                      "state_norm": float(np.linalg.norm(result.x[k])),
                      "controller_us": result.controller_us[k]})
         if k < len(result.timing):
-            state_s, send_s, arrival_s, delay_s = result.timing[k]
-            rows[-1].update(state_s=state_s, send_s=send_s, arrival_s=arrival_s, actuation_delay_s=delay_s)
+            rows[-1].update(result.timing[k]._asdict())
     for extra in result.extra.get("period_columns", {}).items():
         name, values = extra
         for row, v in zip(rows, values):

@@ -229,7 +229,7 @@ class Recorder:
         self._push("metrics/error_db", k, float(to_db(math.sqrt(result.error_sq[k]))))
         if k < len(result.controller_us):
             self._push("metrics/controller_us", k, result.controller_us[k])
-        delay = result.timing[k][3] if k < len(getattr(result, "timing", [])) else None
+        delay = result.timing[k].actuation_delay_s if k < len(result.timing) else None
         if delay is not None:
             self._push("metrics/actuation_delay_s", k, delay)
             if delay > 0:

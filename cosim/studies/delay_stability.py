@@ -26,7 +26,6 @@ import numpy as np
 from ..config import Config
 from ..control.controller import DelayCompensation, data_weights, l2_gain
 from ..model.basis import sample_times
-from ..model.delay import DelayedPeriodModel, pre_arrival_map
 from ..model.lti import PeriodModel
 
 
@@ -38,14 +37,13 @@ class DelayedL2LoopMap:
         plant, basis, dac = build_plant_model(cfg)
         self.dac = replace(dac, basis=replace(basis, kind="real"))
         self.model = PeriodModel(plant, self.dac)
-        self.delayed = DelayedPeriodModel(self.model)
         self.times = sample_times(basis.period, basis.n_coeffs, cfg["basis.grid"])
         self.weight = data_weights(cfg["control.cost_scale"], basis.period, basis.n_coeffs,
                                    cfg["control.samples"], cfg["basis.grid"])[1]
         settings = replace(control_settings(cfg), delay_window=window or cfg["control.delay_window"])
         self.compensation = DelayCompensation(self.model, settings, self.times)
-        self.P = pre_arrival_map(self.dac, cfg["channel.dropout"])
-        self.G, self.H = self.model.G(self.times), self.model.H(self.times)
+        self.delayed, self.P = self.compensation.delayed, self.compensation.P
+        self.G, self.H = self.compensation.G, self.compensation.H
         self.A_T, self.Gamma_T = self.model.A_T, self.model.Gamma_T
         self.nx, self.n = plant.n_states, basis.n_coeffs
         self._gamma: dict[int, np.ndarray] = {}

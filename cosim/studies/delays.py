@@ -57,7 +57,7 @@ class Point:
         return float(np.min(self.rms)), float(np.max(self.rms))
 
 
-def overrides(sweep: str, value: float | None, variant: str, period: float) -> dict[str, Any]:
+def overrides(sweep: str, value: float | None, variant: str) -> dict[str, Any]:
     o = dict(BASE)
     if sweep == "rate":
         o["channel.rate_bps"] = value
@@ -78,7 +78,7 @@ def one_run(cfg: Config):
         res = run(cfg)
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as err:
         res = Result(config=cfg, verdict="failed", message=f"{type(err).__name__}: {err}")
-    d = [t[3] for t in res.timing if t[3] is not None]
+    d = [t.actuation_delay_s for t in res.timing if t.actuation_delay_s is not None]
     return res, float(np.mean(d)) if d else math.nan, len(res.timing) - len(d)
 
 
@@ -112,7 +112,7 @@ def run_study(base: Config, seeds: int = DEFAULT_SEEDS, quick: bool = False, qui
     try:
         for p in points:
             for seed in seed_list:
-                res, dmean, lost = one_run(base.replace(**overrides(p.sweep, p.value, p.variant, T),
+                res, dmean, lost = one_run(base.replace(**overrides(p.sweep, p.value, p.variant),
                                                         **{"sim.seed": seed}))
                 p.rms.append(res.rms if res.periods else math.nan)
                 p.verdicts.append(res.verdict)
@@ -124,7 +124,7 @@ def run_study(base: Config, seeds: int = DEFAULT_SEEDS, quick: bool = False, qui
             value = v if sweep == "rate" else v * T
             row: dict[str, Any] = {"sweep": sweep, "value": value}
             for model in ("exact", "fmu"):
-                cfg = base.replace(**{**overrides(sweep, value, "none", T), "plant.model": model})
+                cfg = base.replace(**{**overrides(sweep, value, "none"), "plant.model": model})
                 row[model] = one_run(cfg)[0].rms
                 bar.update(1)
             checks.append(row)

@@ -49,7 +49,7 @@ def test_report_cells_are_what_the_code_computes(sweep, value, variant):
     cells = csv_cells(DOCS / "delays.csv")
     base = resolve("paper")
     v = float(value)
-    cfg = base.replace(**overrides(sweep, v, variant, base["sim.period"]), **{"sim.seed": 0})
+    cfg = base.replace(**overrides(sweep, v, variant), **{"sim.seed": 0})
     assert run(cfg).rms == pytest.approx(cells[(sweep, value, variant)][0], rel=1e-7)
 
 
