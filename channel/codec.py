@@ -316,6 +316,41 @@ def _read_indices(r: BitReader, coding: str, n: int, s: int) -> list[int]:
     return idx[::-1]
 
 
+def header_error(p, n_coeffs: int, basis: str, cfg: CodecConfig) -> CodecError | None:
+    """The first header field of packet ``p`` that ``encode(·, basis, cfg)`` of an N = ``n_coeffs`` vector could
+    not have produced (a CodecError naming it), or None.
+
+    Checks only the fixed-size header (``p`` may be an EncodedPacket or a framing ControlFragment): N, basis,
+    codings, value width (uniform: 2..cfg.value_bits, the budget may lower it), n_support <= n, the exact
+    ``data_bits`` = index bits + V values (real V = s; complex V = 2s or 2s - 1) and the budget. Costs
+    O(1) (plus one binomial of our own n), so a receiver spends nothing on a packet that cannot be ours.
+    """
+    if p.n_coeffs != n_coeffs:
+        return CodecError("n_coeffs", f"{p.n_coeffs}, this receiver expects N = {n_coeffs}")
+    if p.basis != basis:
+        return CodecError("basis", f"{p.basis!r}, this receiver expects {basis!r}")
+    if cfg.index_coding != "auto" and p.index_coding != cfg.index_coding:
+        return CodecError("index_coding", f"{p.index_coding!r}, this receiver expects {cfg.index_coding!r}")
+    if p.value_coding != cfg.value_coding:
+        return CodecError("value_coding", f"{p.value_coding!r}, this receiver expects {cfg.value_coding!r}")
+    b = p.value_bits
+    top = cfg.value_bits if cfg.value_coding == "uniform" else _FLOAT_BITS[cfg.value_coding]
+    if not (b == top or (cfg.value_coding == "uniform" and UNIFORM_BITS.start <= b <= top)):
+        return CodecError("value_bits", f"{b}, expected {top}" + (" or fewer (>= 2)" if cfg.value_coding == "uniform"
+                                                                   else ""))
+    n, s = index_space(n_coeffs, basis), p.n_support
+    if not 0 <= s <= n:
+        return CodecError("n_support", f"{s} is not in 0..n = {n}")
+    idx = index_bits(p.index_coding, n, s)
+    values = (2 * s, 2 * s - 1) if basis == "complex" and s else (s,)
+    if p.data_bits not in {idx + v * b for v in values}:
+        return CodecError("data_bits", f"{p.data_bits}, a {p.index_coding} packet of s = {s} needs "
+                          + " or ".join(str(idx + v * b) for v in values))
+    if cfg.budget_bits is not None and p.data_bits > cfg.budget_bits:
+        return CodecError("data_bits", f"{p.data_bits} > the budget of {cfg.budget_bits} bits")
+    return None
+
+
 def decode(packet: EncodedPacket) -> np.ndarray:
     """Rebuild theta_hat (float64 for real, complex128 conjugate-symmetric for complex); CodecError if bad."""
     p = packet

@@ -13,12 +13,19 @@ field, so the receiver checks that all fragments agree. The chunk length is impl
 wire truncation of trailing zeros loses nothing; bytes beyond it must be zero.
 
 Signing: with ``signing_key`` every outgoing frame is signed and an incoming frame is accepted only if it
-is signed, its signature verifies and its timestamp is newer than the last *accepted* one of its
-(sysid, compid, link_id) stream (a new stream may lag the newest accepted timestamp by at most 60 s, as
-in the MAVLink spec). Verification is done here, not by pymavlink: pymavlink's ``check_signature`` stores
-the timestamp before checking the signature, so one forged frame with a huge timestamp would lock out
-the genuine stream. Replay state changes only after a frame has fully parsed and verified. Without a
-key, signed frames are accepted unverified (``ParsedFrame.signed`` is False: it means "verified").
+is signed, its signature verifies and its timestamp is fresh (``_check_fresh``): within ``replay_window``
+(10 us units) of the receiver's own clock, either side (so a frame recorded a day, a year or at
+timestamp 0 is refused by a freshly started receiver, and a frame from the far future cannot lock a
+stream out), and, per (sysid, compid, link_id) stream, not seen before inside the sliding anti-replay
+window of that width behind the newest accepted timestamp (``ReplayWindow``, RFC 4303 §3.4.3 over
+timestamps): fragments reordered within the window are accepted, an exact replay is a
+``FrameErrorReason.DUPLICATE``. Senders stamp max(previous + 1, clock) (the MAVLink rule). The clock is
+the wall clock (``signing_time_now``) unless a ``clock`` is given: a simulation passes its simulated
+time, so "local clock" means simulated time there. Verification is done here, not by pymavlink:
+pymavlink's ``check_signature`` stores the timestamp before checking the signature, so one forged frame
+with a huge timestamp would lock out the genuine stream. Replay state changes only after a frame has
+fully parsed and verified. Without a key, signed frames are accepted unverified (``ParsedFrame.signed``
+is False: it means "verified").
 
 Using the dialect with ``pymavlink.mavutil``: call :func:`install_mavutil_dialect` (sets MAVLINK20=1 and
 aliases ``channel.dialect.cosim_ncs`` as ``pymavlink.dialects.v20.cosim_ncs``, which is where
@@ -33,6 +40,7 @@ import hmac
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,7 +53,8 @@ CHUNK_BYTES = 235                  # = len(SPARSE_CONTROL.data); 20 header bytes
 MAX_STATES = 16                    # = len(PLANT_STATE.x)
 HEADER_LEN = 10
 SIGNATURE_LEN = 13
-NEW_STREAM_LAG = 6_000_000         # 60 s in 10 us units
+REPLAY_WINDOW = 2 * 100_000       # default freshness / anti-replay window: 2 s in 10 us units
+MAX_SEEN = 4096                    # timestamps remembered per stream inside its window (bounded memory)
 _EPOCH_2015 = 1420070400           # MAVLink signing timestamps count from 2015-01-01 UTC
 _MESSAGES = {cls.id: cls for cls in (mav.MAVLink_sparse_control_message, mav.MAVLink_plant_state_message)}
 
@@ -57,6 +66,7 @@ class FrameErrorReason(str, enum.Enum):
     BAD_SIGNATURE = "bad_signature"
     UNSIGNED = "unsigned"
     REPLAY = "replay"
+    DUPLICATE = "duplicate"
     BAD_FIELD = "bad_field"
 
 
@@ -118,15 +128,52 @@ def install_mavutil_dialect() -> str:
     return "cosim_ncs"
 
 
+class ReplayWindow:
+    """Anti-replay state of one signing stream: the sliding window of RFC 4303 §3.4.3, over timestamps.
+
+    ``top`` is the newest accepted timestamp; a timestamp above it is new; one in (floor, top] is new unless
+    it was already accepted (``seen``); one at or below ``floor`` = top − width is refused. At most
+    ``MAX_SEEN`` timestamps are remembered: beyond that the floor rises to the oldest one kept, so memory is
+    bounded whatever the sender does (a key holder sending > MAX_SEEN frames per window loses reordering
+    tolerance, never replay protection).
+    """
+
+    def __init__(self, width: int) -> None:
+        self.width, self.top, self.floor = int(width), None, None
+        self.seen: set[int] = set()
+
+    def refuse(self, ts: int) -> str | None:
+        """Why ``ts`` is not acceptable (``"behind"`` the window, ``"duplicate"``), or None."""
+        if self.top is None or ts > self.top:
+            return None
+        if ts <= self.floor:
+            return "behind"
+        return "duplicate" if ts in self.seen else None
+
+    def commit(self, ts: int) -> None:
+        if self.top is None or ts > self.top:
+            self.top = ts
+        self.floor = max(self.floor or 0, self.top - self.width)
+        self.seen.add(ts)
+        if len(self.seen) > MAX_SEEN:
+            self.seen = {t for t in self.seen if t > self.floor}
+            if len(self.seen) > MAX_SEEN // 2:
+                keep = sorted(self.seen)[-(MAX_SEEN // 2):]
+                self.floor, self.seen = keep[0] - 1, set(keep)
+
+
 class FrameCodec:
     """Build and parse our MAVLink 2 frames; one instance per (sending or receiving) endpoint.
 
-    ``timestamp`` is the first signing timestamp to use (deterministic, e.g. for golden frames); by
-    default each signed frame uses max(previous + 1, wall clock).
+    ``timestamp`` is the first signing timestamp to use (deterministic, e.g. for golden frames: +1 per
+    frame); otherwise each signed frame uses max(previous + 1, ``clock()``). ``clock`` (signing units, 10
+    us) is this endpoint's local clock, also for the freshness check of received frames; default the wall
+    clock. ``replay_window``: see the module docstring.
     """
 
     def __init__(self, system_id: int = 1, component_id: int = 1, signing_key: bytes | None = None,
-                 link_id: int = 0, timestamp: int | None = None) -> None:
+                 link_id: int = 0, timestamp: int | None = None, clock: Callable[[], int] | None = None,
+                 replay_window: int = REPLAY_WINDOW) -> None:
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError(f"signing_key: expected 32 bytes, got {len(signing_key)}")
         if not (0 <= system_id <= 255 and 0 <= component_id <= 255 and 0 <= link_id <= 255):
@@ -134,16 +181,19 @@ class FrameCodec:
         self._mav = mav.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._key = signing_key
         self._link_id = link_id
-        self._clock = timestamp is None
+        if not (isinstance(replay_window, int) and replay_window > 0):
+            raise ValueError(f"replay_window={replay_window!r}: expected an int > 0 (10 us units)")
+        self._fixed_ts = timestamp is not None
         self._next_ts = 0 if timestamp is None else timestamp
-        self._streams: dict[tuple[int, int, int], int] = {}
-        self._newest_ts = 0
+        self.clock = clock or signing_time_now
+        self.replay_window = replay_window
+        self._streams: dict[tuple[int, int, int], ReplayWindow] = {}
 
     # ------------------------------------------------------------------------------------------ build
     def _pack(self, msg) -> bytes:
         sig = self._mav.signing
         if self._key is not None:
-            ts = max(self._next_ts, signing_time_now()) if self._clock else self._next_ts
+            ts = self._next_ts if self._fixed_ts else max(self._next_ts, self.clock())
             sig.secret_key, sig.link_id, sig.timestamp, sig.sign_outgoing = self._key, self._link_id, ts, True
         frame = msg.pack(self._mav)
         if self._key is not None:
@@ -215,9 +265,7 @@ class FrameCodec:
             if not hmac.compare_digest(good, buf[-6:]):
                 raise FrameError(FrameErrorReason.BAD_SIGNATURE, "signature")
             link_id, ts = buf[-13], int.from_bytes(buf[-12:-6], "little")
-            last = self._streams.get((sysid, compid, link_id))
-            if (ts <= last) if last is not None else (ts + NEW_STREAM_LAG < self._newest_ts):
-                raise FrameError(FrameErrorReason.REPLAY, "timestamp", f"{ts} not newer than {last}")
+            self._check_fresh(self._streams.get((sysid, compid, link_id)), ts)
 
         values = cls.unpacker.unpack(buf[HEADER_LEN:crc_end].ljust(cls.unpacker.size, b"\0"))
         fields = dict(zip(cls.ordered_fieldnames, _group(values, cls)))
@@ -228,9 +276,20 @@ class FrameCodec:
             frame = ParsedFrame("PLANT_STATE", fields["k"], sysid, compid, seq, ts is not None, link_id, ts,
                                 x=_state(fields))
         if ts is not None:
-            self._streams[(sysid, compid, link_id)] = ts
-            self._newest_ts = max(self._newest_ts, ts)
+            self._streams.setdefault((sysid, compid, link_id), ReplayWindow(self.replay_window)).commit(ts)
         return frame
+
+    def _check_fresh(self, window: ReplayWindow | None, ts: int) -> None:
+        now, w = self.clock(), self.replay_window
+        if ts < now - w or ts > now + w:
+            raise FrameError(FrameErrorReason.REPLAY, "timestamp", f"{ts} is {(ts - now) / 1e5:+.6g} s from the "
+                             f"local clock, outside the ±{w / 1e5:g} s window")
+        why = window.refuse(ts) if window is not None else None
+        if why == "duplicate":
+            raise FrameError(FrameErrorReason.DUPLICATE, "timestamp", f"{ts} already accepted on this stream")
+        if why is not None:
+            raise FrameError(FrameErrorReason.REPLAY, "timestamp", f"{ts} is behind this stream's window "
+                             f"(newest {window.top})")
 
 
 def _group(values: tuple, cls) -> list:
@@ -276,48 +335,3 @@ def _state(f: dict) -> tuple[float, ...]:
     if any(x[n:]) or not all(np.isfinite(x[:n])):
         raise FrameError(FrameErrorReason.BAD_FIELD, "x", "non-finite entry or nonzero entry past n_states")
     return tuple(x[:n])
-
-
-class Reassembler:
-    """Collect SPARSE_CONTROL fragments per period k and return the EncodedPacket once complete.
-
-    A fragment whose header disagrees with earlier fragments of the same k, or that repeats an index
-    with different bytes, raises FrameError(BAD_FIELD) and is not stored. Exact duplicates are ignored.
-    At most ``max_pending`` incomplete periods are kept (the oldest k is evicted first).
-    """
-
-    def __init__(self, max_pending: int = 8) -> None:
-        self.max_pending = max_pending
-        self._pending: dict[int, dict[int, ControlFragment]] = {}
-
-    @property
-    def pending(self) -> tuple[int, ...]:
-        return tuple(self._pending)
-
-    def add(self, frame: ParsedFrame) -> EncodedPacket | None:
-        frag = frame.fragment
-        if frag is None:
-            raise FrameError(FrameErrorReason.BAD_FIELD, "message", f"{frame.message} is not SPARSE_CONTROL")
-        parts = self._pending.get(frame.k, {})
-        if parts:
-            first = next(iter(parts.values()))
-            for name in ControlFragment.__dataclass_fields__:
-                if name not in ("frag_index", "chunk") and getattr(first, name) != getattr(frag, name):
-                    raise FrameError(FrameErrorReason.BAD_FIELD, name, f"fragment of k={frame.k} disagrees")
-            old = parts.get(frag.frag_index)
-            if old is not None:
-                if old.chunk != frag.chunk:
-                    raise FrameError(FrameErrorReason.BAD_FIELD, "data", f"fragment {frag.frag_index} resent differently")
-                return None
-        parts[frag.frag_index] = frag
-        if len(parts) < frag.frag_count:
-            self._pending[frame.k] = parts
-            while len(self._pending) > self.max_pending:
-                del self._pending[min(self._pending)]
-            return None
-        self._pending.pop(frame.k, None)
-        return EncodedPacket(
-            n_coeffs=frag.n_coeffs, basis=frag.basis, index_coding=frag.index_coding,
-            value_coding=frag.value_coding, value_bits=frag.value_bits, scale=frag.scale,
-            n_support=frag.n_support, data=b"".join(parts[i].chunk for i in range(frag.frag_count)),
-            data_bits=frag.data_bits)

@@ -16,7 +16,7 @@ from .model.basis import Basis
 from .model.dac import Dac
 from .model.lti import PeriodModel, StateSpace
 from .network.ideal import Channel, IdealChannel
-from .network.settings import load_signing_key
+from .network.settings import codec_config, load_signing_key
 from .plant.errors import FmuSetupError
 from .plant.exact import ExactPlant
 
@@ -119,6 +119,6 @@ def controller_model(cfg: Config, plant_ss: StateSpace, dac: Dac, open_plant: Ca
 def codec_settings(cfg: Config) -> tuple[CodecConfig, bytes | None]:
     """The codec (``channel.index_coding`` … ``channel.budget_bits``) and the signing key of ``cfg``."""
     c = cfg.section("channel")
-    codec = CodecConfig(c["index_coding"], c["value_coding"], c["value_bits"], c["budget_bits"])
+    codec = codec_config(c)
     key = load_signing_key(c["signing_key_file"]) if c["signing_key_file"] else None
     return codec, key

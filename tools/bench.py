@@ -113,7 +113,8 @@ def bench_loop(periods: int):
 
 def bench_codec(repeats: int):
     from channel.codec import CodecConfig, decode, encode, entropy_bound_bits, index_bits, index_space
-    from channel.framing import FrameCodec, Reassembler
+    from channel.framing import FrameCodec
+    from channel.receive import Reassembler
     from cosim.config import resolve
     from cosim.loop import run
     result = run(resolve("paper", overrides={"plant.model": "exact"}))
@@ -126,9 +127,10 @@ def bench_codec(repeats: int):
         def round_trip():
             packet = encode(theta, "complex", cfg)
             reasm = Reassembler()
+            reasm.reset(50)
             for frame in fc.control_frames(50, packet):
                 got = reasm.add(fc.parse(frame))
-            decode(got)
+            decode(got[0][0])
         print(f"codec {coding:8s} round trip {median_us(round_trip, repeats):8.1f} µs per packet "
               "(encode + frame + parse + decode)")
     n = index_space(result.config.n_coeffs, "complex")

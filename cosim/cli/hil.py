@@ -1,6 +1,9 @@
 """``cosim hil``: controller and plant as separate processes over a UDP link (``cosim.hil.orchestrator``).
 
-    cosim hil [CONFIG] [--set ...] [--time-scale S] [--deadline S] [--out DIR] [--mirror HOST:PORT]
+    cosim hil [CONFIG] [--set ...] [--time-scale S] [--deadline S] [--out DIR] [--mirror HOST:PORT] [--insecure]
+
+Frames are signed with a fresh per-run key unless ``--insecure``; exit code 0 only for verdict ok with
+every period run, 130 when interrupted, 1 otherwise (failed, degraded, unstable — the reason is printed).
 """
 from __future__ import annotations
 
@@ -26,6 +29,8 @@ def register(subparsers) -> None:
     h.add_argument("--mirror", metavar="HOST:PORT", help="copy every frame to a watcher (pymavlink.mavutil)")
     h.add_argument("--out", metavar="DIR", help="run directory (default ./hil-YYYYmmdd-HHMMSS)")
     h.add_argument("--no-rerun", action="store_true", help="do not write the rerun recording run.rrd")
+    h.add_argument("--insecure", action="store_true", help="send unsigned frames (default: signed with a fresh "
+                   "per-run key; anyone who can reach an unsigned node's port can steer it)")
     h.add_argument("--quiet", action="store_true")
     h.set_defaults(func=cmd_hil, config_json=None)
 
@@ -41,6 +46,9 @@ def cmd_hil(args) -> int:
                                           "hil.plant_port": args.plant_port, "hil.controller_port":
                                           args.controller_port, "hil.link_port": args.link_port,
                                           "hil.state_link": args.state_link})
+        hs["insecure"] = args.insecure
+        if args.insecure and cfg["channel.signing_key_file"]:
+            raise ConfigError("--insecure contradicts channel.signing_key_file: give one of them")
     except ConfigError as e:
         print(f"cosim: configuration error: {e}", file=sys.stderr)
         return 2

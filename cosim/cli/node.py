@@ -3,8 +3,11 @@
     cosim node plant      [CONFIG] [--set ...] --listen 127.0.0.1:P --state-to 127.0.0.1:C [--time-scale S]
     cosim node controller [CONFIG] [--set ...] --listen 127.0.0.1:C --control-to 127.0.0.1:F [--time-scale S]
 
-``cosim hil`` starts both with ``--listen-fd`` (a socket it bound) and ``--config-json`` (the resolved
-configuration); a user can start them by hand on chosen ports.
+``cosim hil`` starts both with ``--listen-fd`` (a socket it bound), ``--config-json`` (the resolved
+configuration), ``--signing-key-fd`` (a pipe holding the run's fresh key) and ``--peer`` (the address the
+peer's datagrams come from); a user can start them by hand on chosen ports. A node signs and verifies
+every frame: it needs the shared key (``--set channel.signing_key_file=FILE``, the same file for both
+nodes), or ``--insecure`` to run unsigned, where anyone who can reach its port can steer it.
 """
 from __future__ import annotations
 
@@ -29,12 +32,18 @@ def register(subparsers) -> None:
         p.add_argument("--listen", metavar="HOST:PORT", help="UDP address to receive on (e.g. 127.0.0.1:14551)")
         p.add_argument("--listen-fd", type=int, default=None, help=argparse.SUPPRESS)
         p.add_argument("--exit-with-parent", action="store_true", help="stop when the parent process exits")
+        p.add_argument("--peer", metavar="HOST:PORT", help="accept datagrams only from this UDP address (the "
+                       + ("link forwarder or the controller" if role == "plant" else "plant or the state forwarder")
+                       + "); others are counted as foreign")
+        p.add_argument("--insecure", action="store_true", help="run unsigned (no channel.signing_key_file): "
+                       "anyone who can reach the port can steer the node")
+        p.add_argument("--signing-key-fd", type=int, default=None, help=argparse.SUPPRESS)
+        p.add_argument("--wait-go", action="store_true", help="start on a line 'go [T0]' on stdin (T0: the "
+                       "plant's clock origin, CLOCK_MONOTONIC seconds)")
         if role == "plant":
             p.add_argument("--state-to", required=True, metavar="HOST:PORT", help="where PLANT_STATE frames go")
-            p.add_argument("--deadline", type=float, default=None, help="hil.deadline_s: wall-clock allowance, s")
             p.add_argument("--mirror", metavar="HOST:PORT", help="copy every datagram sent/received here "
                                                                  "(e.g. a pymavlink.mavutil listener)")
-            p.add_argument("--wait-go", action="store_true", help="start the clock on a line on stdin")
         else:
             p.add_argument("--control-to", required=True, metavar="HOST:PORT",
                            help="where SPARSE_CONTROL frames go (the link forwarder, or the plant)")
@@ -45,6 +54,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     add_config_args(p)
     p.add_argument("--config-json", metavar="FILE", help="flat JSON of resolved config values (used by cosim hil)")
     p.add_argument("--time-scale", type=float, default=None, help="hil.time_scale: simulated s per wall s")
+    p.add_argument("--deadline", type=float, default=None, help="hil.deadline_s: wall-clock allowance, s")
     p.add_argument("--records", metavar="FILE", help="append one JSON line per period to FILE (flushed)")
 
 
@@ -57,6 +67,38 @@ def _node_socket(args, what: str) -> socket.socket:
     return bind_udp(parse_address(args.listen), what)
 
 
+def _signing_key(args, cfg) -> bytes | None:
+    """The node's key: an inherited pipe (cosim hil), else channel.signing_key_file; None only with --insecure."""
+    from ..network.settings import load_signing_key
+    if args.signing_key_fd is not None:
+        with open(args.signing_key_fd, "rb", closefd=True) as f:
+            key = f.read(33)
+        if len(key) != 32:
+            raise ValueError(f"--signing-key-fd {args.signing_key_fd}: read {len(key)} bytes, expected a 32-byte key")
+        return key
+    if cfg["channel.signing_key_file"]:
+        if args.insecure:
+            raise ValueError("--insecure contradicts channel.signing_key_file: give one of them")
+        return load_signing_key(cfg["channel.signing_key_file"])
+    if not args.insecure:
+        raise ValueError("signing is required on the wire: give --set channel.signing_key_file=FILE (a 32-byte key, "
+                         "the same file for both nodes; e.g. head -c 32 /dev/urandom > key && chmod 600 key), or "
+                         "--insecure to run unsigned")
+    return None
+
+
+def _wait_go(stop) -> float | None:
+    """Block until 'go [T0]' on stdin (or a stop); returns T0 if given."""
+    while not stop and not select.select([sys.stdin], [], [], 0.05)[0]:
+        pass
+    if stop:
+        return None
+    words = sys.stdin.readline().split()
+    if len(words) > 1:
+        return float(words[1])
+    return None
+
+
 def cmd_node(args) -> int:
     from channel.udp_forwarder import PortInUseError
     from ..hil.nodes import ControllerNode, PlantNode
@@ -65,15 +107,19 @@ def cmd_node(args) -> int:
     try:
         cfg = config_from_args(args)
         hs = hil_settings(cfg, {"hil.time_scale": args.time_scale,
-                                          "hil.deadline_s": getattr(args, "deadline", None)})
+                                "hil.deadline_s": args.deadline})
+        key = _signing_key(args, cfg)
+        peer = parse_address(args.peer) if args.peer else None
         sock = _node_socket(args, f"cosim node {args.role}")
         records = Records(args.records)
         if args.role == "plant":
             node = PlantNode(cfg, sock, parse_address(args.state_to), hs["time_scale"], hs["deadline_s"], records,
-                             stop, hs["peer_lost_periods"], parse_address(args.mirror) if args.mirror else None)
+                             stop, hs["peer_lost_periods"], parse_address(args.mirror) if args.mirror else None,
+                             signing_key=key, control_from=peer)
         else:
             node = ControllerNode(cfg, sock, parse_address(args.control_to), hs["time_scale"], records, stop,
-                                  hs["peer_lost_periods"])
+                                  hs["peer_lost_periods"], signing_key=key, state_from=peer,
+                                  allowance_s=hs["deadline_s"])
     except PortInUseError as e:
         print(f"cosim: {e.strerror}", file=sys.stderr)
         return 2
@@ -82,12 +128,9 @@ def cmd_node(args) -> int:
         return 2
     host, port = sock.getsockname()
     print(f"READY {args.role} {host}:{port}", flush=True)
-    if args.role == "plant" and args.wait_go:
-        while not stop and not select.select([sys.stdin], [], [], 0.05)[0]:
-            pass
-        if not stop:
-            sys.stdin.readline()
     try:
+        if args.wait_go:
+            node.t0 = _wait_go(stop)
         verdict = node.run()
     finally:
         records.close()

@@ -26,13 +26,25 @@ trip), ``state_wire`` = x[k] received − sent, ``compute`` = θ[k] handed to th
 (controller step + encode + framing), ``control_wire`` = θ̂[k] complete − θ[k] handed to the socket, ``slack`` = d_k − θ̂[k] complete
 (≥ 0 when in time; a deadline miss has no θ̂ and no slack).
 
+The wire is untrusted (DESIGN). Each node receives through ``channel.receive.Receiver`` — source address
+(when the peer's is known), frame, signature and freshness, sender ids, period window, header against
+this node's N, basis and codec (or n_states), competing reassembly candidates, decode — so a datagram
+costs at most a header's worth of work unless it can be the peer's, and is a counted outcome, never an
+exception. The controller answers a PLANT_STATE only for a period that can have begun: k from the next
+unanswered one up to the schedule's current period + 1 (from the plant's clock origin t0 when ``cosim
+hil`` hands it over, else extrapolated from the last state it answered) and below ``sim.periods``; so a
+forged k can neither end the controller, nor make it skip ahead, nor cost more than the draws of the
+periods it skips. It ends after the last period once the plant has gone quiet, not on a frame.
+
 Robustness: a node that hears nothing from its peer for ``hil.peer_lost_periods`` periods records a
 ``peer_lost`` event (and ``peer_back`` when frames return) and keeps running: the plant under the dropout
 policy, the controller waiting for states. A restarted controller fast-forwards its sample-selection
 generator to the period it is asked for, so it draws the same samples the uninterrupted run would (its
-warm start begins from zero). SIGINT/SIGTERM stop a node at the next check (≤ 50 ms, or after the
-current plant step) and it writes an ``end`` record. Each node appends one JSON line per period to its
-records file and flushes it, so whatever happened before a crash or Ctrl-C is kept.
+warm start begins from zero). An error in one period (the controller step, encoding) is recorded with
+that period and the node goes on (its verdict is then ``degraded``); an error outside a period ends it
+with verdict ``failed``. SIGINT/SIGTERM stop a node at the next check (≤ 50 ms, or after the current
+plant step) and it writes an ``end`` record. Each node appends one JSON line per period to its records
+file and flushes it, so whatever happened before a crash or Ctrl-C is kept.
 """
 from __future__ import annotations
 
@@ -41,12 +53,14 @@ import select
 import socket
 import sys
 import time
+import traceback
 from typing import Any
 
 import numpy as np
 
 from channel.codec import encode
-from channel.framing import FrameCodec, FrameError
+from channel.framing import FrameCodec
+from channel.receive import Expected, Receiver
 
 from ..assemble import build_plant_model, codec_settings, control_settings, make_plant, reference_function
 from ..config import Config
@@ -57,9 +71,36 @@ from ..model.lti import PeriodModel
 from ..model.metrics import nonzeros, simpson_weights
 from ..plant.errors import FmuError
 from ..plant.actuator import Actuator
-from ..network.receiver import ControlReceiver
 from ..network.settings import CONTROLLER_ID, SENSOR_ID
 from .transport import MAX_DATAGRAM, POLL_S, Records, StopFlag, vec
+
+SIGNS_OF_LIFE = ("complete", "accepted", "ignored", "late", "duplicate")   # outcomes of a peer's frame
+
+
+def replay_window(period_wall_s: float, allowance_s: float) -> int:
+    """Signing freshness window (10 us units): two periods plus the allowance — a frame older than that by
+    the receiver's clock cannot act any more (its deadline was at most one period after it was sent)."""
+    return max(1, int((2 * period_wall_s + allowance_s) * 1e5))
+
+
+def drain(sock: socket.socket, until: float, handle) -> bool:
+    """Hand every datagram that arrives before wall time ``until`` to ``handle(data, source, t)``, checking the
+    clock after each one (a flood cannot hold the caller past ``until``); stops early when ``handle``
+    returns True (then True)."""
+    while True:
+        now = time.monotonic()
+        if now >= until:
+            return False
+        if not select.select([sock], [], [], min(until - now, POLL_S))[0]:
+            return False
+        try:
+            data, source = sock.recvfrom(MAX_DATAGRAM)
+        except (BlockingIOError, InterruptedError):
+            continue
+        except OSError:                              # ICMP port unreachable from an earlier send
+            continue
+        if handle(data, source, time.monotonic()):
+            return True
 
 
 # ---------------------------------------------------------------------------------------- plant side
@@ -68,7 +109,8 @@ class PlantNode:
 
     def __init__(self, cfg: Config, sock: socket.socket, state_to: tuple[str, int], time_scale: float,
                  allowance_s: float, records: Records, stop: StopFlag, peer_lost_periods: int = 3,
-                 mirror: tuple[str, int] | None = None):
+                 mirror: tuple[str, int] | None = None, signing_key: bytes | None = None,
+                 control_from: tuple[str, int] | None = None, t0: float | None = None):
         self.cfg, self.sock, self.state_to, self.stop = cfg, sock, state_to, stop
         self.records, self.mirror, self.peer_lost_periods = records, mirror, peer_lost_periods
         self.time_scale = float(time_scale)
@@ -79,9 +121,13 @@ class PlantNode:
         self.budget_s = min(deadline_s / self.time_scale + allowance_s, self.Tw)
         self.actuator = Actuator(self.dac, cfg["channel.dropout"], self.basis.kind)
         self.allowance_s = allowance_s
-        _, key = codec_settings(cfg)
-        self.rx = ControlReceiver(cfg.n_coeffs, cfg["basis.kind"], key)
-        self.tx = FrameCodec(*SENSOR_ID, signing_key=key)
+        codec, _ = codec_settings(cfg)
+        self.signed = signing_key is not None
+        self.t0 = t0
+        self.rx = Receiver(Expected("SPARSE_CONTROL", CONTROLLER_ID, cfg.n_coeffs, cfg["basis.kind"], codec,
+                                    source=control_from), signing_key,
+                           replay_window=replay_window(self.Tw, allowance_s))
+        self.tx = FrameCodec(*SENSOR_ID, signing_key=signing_key)
         self.reference = reference_function(cfg)
         self.plant = make_plant(cfg, plant_ss, self.dac)      # may build the FMU: before READY
         self.sock.setblocking(False)
@@ -100,29 +146,26 @@ class PlantNode:
 
     def _pump(self, until: float, stop_when_complete: bool) -> float | None:
         """Receive until wall time ``until`` (or θ̂ complete); returns the completion time if it happened."""
-        while not self.stop:
-            now = time.monotonic()
-            if now >= until:
-                return None
-            ready, _, _ = select.select([self.sock], [], [], min(until - now, POLL_S))
-            if not ready:
-                continue
-            while True:
+        done: list[float] = []
+
+        def handle(data: bytes, source, t: float) -> bool:
+            if self._mirror_sock is not None:
                 try:
-                    data = self.sock.recv(MAX_DATAGRAM)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:                       # ICMP port unreachable from an earlier send
-                    continue
-                t = time.monotonic()
-                if self._mirror_sock is not None:
-                    try:
-                        self._mirror_sock.sendto(data, self.mirror)
-                    except OSError:
-                        pass
-                if self.rx.feed(data) == "complete" and stop_when_complete:
-                    return t
-        return None
+                    self._mirror_sock.sendto(data, self.mirror)
+                except OSError:
+                    pass
+            out = self.rx.feed(data, source=source)
+            if out.kind in SIGNS_OF_LIFE:
+                self.peer_frames += 1
+            if out.kind == "complete":
+                done.append(t)
+                return stop_when_complete
+            return bool(self.stop)
+
+        while not self.stop and time.monotonic() < until:
+            if drain(self.sock, min(until, time.monotonic() + POLL_S), handle) and done:
+                return done[0]
+        return done[0] if done else None
 
     def run(self) -> str:
         cfg, T, Tw, s = self.cfg, self.T, self.Tw, self.time_scale
@@ -133,9 +176,11 @@ class PlantNode:
         verdict, message = "ok", ""
         quiet_periods, peer_lost = 0, False
         x = self.plant.state()
-        t0 = time.monotonic()
+        t0 = time.monotonic() if self.t0 is None else self.t0
+        self.peer_frames = 0
         self.records.write(event="start", node="plant", pid=os.getpid(), t0=t0, time_scale=s, period_wall_s=Tw,
-                           budget_s=self.budget_s, allowance_s=self.allowance_s, periods=cfg["sim.periods"])
+                           budget_s=self.budget_s, allowance_s=self.allowance_s, periods=cfg["sim.periods"],
+                           signed=self.signed)
         k = -1
         try:
             with np.errstate(over="ignore", invalid="ignore"):
@@ -145,17 +190,18 @@ class PlantNode:
                     if self.stop:
                         break
                     self.rx.begin(k)
+                    self.peer_frames = 0
                     t_send = time.monotonic()
                     self._send(self.tx.state_frame(k, x), self.state_to)
                     deadline = t_send + self.budget_s
                     t_done = self._pump(deadline, stop_when_complete=True)
-                    theta_hat = self.rx.close()
+                    theta_hat, _ = self.rx.close()
                     if self.stop and theta_hat is None:
                         break
                     if t_done is not None and t_done > deadline:   # read after the deadline: it was late
                         theta_hat, t_done = None, None
                         self.rx.counts["late"] += 1
-                        self.rx.counts["accepted"] -= 1
+                        self.rx.counts["complete"] -= 1
                         status = "late"
                     else:
                         status = "missed" if theta_hat is None else "applied"
@@ -164,7 +210,7 @@ class PlantNode:
                     dac_output = self.actuator.program(theta_hat, arrival_s)
                     applied = self.actuator.played
                     # peer bookkeeping: any valid frame this period counts as a sign of life
-                    quiet_periods = 0 if self.rx.period_frames else quiet_periods + 1
+                    quiet_periods = 0 if self.peer_frames else quiet_periods + 1
                     if not peer_lost and quiet_periods >= self.peer_lost_periods:
                         peer_lost = True
                         self.records.write(event="peer_lost", k=k, since=k - quiet_periods + 1)
@@ -193,14 +239,19 @@ class PlantNode:
                         arrival_s=arrival_s, actuation_delay_s=self.actuator.actuation_delay_s,
                         error_sq=float(weights @ (e * e)), y=trace.y.tolist(), u=trace.u.tolist())
                     x = x_next
+            if not self.stop and verdict == "ok":        # frames of the last period still on their way are late
+                self.rx.close()
+                self._pump(time.monotonic() + min(Tw, 0.1), stop_when_complete=False)
         except FmuError as err:
             verdict, message = "failed", str(err)
+        except Exception as err:                         # a bug: end with a record, not a bare traceback
+            verdict, message = "failed", f"plant node error in period k={k}: {err!r}\n{traceback.format_exc()}"
         finally:
             self.plant.close()
         if self.stop and verdict == "ok":
             verdict, message = "interrupted", f"plant node stopped by {self.stop.reason} in period k={k}"
         self.records.write(event="end", node="plant", verdict=verdict, message=message, x_final=vec(x),
-                           rx=dict(self.rx.counts), rejected_by=dict(self.rx.rejected_by))
+                           rx=self.rx.summary())
         return verdict
 
 
@@ -209,7 +260,8 @@ class ControllerNode:
     """Controller K and encoder: answers each PLANT_STATE(k) with the SPARSE_CONTROL fragments of θ[k]."""
 
     def __init__(self, cfg: Config, sock: socket.socket, control_to: tuple[str, int], time_scale: float,
-                 records: Records, stop: StopFlag, peer_lost_periods: int = 3):
+                 records: Records, stop: StopFlag, peer_lost_periods: int = 3, signing_key: bytes | None = None,
+                 state_from: tuple[str, int] | None = None, t0: float | None = None, allowance_s: float = 0.0):
         self.cfg, self.sock, self.control_to, self.records, self.stop = cfg, sock, control_to, records, stop
         plant_ss, basis, dac = build_plant_model(cfg)
         settings = control_settings(cfg)
@@ -222,91 +274,121 @@ class ControllerNode:
         self.draws_per_period = int(settings.method == "l1" or (settings.method == "l2-truncated"
                                                                  and schedule is None))
         self.kind = basis.kind
-        self.codec, key = codec_settings(cfg)
-        self.tx = FrameCodec(*CONTROLLER_ID, signing_key=key)
-        self.rx = FrameCodec(*SENSOR_ID, signing_key=key)
-        self.peer_timeout_s = peer_lost_periods * basis.period / time_scale
+        self.codec, _ = codec_settings(cfg)
+        self.signed = signing_key is not None
+        self.tx = FrameCodec(*CONTROLLER_ID, signing_key=signing_key)
+        self.Tw = basis.period / time_scale
+        self.rx = Receiver(Expected("PLANT_STATE", SENSOR_ID, n_states=plant_ss.A.shape[0], source=state_from),
+                           signing_key, replay_window=replay_window(self.Tw, allowance_s))
+        self.t0 = t0
+        self.peer_timeout_s = peer_lost_periods * self.Tw
         # a configured compute time c is emulated: θ[k] leaves c/s wall seconds after x[k] arrived
         compute = cfg["control.compute_s"]
         self.compute_wall_s = 0.0 if compute == "measured" else compute / time_scale
         self.sock.setblocking(False)
 
+    def _newest_begun(self, now: float, last: tuple[int, float] | None) -> int:
+        """The latest period whose state can be on the wire at wall time ``now`` (+1 for clock granularity):
+        from the plant's clock origin t0 if known, else extrapolated from the last state answered."""
+        periods = self.cfg["sim.periods"]
+        if self.t0 is not None:
+            k = int((now - self.t0) // self.Tw) + 1
+        elif last is not None:
+            k = last[0] + int((now - last[1]) // self.Tw) + 1
+        else:
+            k = periods - 1
+        return min(k, periods - 1)
+
     def _skip_to(self, k: int, next_k: int) -> None:
         """Periods next_k..k−1 were never asked for: draw their samples so period k draws its own."""
-        for _ in range((k - next_k) * self.draws_per_period):
+        for i in range((k - next_k) * self.draws_per_period):
+            if i % 256 == 0 and self.stop:
+                return
             self.controller.draw_samples()
+
+    def _answer(self, k: int, x: np.ndarray, t_rx: float, counts: dict[str, int]) -> None:
+        """θ[k] = K(k, x[k]), encoded and sent; one record (an error in this period is recorded, not raised)."""
+        rec: dict[str, Any] = dict(k=k, t_rx=t_rx, x=vec(x))
+        try:
+            t0 = time.perf_counter_ns()
+            theta = self.controller.step(k, x)
+            rec.update(controller_us=(time.perf_counter_ns() - t0) / 1e3, theta=vec(theta))
+            theta_r = real_coordinates(theta, self.kind)
+            rec.update(nonzeros=nonzeros(theta, self.cfg["metrics.nonzero_count"]),
+                       groups=int(np.count_nonzero(group_sizes(theta_r, self.kind))))
+        except Exception as err:                     # one bad period must not end the node
+            counts["errors"] += 1
+            rec.update(status="error", error=f"controller step: {err!r}", t_tx=time.monotonic(), n_frames=0)
+            self.records.write(**rec)
+            return
+        try:
+            packet = encode(theta, self.kind, self.codec)
+            frames = self.tx.control_frames(k, packet)
+        except ValueError as err:
+            rec.update(status="encode_error", error=str(err), t_tx=time.monotonic(), n_frames=0)
+        else:
+            while time.monotonic() < t_rx + self.compute_wall_s:
+                time.sleep(max(0.0, t_rx + self.compute_wall_s - time.monotonic()))
+            t_tx = time.monotonic()          # frames handed to the socket (before the first send)
+            for f in frames:
+                try:
+                    self.sock.sendto(f, self.control_to)
+                    counts["frames_sent"] += 1
+                except OSError:
+                    counts["send_errors"] += 1
+            rec.update(status="sent", t_tx=t_tx, n_frames=len(frames), frame_bytes=sum(map(len, frames)),
+                       payload_bits=packet.data_bits, groups_sent=packet.n_support)
+        self.records.write(**rec)
 
     def run(self) -> str:
         periods = self.cfg["sim.periods"]
         next_k, last_rx, peer_lost = 0, time.monotonic(), False
-        counts = dict.fromkeys(("states", "stale", "rejected", "frames_sent", "send_errors"), 0)
-        self.records.write(event="start", node="controller", pid=os.getpid(), t=time.monotonic())
-        verdict = "ok"
-        while not self.stop:
-            now = time.monotonic()
-            if not peer_lost and next_k > 0 and now - last_rx > self.peer_timeout_s:
-                peer_lost = True
-                self.records.write(event="peer_lost", after_k=next_k - 1, t=now)
-                print(f"cosim node controller: no state from the plant for {now - last_rx:.3g} s "
-                      f"(last k={next_k - 1}); waiting", file=sys.stderr, flush=True)
-            ready, _, _ = select.select([self.sock], [], [], POLL_S)
-            if not ready:
-                continue
-            try:
-                data = self.sock.recv(MAX_DATAGRAM)
-            except (BlockingIOError, InterruptedError):
-                continue
-            except OSError:
-                continue
-            t_rx = time.monotonic()
-            try:
-                frame = self.rx.parse(data)
-                if frame.message != "PLANT_STATE":
-                    raise ValueError("unexpected_message")
-            except (FrameError, ValueError):
-                counts["rejected"] += 1
-                continue
-            last_rx = t_rx
-            if peer_lost:
-                peer_lost = False
-                self.records.write(event="peer_back", k=frame.k, t=t_rx)
-            k = frame.k
-            if k < next_k:               # a copy or an old state: θ[k] was answered already
-                counts["stale"] += 1
-                continue
-            counts["states"] += 1
-            self._skip_to(k, next_k)
-            next_k = k + 1
-            x = np.array(frame.x, dtype=np.float64)
-            t0 = time.perf_counter_ns()
-            theta = self.controller.step(k, x)
-            controller_us = (time.perf_counter_ns() - t0) / 1e3
-            rec: dict[str, Any] = dict(k=k, t_rx=t_rx, controller_us=controller_us, theta=vec(theta))
-            try:
-                packet = encode(theta, self.kind, self.codec)
-                frames = self.tx.control_frames(k, packet)
-            except ValueError as err:
-                rec.update(status="encode_error", error=str(err), t_tx=time.monotonic(), n_frames=0)
-            else:
-                while time.monotonic() < t_rx + self.compute_wall_s:
-                    time.sleep(max(0.0, t_rx + self.compute_wall_s - time.monotonic()))
-                t_tx = time.monotonic()          # frames handed to the socket (before the first send)
-                for f in frames:
-                    try:
-                        self.sock.sendto(f, self.control_to)
-                        counts["frames_sent"] += 1
-                    except OSError:
-                        counts["send_errors"] += 1
-                rec.update(status="sent", t_tx=t_tx, n_frames=len(frames),
-                           frame_bytes=sum(map(len, frames)), payload_bits=packet.data_bits,
-                           groups_sent=packet.n_support)
-            theta_r = real_coordinates(theta, self.kind)
-            rec.update(nonzeros=nonzeros(theta, self.cfg["metrics.nonzero_count"]),
-                       groups=int(np.count_nonzero(group_sizes(theta_r, self.kind))))
-            self.records.write(**rec)
-            if k >= periods - 1:
-                break
-        if self.stop:
-            verdict = "interrupted"
-        self.records.write(event="end", node="controller", verdict=verdict, reason=self.stop.reason, **counts)
+        last: tuple[int, float] | None = None         # (k, wall time) of the last state answered
+        counts = dict.fromkeys(("states", "frames_sent", "send_errors", "errors"), 0)
+        self.records.write(event="start", node="controller", pid=os.getpid(), t=time.monotonic(), t0=self.t0,
+                           signed=self.signed)
+        verdict, message = "ok", ""
+        try:
+            while not self.stop:
+                now = time.monotonic()
+                if next_k >= periods and now - last_rx > self.peer_timeout_s:
+                    break                             # every period answered and the plant has gone quiet
+                if not peer_lost and next_k > 0 and now - last_rx > self.peer_timeout_s:
+                    peer_lost = True
+                    self.records.write(event="peer_lost", after_k=next_k - 1, t=now)
+                    print(f"cosim node controller: no state from the plant for {now - last_rx:.3g} s "
+                          f"(last k={next_k - 1}); waiting", file=sys.stderr, flush=True)
+                got: list[tuple[Any, float]] = []
+
+                def handle(data: bytes, source, t: float) -> bool:
+                    self.rx.window(next_k, self._newest_begun(t, last))
+                    out = self.rx.feed(data, source=source)
+                    if out.kind in SIGNS_OF_LIFE:
+                        got.append((out, t))
+                    return out.kind == "accepted" or bool(self.stop)
+
+                drain(self.sock, now + POLL_S, handle)
+                if not got:
+                    continue
+                last_rx = got[-1][1]
+                if peer_lost:
+                    peer_lost = False
+                    self.records.write(event="peer_back", k=got[-1][0].frame.k, t=last_rx)
+                out, t_rx = got[-1]
+                if out.kind != "accepted":
+                    continue
+                k = out.frame.k
+                counts["states"] += 1
+                self._skip_to(k, next_k)
+                next_k = k + 1
+                last = (k, t_rx)
+                self._answer(k, out.value, t_rx, counts)
+        except Exception as err:                      # outside a period: a bug — end with a record
+            verdict, message = "failed", f"controller node error: {err!r}\n{traceback.format_exc()}"
+        if verdict == "ok" and counts["errors"]:
+            verdict, message = "degraded", f"{counts['errors']} periods failed in the controller step"
+        if verdict == "ok" and self.stop and next_k < periods:
+            verdict, message = "interrupted", f"stopped by {self.stop.reason} before period {next_k}"
+        self.records.write(event="end", node="controller", verdict=verdict, message=message,
+                           reason=self.stop.reason, answered_to=next_k, **counts, rx=self.rx.summary())
         return verdict

@@ -12,12 +12,22 @@ Wire (every datagram is exactly one MAVLink 2 frame of the ``cosim_ncs`` dialect
 
 ``cosim hil`` binds every socket itself (ports from ``hil.*_port``; 0 = ephemeral), hands the nodes their
 sockets as inherited file descriptors (so there is no race for a port), runs the link forwarder in a
-thread, starts the controller and then the plant, and releases the plant's clock once both are ready.
-It then waits for the plant, stops the controller, and assembles one ``Result`` from the nodes' records
-files (``plant.jsonl``, ``controller.jsonl`` in the run directory): ``summary.json`` and ``periods.csv``
-as ``cosim run`` writes them, with ``summary["hil"]`` holding deadline misses, latency median/p99,
-compute time, slack and the link counters. Ctrl-C stops every process, keeps what was recorded and
-writes the result with verdict ``interrupted``. Timing and robustness rules: ``cosim.hil.nodes``.
+thread, starts the controller and then the plant, and releases both with the plant's clock origin t0
+once both are ready. It then waits for the plant, stops the controller, and assembles one ``Result``
+from the nodes' records files (``plant.jsonl``, ``controller.jsonl`` in the run directory):
+``summary.json`` and ``periods.csv`` as ``cosim run`` writes them, with ``summary["hil"]`` holding
+deadline misses, latency median/p99, compute time, slack and the link counters. Ctrl-C stops every
+process, keeps what was recorded and writes the result with verdict ``interrupted``. Timing and
+robustness rules: ``cosim.hil.nodes``.
+
+The wire is untrusted. Signing is on by default: a fresh random 32-byte key per run (or the key of
+``channel.signing_key_file``), handed to each node through an inherited pipe, never written to disk or
+a command line; ``--insecure`` runs unsigned. Each node accepts datagrams only from its peer's address
+(the forwarder sends from a bound socket; the forwarder accepts only the controller's), so anything else
+on the nodes' ports is counted ``foreign``. The verdict checks every node: a node that failed, vanished
+or exited with an error makes the run ``failed``; a node's per-period errors, a controller that acted on
+a state the plant did not send, a plant that applied a command the controller did not send, or frame
+accounts that do not balance make it ``degraded`` — each with its reason in ``summary["hil"]["problems"]``.
 
 Watching a run with standard tooling (``--mirror`` copies every datagram the plant sends or receives)::
 
@@ -114,6 +124,12 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
     link_cfg = NetworkChannel.from_config(section, cfg.n_coeffs, cfg["basis.kind"], cfg["sim.period"],
                                           cfg["sim.seed"]).link.cfg
     scale = hs["time_scale"]
+    insecure = bool(hs.get("insecure"))
+    key = None
+    if not insecure:
+        from ..network.settings import load_signing_key
+        key = (load_signing_key(cfg["channel.signing_key_file"]) if cfg["channel.signing_key_file"]
+               else os.urandom(32))
     socks, procs, fwds = [], [], []
     interrupted = False
     t_start = time.perf_counter()
@@ -124,36 +140,54 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
             socks.append(plant_sock)
             ctrl_sock = bind_udp((HOST, hs["controller_port"]), "hil.controller_port")
             socks.append(ctrl_sock)
-            fwd = UdpForwarder((HOST, hs["link_port"]), plant_sock.getsockname(), link_cfg, time_scale=scale)
+            fwd = UdpForwarder((HOST, hs["link_port"]), plant_sock.getsockname(), link_cfg, time_scale=scale,
+                               accept_from=ctrl_sock.getsockname())
             fwds.append(fwd)
-            state_to = ctrl_sock.getsockname()
+            state_to, state_from = ctrl_sock.getsockname(), plant_sock.getsockname()
             if hs["state_link"] == "forwarder":
                 from channel.link import LinkConfig
-                sfwd = UdpForwarder((HOST, 0), state_to, LinkConfig(seed=cfg["sim.seed"] + 1), time_scale=scale)
+                sfwd = UdpForwarder((HOST, 0), state_to, LinkConfig(seed=cfg["sim.seed"] + 1), time_scale=scale,
+                                    accept_from=plant_sock.getsockname())
                 fwds.append(sfwd)
-                state_to = sfwd.address
+                state_to, state_from = sfwd.address, sfwd.source_address
         except PortInUseError as e:
             raise HilError(e.strerror) from None
         info.update(plant=f"{HOST}:{plant_sock.getsockname()[1]}", controller=f"{HOST}:{ctrl_sock.getsockname()[1]}",
                     link=f"{HOST}:{fwd.address[1]}")
         base = [sys.executable, "-m", "cosim", "node"]
         common = ["--config-json", str(out / "config.json"), "--time-scale", repr(scale), "--exit-with-parent",
-                  "--set", f"hil.peer_lost_periods={hs['peer_lost_periods']}"]
+                  "--set", f"hil.peer_lost_periods={hs['peer_lost_periods']}", "--wait-go",
+                  "--deadline", repr(hs["deadline_s"])]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        ctrl = subprocess.Popen(base + ["controller", *common, "--listen-fd", str(ctrl_sock.fileno()),
-                                        "--control-to", f"{HOST}:{fwd.address[1]}",
-                                        "--records", str(out / "controller.jsonl")],
-                                pass_fds=[ctrl_sock.fileno()], stdout=subprocess.PIPE, stderr=stderr, text=True,
-                                env=env, start_new_session=True)
+
+        def start(role: str, sock, args: list[str]) -> subprocess.Popen:
+            fds = [sock.fileno()]
+            if key is None:
+                args = args + ["--insecure"]
+            else:                        # the key travels through a pipe the child inherits
+                r, w = os.pipe()
+                os.write(w, key)
+                os.close(w)
+                fds.append(r)
+                args = args + ["--signing-key-fd", str(r)]
+            try:
+                return subprocess.Popen(base + [role, *common, "--listen-fd", str(sock.fileno()), *args],
+                                        pass_fds=fds, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=stderr,
+                                        text=True, env=env, start_new_session=True)
+            finally:
+                for fd in fds[1:]:
+                    os.close(fd)
+
+        ctrl = start("controller", ctrl_sock, ["--control-to", f"{HOST}:{fwd.address[1]}",
+                                               "--peer", f"{state_from[0]}:{state_from[1]}",
+                                               "--records", str(out / "controller.jsonl")])
         procs.append(ctrl)
-        plant = subprocess.Popen(base + ["plant", *common, "--listen-fd", str(plant_sock.fileno()),
-                                         "--state-to", f"{state_to[0]}:{state_to[1]}", "--wait-go",
-                                         "--deadline", repr(hs["deadline_s"]),
-                                         "--records", str(out / "plant.jsonl")]
-                                 + (["--mirror", mirror] if mirror else []),
-                                 pass_fds=[plant_sock.fileno()], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                 stderr=stderr, text=True, env=env, start_new_session=True)
+        plant = start("plant", plant_sock, ["--state-to", f"{state_to[0]}:{state_to[1]}",
+                                            "--peer", f"{HOST}:{fwd.source_address[1]}",
+                                            "--records", str(out / "plant.jsonl")]
+                      + (["--mirror", mirror] if mirror else []))
         procs.append(plant)
+        info["signed"] = key is not None
         info["pids"] = {"controller": ctrl.pid, "plant": plant.pid}
         (out / "pids.json").write_text(json.dumps(info["pids"]))
         for s in socks:            # the children hold them now
@@ -163,8 +197,10 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
         _wait_ready(plant, "plant", hs["startup_timeout_s"])
         for f in fwds:
             f.start()
-        plant.stdin.write("go\n")
-        plant.stdin.flush()
+        t0 = time.monotonic() + 0.02          # the plant's clock origin, known to both nodes
+        for p in (ctrl, plant):
+            p.stdin.write(f"go {t0!r}\n")
+            p.stdin.flush()
         if not quiet:
             print(f"cosim hil: plant {info['plant']}, controller {info['controller']}, link {info['link']}, "
                   f"time scale {scale:g} ({cfg['sim.periods']} periods ≈ "
@@ -195,6 +231,8 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
             for stream in (p.stdin, p.stdout):
                 if stream:
                     stream.close()
+        if len(procs) == 2:
+            info["exit_codes"] = {"controller": procs[0].returncode, "plant": procs[1].returncode}
     result = assemble(cfg, out, scale, hs, info, interrupted)
     result.wall_s = time.perf_counter() - t_start
     write_run(result, out)
@@ -215,7 +253,8 @@ def write_recording(result: Result, path: Path) -> None:
 def _fwd_stats(f) -> dict[str, Any]:
     s = f.stats
     return {"received": s.received, "forwarded": s.forwarded, "send_errors": s.send_errors,
-            "max_late_s": s.max_late_s, "link": {**asdict(s.link), "lost": s.link.lost}}
+            "max_late_s": s.max_late_s, "foreign": s.foreign, "dropped_full": s.dropped_full,
+            "max_held_bytes_seen": s.max_held_bytes_seen, "link": {**asdict(s.link), "lost": s.link.lost}}
 
 
 # ---------------------------------------------------------------------------------------- the combined result
@@ -301,6 +340,17 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
     start = next((r for r in plant_recs if r.get("event") == "start"), {})
     sent = sum(c.get("n_frames", 0) for c in ctrl.values())
     rx = (end or {}).get("rx", {})
+    frames = _frame_accounts(sent, rx, info.get("forwarders"))
+    problems = _node_problems(end, ctrl_recs, info.get("exit_codes", {}))
+    problems += _integrity_problems(cfg, periods, ctrl)
+    if frames.get("balanced") is False:
+        problems.append(("degraded", f"the control frames do not balance: {frames['unaccounted']} of {sent} sent "
+                                     "are neither delivered, late, rejected, lost on the link nor in flight "
+                                     "(dropped by a socket buffer?)"))
+    if problems and res.verdict in ("ok", "interrupted"):
+        worst = "failed" if any(level == "failed" for level, _ in problems) else "degraded"
+        if res.verdict == "ok" or worst == "failed":
+            res.verdict, res.message = worst, "; ".join(msg for _, msg in problems)
     hil = {
         "time_scale": time_scale, "period_wall_s": cfg["sim.period"] / time_scale,
         "deadline_wall_s": start.get("budget_s"), "allowance_s": hs["deadline_s"],
@@ -310,9 +360,9 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
         "state_wire_s": _stats(swire), "control_wire_s": _stats(cwire), "start_lag_s": _stats(lag),
         "controller_periods": len(ctrl), "controller_starts": sum(r.get("event") == "start" and r.get("node") ==
                                                                   "controller" for r in ctrl_recs),
-        "frames": {"sent": sent, **rx, "rejected_by": (end or {}).get("rejected_by", {}),
-                   "lost": max(0, sent - sum(rx.get(f, 0) for f in ("accepted", "late", "rejected", "ignored")))
-                   if end else None},
+        "signed": info.get("signed", start.get("signed")), "frames": frames,
+        "problems": [msg for _, msg in problems],
+        "controller_rx": next((r.get("rx") for r in reversed(ctrl_recs) if r.get("event") == "end"), None),
         "events": [{k: v for k, v in e.items() if k != "theta"} for e in events if e["event"] not in ("start", "end")],
         **{k: v for k, v in info.items() if k != "timeout"},
     }
@@ -324,7 +374,81 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
         f"sent; {misses} deadline misses of {len(periods)} periods (dropout {cfg['channel.dropout']})",
         f"latency             round trip median {f(hil['latency_s']['median'])}, p99 {f(hil['latency_s']['p99'])}; "
         f"compute median {f(hil['compute_s']['median'])}; slack min {f(hil['slack_s']['min'])}",
-        f"frames              controller sent {sent}; plant accepted {rx.get('accepted', 'n/a')}, late "
-        f"{rx.get('late', 'n/a')}, rejected {rx.get('rejected', 'n/a')}, lost {hil['frames']['lost']}",
-    ]
+        f"frames              controller sent {sent}; plant took {frames.get('delivered', 'n/a')}, late "
+        f"{frames.get('late', 'n/a')}, rejected {frames.get('rejected', 'n/a')}, lost {frames.get('lost', 'n/a')}; "
+        f"foreign datagrams {frames.get('foreign', 'n/a')}; {'signed' if hil['signed'] else 'UNSIGNED'}",
+    ] + [f"problem             {msg.splitlines()[0]}" for _, msg in problems]
     return res
+
+
+def _frame_accounts(sent: int, rx: dict[str, Any], forwarders: list[dict] | None) -> dict[str, Any]:
+    """The controller's frames by fate at the plant, ``sent = delivered + late + rejected + lost`` with lost
+    = what is left (never clamped), checked against what the link forwarder saw lost, in flight or
+    dropped (``unaccounted`` ≠ 0 means datagrams vanished outside the link, e.g. a full socket buffer)."""
+    if not rx:
+        return {"sent": sent}
+    delivered = sum(rx.get(k, 0) for k in ("complete", "accepted", "ignored"))
+    out: dict[str, Any] = {"sent": sent, "delivered": delivered, "late": rx.get("late", 0),
+                           "rejected": rx.get("rejected", 0), "rejected_by": rx.get("rejected_by", {}),
+                           "duplicate": rx.get("duplicate", 0), "foreign": rx.get("foreign", 0),
+                           "foreign_by": dict(rx.get("foreign_by", {}))}
+    out["lost"] = sent - delivered - out["late"] - out["rejected"]
+    if forwarders:
+        f = forwarders[0]                    # the control link
+        out["foreign"] += f.get("foreign", 0)
+        if f.get("foreign"):
+            out["foreign_by"]["at_forwarder"] = f["foreign"]
+        out["lost_on_link"], out["in_flight"] = f["link"]["lost"], f["link"]["in_flight"]
+        out["dropped_by_forwarder"] = f.get("dropped_full", 0)
+        out["unaccounted"] = out["lost"] - out["lost_on_link"] - out["in_flight"] - out["dropped_by_forwarder"]
+        out["balanced"] = out["unaccounted"] == 0
+    return out
+
+
+def _node_problems(plant_end: dict | None, ctrl_recs: list[dict], exit_codes: dict[str, int | None]
+                   ) -> list[tuple[str, str]]:
+    """How each node ended: its end record (after its last start) and its exit code."""
+    problems = []
+    starts = [i for i, r in enumerate(ctrl_recs) if r.get("event") == "start"]
+    ctrl_end = next((r for r in ctrl_recs[starts[-1]:] if r.get("event") == "end"), None) if starts else None
+    if ctrl_end is None:
+        problems.append(("failed", "the controller node " + ("never started" if not starts else
+                         "ended without its end record") + f" (exit code {exit_codes.get('controller')})"))
+    elif ctrl_end["verdict"] in ("failed", "degraded"):
+        problems.append((ctrl_end["verdict"], f"controller node: {ctrl_end.get('message', '')}"))
+    ended = {"controller": ctrl_end is not None, "plant": plant_end is not None}
+    for role, code in exit_codes.items():
+        # our own SIGTERM may reach a node that has written its end record and is exiting: not a failure
+        if code is not None and code < 0 and not (code == -signal.SIGTERM and ended[role]):
+            problems.append(("failed", f"the {role} node was killed by signal {signal.Signals(-code).name}"))
+    if plant_end is not None and plant_end["verdict"] == "ok" and exit_codes.get("plant") not in (None, 0):
+        problems.append(("failed", f"the plant node exited with code {exit_codes['plant']}"))
+    return problems
+
+
+def _integrity_problems(cfg: Config, periods: list[dict], ctrl: dict[int, dict]) -> list[tuple[str, str]]:
+    """Did the controller act on the states the plant sent, and did the plant apply the commands the
+    controller sent? (An unsigned run can be steered by anyone who reaches a port; this says whether it was.)"""
+    from channel.codec import decode, encode
+    from ..assemble import codec_settings
+    from .transport import unvec
+    codec, _ = codec_settings(cfg)
+    forged_states, forged_commands = [], []
+    for p in periods:
+        c = ctrl.get(p["k"])
+        if c is None:
+            continue
+        if "x" in c and c["x"] != p["x"]:
+            forged_states.append(p["k"])
+        if p["status"] == "applied" and c.get("status") == "sent":
+            sent = decode(encode(unvec(c["theta"]), cfg["basis.kind"], codec))
+            if not np.array_equal(sent, unvec(p["theta_hat"])):
+                forged_commands.append(p["k"])
+    out = []
+    if forged_states:
+        out.append(("degraded", f"the controller acted on {len(forged_states)} states the plant did not send "
+                                f"(k = {forged_states[:5]}{' …' if len(forged_states) > 5 else ''})"))
+    if forged_commands:
+        out.append(("degraded", f"the plant applied {len(forged_commands)} commands the controller did not send "
+                                f"(k = {forged_commands[:5]}{' …' if len(forged_commands) > 5 else ''})"))
+    return out

@@ -12,18 +12,11 @@ from typing import Any
 
 import numpy as np
 
+from channel.address import parse_address  # noqa: F401  (re-exported: the nodes' CLI parses with it)
 from channel.udp_forwarder import PortInUseError
 
 POLL_S = 0.05          # longest wait between checks of the stop flag
 MAX_DATAGRAM = 65535
-
-
-def parse_address(text: str) -> tuple[str, int]:
-    """``"127.0.0.1:14550"`` → ``("127.0.0.1", 14550)``."""
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise ValueError(f"address {text!r} must be HOST:PORT with PORT in 0..65535, e.g. 127.0.0.1:14550")
-    return ("127.0.0.1" if host == "localhost" else host), int(port)
 
 
 def bind_udp(addr: tuple[str, int], what: str) -> socket.socket:

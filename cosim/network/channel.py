@@ -20,11 +20,13 @@ is time at the plant):
   discarded, even if period k is not over yet.  With an ideal link and no compute time everything arrives
   at exactly t_k: the paper's no-delay loop.
 
-Receiver rules (it never raises): a datagram that fails ``FrameCodec.parse``, a fragment the Reassembler
-refuses, a packet ``decode`` refuses (CodecError), a PLANT_STATE on the control link and a fragment that
-claims a period not yet begun are *rejected* with their reason; fragments of an already completed period
+Receiver rules: the shared receive path ``channel.receive.Receiver`` (parse, authenticate, check the
+header against this channel's N, basis and codec, reassemble competing candidates, decode; it never
+raises). A datagram it refuses is *rejected* with its reason; fragments of an already completed period
 are ignored, so nothing is ever applied twice. A packet that is incomplete at the deadline (a fragment
-lost, late or rejected) is not applied.
+lost, late or rejected) is not applied. Signing (``signing_key``) runs on the simulated clock: frames are
+stamped with their send time and checked for freshness against their arrival time, with a window of two
+periods (no frame older than that can act: its deadline was at most one period after it was sent).
 
 Accounting, per datagram the controller sent (``channel.periods[k].frames``): exactly one fate of
 ``delivered`` (arrived intact by its deadline and accepted; also when a sibling fragment failed, see the
@@ -48,14 +50,18 @@ from typing import Any
 
 import numpy as np
 
-from channel.codec import CodecConfig, CodecError, EncodedPacket, decode, encode, index_bits, index_space
-from channel.framing import FrameCodec, FrameError, Reassembler
+from channel.codec import CodecConfig, EncodedPacket, encode, index_bits, index_space
+from channel.framing import FrameCodec
 from channel.link import Link, LinkConfig
+from channel.receive import Expected, Receiver
 
 from .accounting import FATES, FrameRecord, PeriodRecord
 from .ideal import Arrival, Sensed
 from .settings import (CHANNEL_KEYS, CONTROLLER_ID, DROPOUT_POLICIES, SENSOR_ID, SIGNING_T0, bad_value,
-                       check_channel_key, load_signing_key)
+                       check_channel_key, codec_config, load_signing_key)
+
+_FATE_OF = {"complete": "delivered", "accepted": "delivered", "ignored": "delivered", "late": "late",
+            "rejected": "rejected", "foreign": "rejected"}
 
 
 def _check_deadline(name: str, value: float, period_s: float) -> float:
@@ -97,16 +103,17 @@ class NetworkChannel:
         self.signed = signing_key is not None
         self.link = Link(link or LinkConfig())
         self.state_link = Link(state_link or LinkConfig(seed=(link.seed + 1) if link else 1))
-        ts = SIGNING_T0 if signing_key is not None else None
-        self._tx = FrameCodec(*CONTROLLER_ID, signing_key=signing_key, timestamp=ts)
-        self._rx = FrameCodec(*CONTROLLER_ID, signing_key=signing_key)
-        self._sensor_tx = FrameCodec(*SENSOR_ID, signing_key=signing_key, timestamp=ts)
-        self._sensor_rx = FrameCodec(*SENSOR_ID, signing_key=signing_key)
-        self._reassembler = Reassembler()
+        self._key = signing_key
+        self._now = 0.0                                # simulated time: the signing clock of every endpoint
+        self._replay_window = max(1, int(2 * self.period_s * 1e5))
+        self._tx = FrameCodec(*CONTROLLER_ID, signing_key=signing_key, clock=self._signing_clock)
+        self._sensor_tx = FrameCodec(*SENSOR_ID, signing_key=signing_key, clock=self._signing_clock)
+        self._rx = Receiver(Expected("SPARSE_CONTROL", CONTROLLER_ID, self.n_coeffs, basis_kind, self.codec),
+                            signing_key, self._signing_clock, self._replay_window)
+        self._state_rx: Receiver | None = None         # built at the first sense(): it learns n_states
         self._k = -1                                   # period being decided
-        self._complete: dict[int, np.ndarray] = {}     # decoded θ̂ of the current period
-        self._complete_at: dict[int, float] = {}       # ... and the arrival of the frame that completed it
-        self._rx_frag_ids: dict[int, list[int]] = {}   # datagram ids of the fragments reassembled per k
+        self._complete_at: float | None = None         # arrival of the frame that completed θ̂[k]
+        self._copy_first: dict[int, tuple[str, str | None]] = {}  # link copy seen before its original
         self._frames: dict[int, FrameRecord] = {}      # by Link id
         self._pending: set[int] = set()
         self.periods: list[PeriodRecord] = []
@@ -140,16 +147,16 @@ class NetworkChannel:
                           jitter_s=v["jitter_s"], loss=v["loss"], burst=v["burst"], loss_bad=v["loss_bad"],
                           duplicate=v["duplicate"], reorder=v["reorder"], reorder_delay_s=v["reorder_delay_s"],
                           corrupt=v["corrupt"], seed=int(seed))
-        try:
-            codec = CodecConfig(v["index_coding"], v["value_coding"], v["value_bits"], v["budget_bits"])
-        except ValueError as err:
-            raise ValueError(f"channel.{err}") from None
+        codec = codec_config(v)
         key = load_signing_key(v["signing_key_file"]) if v["signing_key_file"] else None
         state_link = LinkConfig(rate_bps=v["state_rate_bps"], delay_s=v["state_delay_s"], loss=v["state_loss"],
                                 seed=int(seed) + 1)
         return cls(n_coeffs, basis_kind, period_s, codec=codec, link=link, state_link=state_link,
                    signing_key=key, dropout=v["dropout"], deadline_s=v["deadline_s"],
                    state_deadline_s=v["state_deadline_s"])
+
+    def _signing_clock(self) -> int:
+        return SIGNING_T0 + int(round(self._now * 1e5))
 
     @property
     def transmitter(self) -> FrameCodec:
@@ -175,17 +182,22 @@ class NetworkChannel:
                 packet = encode(theta, self.basis_kind, self.codec)
             except ValueError as err:
                 rec.status, rec.error = "encode_error", str(err)
+        self._rx.begin(k)
+        self._complete_at = None
         if packet is not None:
+            self._now = t_k + send_s
             self._send(t_k + send_s, k, packet, theta, rec)
         # min(): with deadline_s = T the horizon must not pass the next send time (k+1)T by rounding
         for d in self.link.deliver_until(min(t_k + self.deadline_s, (k + 1) * self.period_s)):
+            self._now = d.t_arrival
             self._receive(d)
+        theta_hat, revised = self._rx.close()
+        for id_, why in revised.items():              # fragments of a packet that failed to decode
+            fr = self._frames.get(id_)
+            if fr is not None:
+                self._set_fate(fr, "rejected", why, fr.t_arrival)
         self._settle_lost()
-
-        theta_hat = self._complete.pop(k, None)
-        arrived = self._complete_at.pop(k, None)
-        self._complete.clear()
-        self._complete_at.clear()
+        arrived = self._complete_at
         self.periods.append(rec)
         if theta_hat is None:
             if rec.status == "applied":
@@ -217,56 +229,24 @@ class NetworkChannel:
         rec.wire_bits = 8 * (rec.frame_bytes + overhead * len(frames))
 
     def _receive(self, d) -> None:
-        """Receiver logic for one datagram copy (never raises); accounting by the link's id."""
-        outcome, reason = self._accept(d)
+        """One datagram copy through the receive path; accounting by the link's id."""
+        out = self._rx.feed(d.data, tag=d.id)
+        kind, reason = out.kind, out.reason
+        if kind == "complete":
+            self._complete_at = d.t_arrival
+        key = kind if reason is None else f"{kind}:{reason}"
         if d.duplicate:
-            key = outcome if reason is None else f"{outcome}:{reason}"
             self.duplicates[key] = self.duplicates.get(key, 0) + 1
+            self._copy_first.setdefault(d.id, (kind, reason))
             return
         fr = self._frames.get(d.id)
         if fr is None:
-            key = outcome if reason is None else f"{outcome}:{reason}"
             self.foreign[key] = self.foreign.get(key, 0) + 1
             return
-        # "ignored" (its period is already complete): it arrived in time and was accepted, but not needed
-        self._set_fate(fr, "delivered" if outcome == "ignored" else outcome, reason, d.t_arrival)
-
-    def _accept(self, d) -> tuple[str, str | None]:
-        """(outcome, reason): outcome delivered | late | rejected | ignored (already complete)."""
-        try:
-            frame = self._rx.parse(d.data)
-        except FrameError as err:
-            return "rejected", f"{err.reason.value}({err.field})"
-        if frame.message != "SPARSE_CONTROL":
-            return "rejected", "unexpected_message"
-        if frame.k > self._k:
-            return "rejected", "future_period"
-        if frame.k < self._k:
-            return "late", None
-        if frame.k in self._complete:
-            return "ignored", None
-        try:
-            packet = self._reassembler.add(frame)
-        except FrameError as err:
-            return "rejected", f"{err.reason.value}({err.field})"
-        self._rx_frag_ids.setdefault(frame.k, []).append(d.id)
-        if packet is None:
-            return "delivered", None
-        ids = self._rx_frag_ids.pop(frame.k, [])
-        try:
-            theta_hat = decode(packet)
-            if theta_hat.size != self.n_coeffs or packet.basis != self.basis_kind:
-                raise CodecError("n_coeffs", f"packet has N={theta_hat.size} ({packet.basis}), expected "
-                                             f"N={self.n_coeffs} ({self.basis_kind})")
-        except CodecError as err:
-            for other in ids:                      # the whole packet is unusable
-                fr = self._frames.get(other)
-                if fr is not None and other != d.id:
-                    self._set_fate(fr, "rejected", f"codec({err.field})", fr.t_arrival)
-            return "rejected", f"codec({err.field})"
-        self._complete[frame.k] = theta_hat
-        self._complete_at[frame.k] = d.t_arrival
-        return "delivered", None
+        if kind == "duplicate":                        # the link's copy arrived first and was taken
+            kind, reason = self._copy_first.pop(d.id, ("ignored", None))
+        self._copy_first.pop(d.id, None)
+        self._set_fate(fr, _FATE_OF.get(kind, "delivered"), reason, d.t_arrival)
 
     def _set_fate(self, fr: FrameRecord, fate: str, reason: str | None, t: float | None) -> None:
         fr.fate, fr.reason, fr.t_arrival = fate, reason, t
@@ -288,29 +268,32 @@ class NetworkChannel:
         self._sense_k = k
         x = np.asarray(x, dtype=np.float64).ravel()
         t_k = k * self.period_s
+        if self._state_rx is None:
+            self._state_rx = Receiver(Expected("PLANT_STATE", SENSOR_ID, n_states=x.size), self._key,
+                                      self._signing_clock, self._replay_window)
+        self._state_rx.window(0, k)                    # any state of a period that has begun
+        self._now = t_k
         self.state_link.send(t_k, self._sensor_tx.state_frame(k, x), tag=("state", k))
         self.state_counts["sent"] += 1
         fresh_at = None
         for d in self.state_link.deliver_until(min(t_k + self.state_deadline_s, (k + 1) * self.period_s)):
+            self._now = d.t_arrival
+            out = self._state_rx.feed(d.data)
             if d.duplicate:
                 self.state_counts["duplicate"] += 1
-            try:
-                frame = self._sensor_rx.parse(d.data)
-                if frame.message != "PLANT_STATE" or frame.k > k:
-                    raise ValueError("unexpected_message" if frame.message != "PLANT_STATE" else "future_period")
-            except (FrameError, ValueError) as err:
+            if out.kind in ("rejected", "foreign"):
                 if not d.duplicate:
                     self.state_counts["rejected"] += 1
-                    r = f"{err.reason.value}({err.field})" if isinstance(err, FrameError) else str(err)
-                    self.state_rejected[r] = self.state_rejected.get(r, 0) + 1
+                    self.state_rejected[out.reason] = self.state_rejected.get(out.reason, 0) + 1
                 continue
-            if d.duplicate:
+            if out.kind != "accepted":                 # a copy of a state already taken
                 continue
+            frame = out.frame
             self.state_counts["fresh" if frame.k == k else "stale"] += 1
             if frame.k == k and fresh_at is None:
                 fresh_at = d.t_arrival - t_k
             if self._x_last_k is None or frame.k > self._x_last_k:
-                self._x_last, self._x_last_k = np.array(frame.x, dtype=np.float64), frame.k
+                self._x_last, self._x_last_k = out.value, frame.k
         at = self.state_deadline_s if fresh_at is None else fresh_at
         if self._x_last is None:
             self.state_age.append(None)

@@ -6,6 +6,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from channel.codec import CodecConfig
+
 from ..model.delay import PRE_ARRIVAL_RULES
 
 DROPOUT_POLICIES = PRE_ARRIVAL_RULES          # what the actuator plays until θ̂[k] arrives
@@ -71,6 +73,16 @@ def _int(key: str, value: Any, allowed: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise bad_value(key, value, allowed)
     return value
+
+
+def codec_config(values: dict[str, Any]) -> CodecConfig:
+    """The codec of the flat ``channel.*`` values (index_coding, value_coding, value_bits, budget_bits): the one
+    place a CodecConfig is built from a configuration, so the sender and every receiver agree."""
+    try:
+        return CodecConfig(values["index_coding"], values["value_coding"], values["value_bits"],
+                           values["budget_bits"])
+    except ValueError as err:
+        raise ValueError(f"channel.{err}") from None
 
 
 def load_signing_key(path: str | Path) -> bytes:

@@ -18,14 +18,29 @@ import pytest
 from channel import codec
 from channel.codec import CodecConfig, decode, encode
 from channel.dialect import cosim_ncs as mav
-from channel.framing import (CHUNK_BYTES, FrameCodec, FrameError, FrameErrorReason, ParsedFrame, Reassembler,
-                             install_mavutil_dialect)
+from channel.framing import (CHUNK_BYTES, MAX_SEEN, FrameCodec, FrameError, FrameErrorReason, ParsedFrame,
+                             ReplayWindow, install_mavutil_dialect)
+from channel.receive import Reassembler
 
 ROOT = Path(__file__).resolve().parents[2]
 GOLDEN = ROOT / "tests" / "golden"
 KEY = bytes(range(32))
 TIMESTAMP = 0x0123456789AB
 R = FrameErrorReason
+
+
+def at(ts=TIMESTAMP):
+    """A receiver clock standing at signing time ``ts`` (the golden frames' time)."""
+    return lambda: ts
+
+
+def reassemble(ra: Reassembler, frame: ParsedFrame):
+    """The single packet a fragment completes (None if it completes none)."""
+    if ra.k != frame.k:
+        ra.reset(frame.k)
+    out = ra.add(frame)
+    assert len(out) <= 1
+    return out[0][0] if out else None
 
 
 def golden_theta() -> np.ndarray:
@@ -59,13 +74,13 @@ def test_build_matches_golden(name):
 def test_parse_golden_gives_the_objects():
     theta = golden_theta()
     for tag, key in (("unsigned", None), ("signed", KEY)):
-        rx = FrameCodec(signing_key=key)
+        rx = FrameCodec(signing_key=key, clock=at())
         for name, cfg, k in (("uniform12", CodecConfig("auto", "uniform", 12), 42), ("float32", CodecConfig(), 43)):
             (frame,) = read_golden(f"control_{name}_{tag}")
             parsed = rx.parse(frame)
             assert (parsed.message, parsed.k, parsed.system_id, parsed.component_id) == ("SPARSE_CONTROL", k, 7, 9)
             assert (parsed.signed, parsed.link_id) == ((True, 3) if key else (False, None))
-            pkt = Reassembler().add(parsed)
+            pkt = reassemble(Reassembler(), parsed)
             assert pkt == encode(theta, "real", cfg)
             tol = 0.0 if name == "float32" else pkt.scale / (2 * 2047) * (1 + 1e-12)   # float32: dyadic, exact
             assert np.max(np.abs(decode(pkt) - theta)) <= tol
@@ -134,30 +149,30 @@ def test_fragments_reassemble_in_any_order():
     assert len(frames) == -(-len(pkt.data) // CHUNK_BYTES) > 1
     for order in (range(len(frames)), reversed(range(len(frames))), rng.permutation(len(frames))):
         ra = Reassembler()
-        results = [ra.add(rx.parse(frames[i])) for i in order]
+        results = [reassemble(ra, rx.parse(frames[i])) for i in order]
         assert results[:-1] == [None] * (len(frames) - 1)
         assert dataclasses.replace(results[-1]) == dataclasses.replace(pkt, dropped=())
         assert np.allclose(decode(results[-1]), theta, rtol=2 ** -24, atol=0)
 
 
-def test_reassembler_rejects_disagreeing_fragments_and_ignores_duplicates():
+def test_reassembler_keeps_competing_candidates_and_ignores_duplicates():
+    """A fragment with another header or other bytes does not poison the genuine packet: it competes, and
+    every combination it makes possible is offered (the receiver keeps the first that decodes)."""
     pkt = encode(complex_theta(np.random.default_rng(2)), "complex", CodecConfig("bitmap", "float32"))
-    tx, rx, ra = FrameCodec(), FrameCodec(), Reassembler(max_pending=2)
-    frames = tx.control_frames(9, pkt)
-    assert ra.add(rx.parse(frames[0])) is None
-    assert ra.add(rx.parse(frames[0])) is None                     # duplicate
+    tx, rx, ra = FrameCodec(), FrameCodec(), Reassembler()
+    ra.reset(9)
+    g = [rx.parse(f) for f in tx.control_frames(9, pkt)]
+    assert len(g) == 3
     other = tx.control_frames(9, dataclasses.replace(pkt, scale=0.0, n_support=pkt.n_support - 1))
-    with pytest.raises(FrameError) as err:
-        ra.add(rx.parse(other[1]))
-    assert err.value.reason is R.BAD_FIELD and err.value.field == "n_support"
-    for f in frames[1:]:
-        out = ra.add(rx.parse(f))
-    assert out is not None and ra.pending == ()
-    for k in (10, 11, 12):                                         # oldest partial evicted
-        ra.add(rx.parse(tx.control_frames(k, pkt)[0]))
-    assert ra.pending == (11, 12)
-    with pytest.raises(FrameError):
-        ra.add(rx.parse(tx.state_frame(1, [0.0])))
+    assert ra.add(rx.parse(other[0]), "forged-header") == []
+    spoof1 = dataclasses.replace(g[1], fragment=dataclasses.replace(g[1].fragment, chunk=bytes(CHUNK_BYTES)))
+    assert ra.add(g[0], "g0") == [] and ra.add(g[0], "g0-copy") == []      # an exact copy adds nothing
+    assert ra.add(spoof1, "spoof1") == [] and ra.add(g[1], "g1") == []
+    offered = ra.add(g[2], "g2")
+    assert [tags for _, tags in offered] == [("g0", "spoof1", "g2"), ("g0", "g1", "g2")]
+    assert offered[1][0] == dataclasses.replace(pkt, dropped=())
+    with pytest.raises(ValueError):
+        ra.add(rx.parse(tx.state_frame(9, [0.0])))
 
 
 def test_state_frame_keeps_double_precision():
@@ -227,7 +242,7 @@ def rejects(rx: FrameCodec, frame: bytes) -> FrameErrorReason:
 
 
 def test_signing_rejects_unsigned_wrong_key_tampered_and_replayed():
-    rx = FrameCodec(signing_key=KEY)
+    rx = FrameCodec(signing_key=KEY, clock=at())
     assert rejects(rx, FrameCodec().state_frame(0, [1.0])) is R.UNSIGNED
     assert rejects(rx, signed_frames(1, key=b"\x01" * 32)[0]) is R.BAD_SIGNATURE
     good = signed_frames(3)
@@ -237,16 +252,42 @@ def test_signing_rejects_unsigned_wrong_key_tampered_and_replayed():
             f[i] ^= bit
             rejects(rx, bytes(f))
     assert rx.parse(good[0]).timestamp == TIMESTAMP
-    assert rejects(rx, good[0]) is R.REPLAY
+    assert rejects(rx, good[0]) is R.DUPLICATE
     assert rx.parse(good[2]).x == (2.0,)
-    assert rejects(rx, good[1]) is R.REPLAY                       # older than the last accepted
+    assert rx.parse(good[1]).x == (1.0,)            # reordered inside the window: accepted, once
+    assert rejects(rx, good[1]) is R.DUPLICATE
+
+
+def test_freshness_against_the_local_clock_survives_restarts():
+    """A freshly started receiver refuses frames older (or newer) than its clock ± the window: yesterday's,
+    last year's and timestamp 0; the window is stated in signing units (10 us)."""
+    w = 200_000
+    now = 10 ** 14                               # ≈ 2046 in signing time
+    rx = FrameCodec(signing_key=KEY, clock=at(now), replay_window=w)
+    for ts in (0, 1, now - 86_400 * 100_000, now - 365 * 86_400 * 100_000, now - w - 1, now + w + 1):
+        assert rejects(rx, signed_frames(1, ts=ts)[0]) is R.REPLAY, ts
+    for ts in (now - w, now + w):
+        assert rx.parse(signed_frames(1, ts=ts, link_id=ts % 7)[0]).signed
+
+
+def test_replay_window_slides_and_stays_bounded():
+    win = ReplayWindow(100)
+    for ts in (1000, 990, 1001, 950):
+        assert win.refuse(ts) is None
+        win.commit(ts)
+    assert win.refuse(990) == "duplicate" and win.refuse(1001) == "duplicate"
+    assert win.refuse(900) == "behind" and win.refuse(960) is None
+    for ts in range(2000, 2000 + 3 * MAX_SEEN):
+        win.commit(ts)
+    assert len(win.seen) <= MAX_SEEN
+    assert win.refuse(2000) == "behind" and win.refuse(2000 + 3 * MAX_SEEN) is None
 
 
 def test_forged_frames_do_not_disturb_genuine_ones():
-    rx = FrameCodec(signing_key=KEY)
+    rx = FrameCodec(signing_key=KEY, clock=at())
     genuine = signed_frames(4)
     assert rx.parse(genuine[0]).signed
-    forger = FrameCodec(signing_key=b"\xee" * 32, timestamp=2 ** 48 - 2)
+    forger = FrameCodec(signing_key=b"\xee" * 32, timestamp=TIMESTAMP + 10)
     for link_id in (0, 1):
         forged = FrameCodec(signing_key=b"\xee" * 32, timestamp=2 ** 48 - 2, link_id=link_id).state_frame(9, [0.0])
         assert rejects(rx, forged) is R.BAD_SIGNATURE
@@ -259,13 +300,15 @@ def test_forged_frames_do_not_disturb_genuine_ones():
 
 
 def test_signing_streams_are_per_sysid_compid_link():
-    rx = FrameCodec(signing_key=KEY)
+    rx = FrameCodec(signing_key=KEY, clock=at())
     a = signed_frames(2, link_id=0)
     b = signed_frames(2, link_id=1)                 # same timestamps, other stream: accepted
     c = signed_frames(1, system_id=2)
     for f in (a[0], b[0], c[0], a[1], b[1]):
         assert rx.parse(f).signed
-    stale = signed_frames(1, ts=TIMESTAMP - 7_000_000, link_id=5)[0]   # new stream > 60 s behind
+    for f in (a[0], b[1], c[0]):
+        assert rejects(rx, f) is R.DUPLICATE
+    stale = signed_frames(1, ts=TIMESTAMP - 300_000, link_id=5)[0]   # new stream, 3 s behind the clock
     assert rejects(rx, stale) is R.REPLAY
 
 

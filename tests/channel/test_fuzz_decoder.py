@@ -1,5 +1,6 @@
 """Decoder fuzz: random bytes, bit flips, truncations, insertions and CRC-fixed payload mutations of valid
-frames go through parse -> Reassembler -> decode; only FrameError/CodecError may come out.
+frames go through parse -> Reassembler -> decode (only FrameError/CodecError may come out) and through
+the receive path ``channel.receive.Receiver`` (which never raises: every datagram is an outcome).
 
 CRC-fixed mutations (payload corrupted, CRC recomputed) get past the frame check, so they exercise the
 codec's untrusted-input decoder rather than just the CRC. The default suite runs 2 000 cases; the slow
@@ -14,7 +15,8 @@ import pytest
 
 from channel.codec import CodecConfig, CodecError, EncodedPacket, decode, encode
 from channel.dialect import cosim_ncs as mav
-from channel.framing import FrameCodec, FrameError, Reassembler
+from channel.framing import FrameCodec, FrameError
+from channel.receive import OUTCOMES, Expected, Receiver, Reassembler
 
 KEY = bytes(range(32))
 
@@ -81,21 +83,48 @@ def run_pipeline(rx: FrameCodec, ra: Reassembler, datagram: bytes) -> None:
     try:
         frame = rx.parse(datagram)
         if frame.message == "SPARSE_CONTROL":
-            pkt = ra.add(frame)
-            if pkt is not None:
+            if ra.k != frame.k:
+                ra.reset(frame.k)
+            for pkt, _ in ra.add(frame):
                 out = decode(pkt)
                 assert np.all(np.isfinite(out))
     except (FrameError, CodecError):
         pass
 
 
+def receivers() -> list[Receiver]:
+    """Receive paths expecting each shape of the corpus (so mutations reach reassembly and decode)."""
+    out = []
+    for basis in ("real", "complex"):
+        for index_coding in ("auto", "bitmap"):
+            for value_coding, b in (("float32", 12), ("uniform", 12), ("uniform", 3)):
+                out.append(Receiver(Expected("SPARSE_CONTROL", (1, 1), 101, basis,
+                                             CodecConfig(index_coding, value_coding, b))))
+    out.append(Receiver(Expected("SPARSE_CONTROL", (1, 1), 255, "real", CodecConfig("bitmap"))))
+    out.append(Receiver(Expected("PLANT_STATE", (1, 1), n_states=6)))
+    return out
+
+
+def feed_all(rnd: random.Random, rxs: list[Receiver], datagram: bytes) -> None:
+    for r in rxs:
+        if r.expected.message == "PLANT_STATE":
+            r.window(0, 5)
+        elif rnd.random() < 0.3 or not r.open:
+            r.close()
+            r.begin(rnd.choice((1, 2, 3)))
+        assert r.feed(datagram).kind in OUTCOMES
+
+
 def fuzz(n_cases: int, seed: int) -> None:
     rnd = random.Random(seed)
     frames = corpus()
     signed = [FrameCodec(signing_key=KEY, timestamp=1).state_frame(0, [1.0])]
-    rx, ra, rx_signed = FrameCodec(), Reassembler(), FrameCodec(signing_key=KEY)
+    rx, ra, rx_signed = FrameCodec(), Reassembler(), FrameCodec(signing_key=KEY, clock=lambda: 1)
+    rxs = receivers()
     for _ in range(n_cases):
-        run_pipeline(rx, ra, mutate(rnd, frames))
+        datagram = mutate(rnd, frames)
+        run_pipeline(rx, ra, datagram)
+        feed_all(rnd, rxs, datagram)
         run_pipeline(rx_signed, ra, mutate(rnd, signed))
 
 

@@ -3,16 +3,19 @@ import math
 import os
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
 import time
+import tracemalloc
 from pathlib import Path
 
 import pytest
 
 from channel.link import Link, LinkConfig
-from channel.udp_forwarder import PortInUseError, UdpForwarder, main
+from channel.udp_forwarder import (DEFAULT_MAX_HELD_BYTES, HELD_OVERHEAD_BYTES, PortInUseError, UdpForwarder,
+                                   main)
 
 LO = "127.0.0.1"
 # kernel receive timestamps; the socket module names the option only from Python 3.12 (Linux: 35)
@@ -69,6 +72,51 @@ def collect(sock: socket.socket, n: int, timeout: float) -> list[tuple[float, by
     with pytest.raises(TimeoutError):
         sock.recv(2048)
     return out
+
+
+def send_paced(sock: socket.socket, fwd: UdpForwarder, payload: bytes, n: int, chunk: int = 50) -> None:
+    """Send n datagrams in chunks, each time waiting (briefly) until the forwarder has read them all, so the
+    kernel's socket buffer never overflows and every datagram reaches the forwarder's own checks."""
+    for start in range(0, n, chunk):
+        for _ in range(min(chunk, n - start)):
+            sock.sendto(payload, fwd.address)
+        deadline = time.monotonic() + 0.5
+        while fwd.stats.read < start + chunk and time.monotonic() < deadline:
+            time.sleep(0.0002)
+
+
+# A flood from another process: a thread of the test process shares the GIL with the forwarder and cannot
+# outpace it, whereas an attacker's process runs on a core of its own. Prints "go" once the flood is on.
+FLOOD = """
+import socket, sys, time
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+addr, end, junk, n = ("127.0.0.1", int(sys.argv[1])), time.monotonic() + float(sys.argv[2]), bytes(100), 0
+while time.monotonic() < end:
+    for _ in range(100):
+        s.sendto(junk, addr)
+    n += 100
+    if n == 1000:
+        print("go", flush=True)
+print(n, flush=True)
+"""
+
+
+def start_flood(port: int, seconds: float) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-c", FLOOD, str(port), str(seconds)], stdout=subprocess.PIPE,
+                            text=True)
+    watchdog = threading.Timer(5.0, proc.kill)  # bounds the blocking readline below
+    watchdog.start()
+    try:
+        assert proc.stdout.readline().strip() == "go"
+    finally:
+        watchdog.cancel()
+    return proc
+
+
+def finish_flood(proc: subprocess.Popen) -> int:
+    out, _ = proc.communicate(timeout=5.0)
+    assert proc.returncode == 0
+    return int(out.split()[-1])
 
 
 def test_forward_with_loss_balances(sink, client):
@@ -147,7 +195,24 @@ def test_close_stops_thread_promptly():
 
 def test_cli_duration_prints_stats(capsys):
     assert main(["--listen", f"{LO}:0", "--to", f"{LO}:9", "--loss", "0.1", "--duration", "0.1"]) == 0
-    assert "link: sent 0" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "link: sent 0" in out and "foreign 0  dropped_full 0" in out and "max_held_bytes_seen 0" in out
+
+
+@pytest.mark.parametrize("extra, code", [(["--accept-from", f"{LO}:5000", "--max-held-bytes", "none"], 0),
+                                         (["--max-held-bytes", "1000"], 0),
+                                         (["--accept-from", "10.0.0.1:5000"], 2),
+                                         (["--accept-from", "nonsense"], 2)])
+def test_cli_hardening_options(capsys, extra, code):
+    assert main(["--listen", f"{LO}:0", "--to", f"{LO}:9", "--duration", "0.05", *extra]) == code
+    if code:
+        assert "udp_forwarder: error:" in capsys.readouterr().err
+
+
+def test_cli_rejects_bad_max_held_bytes(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--listen", f"{LO}:0", "--to", f"{LO}:9", "--max-held-bytes", "-1"])
+    assert exc.value.code == 2 and "max-held-bytes" in capsys.readouterr().err
 
 
 def test_cli_ctrl_c_stops_cleanly():
@@ -167,3 +232,153 @@ def test_cli_ctrl_c_stops_cleanly():
             proc.wait(2.0)
     assert proc.returncode == 0, err
     assert "received 0" in out and "Traceback" not in err
+
+
+def test_flood_keeps_held_bytes_bounded(client):
+    """20 000 datagrams of 1000 bytes into a link that holds them for 100 s: the default bound holds."""
+    n, paced, size = 20_000, 5_000, 1000
+    cost = size + HELD_OVERHEAD_BYTES
+    fits = DEFAULT_MAX_HELD_BYTES // cost
+    payload = bytes(size)  # one object: the test's own data must not show up in the measurement
+    with UdpForwarder((LO, 0), (LO, 9), LinkConfig(delay_s=100.0)).start() as fwd:
+        tracemalloc.start()
+        try:
+            base = tracemalloc.get_traced_memory()[0]
+            send_paced(client, fwd, payload, paced)  # all of these reach the forwarder: exact counts
+            assert wait_for(lambda: fwd.stats.read == paced, 1.0), fwd.stats
+            for _ in range(n - paced):  # then as fast as possible (the kernel drops what overflows)
+                client.sendto(payload, fwd.address)
+            reads = [-1]
+            assert wait_for(lambda: reads.append(fwd.stats.read) or reads[-1] == reads[-2], 1.0)  # quiet
+            grown, peak = (m - base for m in tracemalloc.get_traced_memory())
+        finally:
+            tracemalloc.stop()
+        s = fwd.stats
+    assert s.balanced, s
+    assert paced <= s.read <= n and s.foreign == 0
+    assert s.received == fits and s.dropped_full == s.read - fits  # the first ones fit, the rest are dropped
+    assert s.held_bytes == s.max_held_bytes_seen == fits * cost <= DEFAULT_MAX_HELD_BYTES
+    assert s.link.in_flight == fits and s.forwarded == 0
+    # Unbounded, the link would hold n * ~1.4 kB = 28 MB; bounded, memory tracks the bound.
+    mib = 1 << 20
+    assert grown < DEFAULT_MAX_HELD_BYTES + 1 * mib, grown / mib
+    assert peak < DEFAULT_MAX_HELD_BYTES + 2 * mib, peak / mib
+
+
+@pytest.mark.parametrize("bound, entered", [(10 * (100 + HELD_OVERHEAD_BYTES), 10), (None, 30)])
+def test_max_held_bytes_exact_and_opt_out(client, bound, entered):
+    with UdpForwarder((LO, 0), (LO, 9), LinkConfig(delay_s=100.0), max_held_bytes=bound).start() as fwd:
+        send_paced(client, fwd, bytes(100), 30, chunk=10)
+        assert wait_for(lambda: fwd.stats.read == 30, 1.0), fwd.stats
+        s = fwd.stats
+    assert s.balanced and s.received == entered and s.dropped_full == 30 - entered, s
+    assert s.held_bytes == entered * (100 + HELD_OVERHEAD_BYTES)
+
+
+def test_held_bytes_released_exactly(sink, client):
+    """Every datagram's charge comes off once the link is done with it: delivered, lost in flight,
+    tail-dropped, held back and overtaken, or duplicated (the copy holding it until it is out)."""
+    n, size = 300, 50
+    cost = size + HELD_OVERHEAD_BYTES
+    cfg = LinkConfig(rate_bps=100_000, queue_bytes=2_000, delay_s=0.5, loss=0.2, duplicate=0.3,
+                     duplicate_delay_s=1.0, reorder=0.2, reorder_delay_s=1.0, seed=5)  # link s; x50 faster
+    with UdpForwarder((LO, 0), sink.getsockname(), cfg, time_scale=50) as fwd:
+        burst = 100  # waiting in the socket when the loop starts: read at once, they overflow the link's queue
+        for _ in range(burst):
+            client.sendto(bytes(size), fwd.address)
+        fwd.start()
+        for _ in range(n - burst):  # then a trickle the line keeps up with (0.125 ms of line per datagram)
+            time.sleep(0.0005)
+            client.sendto(bytes(size), fwd.address)
+        assert wait_for(lambda: fwd.stats.read == n, 1.0), fwd.stats
+        assert fwd.stats.max_held_bytes_seen > 0
+        assert wait_for(lambda: fwd.stats.held_bytes == 0, 1.0), fwd.stats
+        s = fwd.stats
+    assert s.balanced and s.link.in_flight == 0 and s.received == n, s
+    ls = s.link
+    assert min(ls.lost_queue, ls.lost_random, ls.duplicated, ls.reordered) > 0, ls  # every path was taken
+    assert s.forwarded == ls.delivered + ls.duplicated
+    assert s.max_held_bytes_seen <= (n - ls.lost_queue) * cost
+
+
+def test_held_copy_still_counts(sink, client):
+    """A duplicated datagram stays held after its original is forwarded, until its copy is."""
+    n, size = 20, 10
+    cost = size + HELD_OVERHEAD_BYTES
+    cfg = LinkConfig(duplicate=1.0, duplicate_delay_s=0.5)  # copies 0.5 s after the originals
+    with UdpForwarder((LO, 0), sink.getsockname(), cfg).start() as fwd:
+        for k in range(n):
+            client.sendto(k.to_bytes(size, "big"), fwd.address)
+        assert len(collect(sink, n, 0.3)) == n  # the originals (and nothing else yet)
+        s = fwd.stats
+        assert s.link.delivered == n and s.link.duplicated == 0 and s.held_bytes == n * cost, s
+        assert len(collect(sink, n, 1.0)) == n  # the copies
+        assert wait_for(lambda: fwd.stats.held_bytes == 0, 0.2), fwd.stats
+        assert fwd.stats.balanced
+
+
+def test_accept_from_drops_foreign(sink, client):
+    n = 50
+    genuine = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        genuine.bind((LO, 0))
+        with UdpForwarder((LO, 0), sink.getsockname(),
+                          accept_from=("localhost", genuine.getsockname()[1])).start() as fwd:
+            for k in range(n):
+                genuine.sendto(b"G" + k.to_bytes(4, "big"), fwd.address)
+                client.sendto(b"F" + k.to_bytes(4, "big"), fwd.address)  # another port on the same host
+            assert wait_for(lambda: fwd.stats.read == 2 * n, 1.0), fwd.stats
+            got = [d for _, d in collect(sink, n, 1.0)]  # then checks that nothing else comes
+            s = fwd.stats
+    finally:
+        genuine.close()
+    assert got == [b"G" + k.to_bytes(4, "big") for k in range(n)]
+    assert s.balanced and s.foreign == n and s.received == s.forwarded == n and s.dropped_full == 0, s
+
+
+@pytest.mark.parametrize("kwargs", [dict(accept_from=("10.0.0.1", 5000)), dict(accept_from=(LO, 0)),
+                                    dict(max_held_bytes=0), dict(max_held_bytes=True), dict(max_held_bytes=1.5)])
+def test_hardening_arguments_validated(kwargs):
+    with pytest.raises(ValueError, match="accept_from|accept-from|max_held_bytes"):
+        UdpForwarder((LO, 0), (LO, 9), **kwargs)
+
+
+@pytest.mark.skipif(SO_TIMESTAMPNS is None, reason="needs kernel receive timestamps")
+def test_foreign_flood_does_not_delay_genuine(sink):
+    """A flood from another process: genuine datagrams sent in its middle are forwarded promptly."""
+    genuine = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        genuine.bind((LO, 0))
+        sink.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)  # before anything arrives: stamped on arrival
+        with UdpForwarder((LO, 0), sink.getsockname(), accept_from=genuine.getsockname()).start() as fwd:
+            flood = start_flood(fwd.address[1], 0.6)
+            sent = 40
+            for k in range(sent):  # 0.2 s of genuine traffic, all inside the flood
+                genuine.sendto(struct.pack("<id", k, time.time()), fwd.address)
+                time.sleep(0.005)
+            flooded = finish_flood(flood)
+            got = collect(sink, sent, 0.3)  # kernel receive stamps are CLOCK_REALTIME, like time.time()
+            s = fwd.stats
+    finally:
+        genuine.close()
+    assert flooded > 10_000 and s.foreign > 10_000, (flooded, s)  # a real flood reached the forwarder
+    assert s.balanced and s.received == s.forwarded == len(got), s
+    # The flood may fill the kernel's socket buffer, which then drops datagrams before the forwarder can
+    # read them, genuine ones too; those that are read must not wait behind the flood.
+    assert len(got) >= sent // 4, (len(got), s)
+    latency = [stamp - struct.unpack("<id", d)[1] for stamp, d in got]
+    assert max(latency) < 0.2, max(latency)
+
+
+def test_flood_interleaves_forwarding():
+    """Unfiltered flood faster than the forwarder can read: due datagrams still go out between batches
+    (draining the socket first would leave all of them waiting until the flood ends). Unbounded, so that
+    every flood datagram costs the whole path through the link rather than a cheap drop."""
+    with UdpForwarder((LO, 0), (LO, 9), max_held_bytes=None).start() as fwd:
+        flood = start_flood(fwd.address[1], 0.6)
+        flooded = finish_flood(flood)
+        assert wait_for(lambda: (s := fwd.stats).forwarded + s.send_errors == s.received, 1.0), fwd.stats
+        s = fwd.stats
+    assert s.read > 10_000 and flooded > 10_000, (flooded, s)
+    assert s.balanced and s.link.in_flight == 0, s
+    assert s.max_late_s < 0.2, s.max_late_s

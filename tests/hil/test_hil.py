@@ -17,17 +17,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from channel.framing import FrameCodec, install_mavutil_dialect
+from channel.framing import install_mavutil_dialect
 from channel.link import LinkConfig
 from channel.udp_forwarder import UdpForwarder
 from cosim.record.readback import read_back
 from cosim.config import resolve
 from cosim.hil.orchestrator import HIL_KEYS, assemble, hil_settings, run_hil
 from cosim.hil.transport import read_records
-from cosim.network.receiver import ControlReceiver
 from cosim.loop import run
-from cosim.network.settings import CONTROLLER_ID
-from channel.codec import CodecConfig, encode
 
 LO = "127.0.0.1"
 PY = sys.executable
@@ -87,24 +84,6 @@ def test_hil_keys_have_help_and_valid_defaults():
     assert hs["time_scale"] == 50.0 and hs["deadline_s"] == HIL_KEYS["hil.deadline_s"].default
 
 
-def test_control_receiver_rules():
-    n, kind = 11, "complex"
-    theta = np.zeros(n, complex)
-    theta[5], theta[6], theta[4] = 1.0, 0.5 + 0.25j, 0.5 - 0.25j
-    tx = FrameCodec(*CONTROLLER_ID)
-    frames = {k: tx.control_frames(k, encode(theta, kind, CodecConfig()))[0] for k in range(4)}
-    rx = ControlReceiver(n, kind, None)
-    rx.begin(1)
-    assert rx.feed(frames[2]) == "rejected" and rx.rejected_by == {"future_period": 1}
-    assert rx.feed(frames[0]) == "late"
-    assert rx.feed(b"\xfd\x00junk") == "rejected"
-    assert rx.feed(frames[1]) == "complete"
-    assert rx.feed(frames[1]) == "ignored"
-    got = rx.close()
-    assert np.allclose(got, theta)
-    assert rx.feed(frames[1]) == "late"   # after the decision
-
-
 # ------------------------------------------------------------------------------------------ two processes
 def test_agrees_with_single_process_run(tmp_path):
     """A deterministic link (fixed delay, no jitter or loss): the same switch knots, θ, x and error sequence
@@ -134,7 +113,8 @@ def test_agrees_with_single_process_run(tmp_path):
     assert res.error_sq == ref.error_sq and np.array_equal(res.x_final, ref.x_final)
     assert res.rms == ref.rms
     assert h["latency_s"]["median"] > 0 and h["latency_s"]["p99"] >= h["latency_s"]["median"]
-    assert h["frames"]["lost"] == 0 and h["frames"]["sent"] == h["frames"]["accepted"]
+    assert h["frames"]["lost"] == 0 and h["frames"]["sent"] == h["frames"]["delivered"] and h["frames"]["balanced"]
+    assert h["signed"] and h["problems"] == []
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["hil"]["deadline_misses"] == 0 and s["periods_completed"] == n
     header = (tmp_path / "periods.csv").read_text().splitlines()[0].split(",")
@@ -183,7 +163,8 @@ def test_lossy_link_applies_dropout_policy(tmp_path, policy):
 
 def test_controller_restart_is_survived(tmp_path):
     """Kill the controller mid-run; the plant holds, reports the peer lost, and resumes on its return."""
-    cfg = cfg_of(**{"sim.periods": 70})
+    (tmp_path / "key").write_bytes(os.urandom(32))           # signed, as nodes started by hand must be
+    cfg = cfg_of(**{"sim.periods": 70, "channel.signing_key_file": str(tmp_path / "key")})
     (tmp_path / "config.json").write_text(json.dumps(cfg.values))
     scale = 100.0
     psock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -276,9 +257,13 @@ def test_port_in_use_gives_clear_error(tmp_path):
         assert r.returncode == 2 and "already in use" in r.stderr and "hil.plant_port" in r.stderr, r.stderr
         assert not (tmp_path / "x" / "pids.json").exists()             # nothing was started
         r = subprocess.run([PY, "-m", "cosim", "node", "controller", "--set", "plant.model=exact",
-                            "--listen", f"{LO}:{port}", "--control-to", f"{LO}:9"],
+                            "--listen", f"{LO}:{port}", "--control-to", f"{LO}:9", "--insecure"],
                            capture_output=True, text=True, timeout=30)
         assert r.returncode == 2 and f"UDP port {port}" in r.stderr and "already in use" in r.stderr, r.stderr
+        r = subprocess.run([PY, "-m", "cosim", "node", "controller", "--set", "plant.model=exact",
+                            "--listen", f"{LO}:0", "--control-to", f"{LO}:9"],   # no key, no --insecure
+                           capture_output=True, text=True, timeout=30)
+        assert r.returncode == 2 and "signing is required" in r.stderr and "--insecure" in r.stderr, r.stderr
     finally:
         busy.close()
 

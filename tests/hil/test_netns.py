@@ -148,7 +148,9 @@ def test_netem_shaped_link_between_namespaces(namespaces, tmp_path):
 
     # 2. the closed loop, nodes in their namespaces, control frames over the shaped direction
     periods, scale = 40, 100.0
-    cfg = resolve(overrides={"plant.model": "exact", "sim.periods": periods})
+    (tmp_path / "key").write_bytes(os.urandom(32))          # signed, as nodes started by hand must be
+    cfg = resolve(overrides={"plant.model": "exact", "sim.periods": periods,
+                             "channel.signing_key_file": str(tmp_path / "key")})
     (tmp_path / "config.json").write_text(json.dumps(cfg.values))
     opts = ["-m", "cosim", "node"]
     common = ["--config-json", str(tmp_path / "config.json"), "--time-scale", str(scale), "--exit-with-parent"]

@@ -275,8 +275,8 @@ def test_duplicates_counted_never_applied_twice():
             np.testing.assert_allclose(ch.transfer(k, theta).theta_hat, theta, rtol=1e-6, atol=1e-6)
         t = assert_balanced(ch)
         assert t["delivered"] == t["sent"] and t["duplicate"] == t["sent"]
-        if key is not None:
-            assert t["duplicate_outcomes"] == {"rejected:replay(timestamp)": t["sent"]}
+        # signed: the replay window knows the timestamp; unsigned: the digest of the datagram
+        assert t["duplicate_outcomes"] == {"duplicate": t["sent"]}
 
 
 # ------------------------------------------------------------------------------------------ fragments
