@@ -279,6 +279,55 @@ def test_duplicates_counted_never_applied_twice():
         assert t["duplicate_outcomes"] == {"duplicate": t["sent"]}
 
 
+def test_signing_survives_reordering_within_the_deadline():
+    """Fragments reordered inside the deadline are taken (the sliding anti-replay window), so a signed run
+    has the dropouts of an unsigned one: none (strictly increasing timestamps gave 16 of 100)."""
+    results = {}
+    for key in (None, KEY):
+        rng = np.random.default_rng(12)
+        ch = channel(link=LinkConfig(reorder=0.5, reorder_delay_s=0.05, seed=4), signing_key=key, deadline_s=0.5)
+        for k in range(100):
+            ch.transfer(k, sparse_complex(rng, dense=True))
+        t = assert_balanced(ch)
+        assert ch.link.stats.reordered > 50
+        results[key is not None] = (t["dropout_periods"], t["rejected"])
+    assert results[True] == results[False] == (0, 0)
+
+
+def test_spoofed_fragment_for_the_current_period_does_not_poison_it():
+    """An unsigned forged first fragment of period k (another header, or the same header with other data),
+    arriving first, no longer gets the genuine packet rejected: it is a competing candidate (counted
+    foreign), and θ̂[k] is the genuine packet."""
+    rng = np.random.default_rng(13)
+    ch = channel(deadline_s=0.5)
+    forger = FrameCodec(*CONTROLLER_ID)
+    forger._mav.seq = 200                        # the forger does not know the controller's frame counter
+    for k in range(6):
+        theta = sparse_complex(rng, dense=True)
+        fake = sparse_complex(rng, dense=True)
+        if k % 2:
+            fake[M + 5] = fake[M - 5] = 0.0      # one pair fewer: another header
+        ch.link.send(k * T, forger.control_frames(k, encode(fake, "complex", CodecConfig()))[0])
+        hat = ch.transfer(k, theta).theta_hat
+        np.testing.assert_allclose(hat, theta, rtol=1e-6, atol=1e-6)
+    t = assert_balanced(ch)
+    assert t["delivered"] == t["sent"] and sum(t["foreign"].values()) == 6
+
+
+def test_a_packet_whose_header_is_not_ours_costs_no_decode(monkeypatch):
+    """Decode amplification: a forged packet claiming N = 65535 is refused on its header (counted foreign)."""
+    import channel.receive as receive
+    calls = []
+    real = receive.decode
+    monkeypatch.setattr(receive, "decode", lambda p: calls.append(p.n_coeffs) or real(p))
+    ch = channel()
+    big = np.zeros(65535)
+    big[:3] = 1.0
+    ch.link.send(0.0, FrameCodec(*CONTROLLER_ID).control_frames(0, encode(big, "real", CodecConfig()))[0])
+    ch.transfer(0, sparse_complex(np.random.default_rng(1)))
+    assert calls == [N] and ch.totals()["foreign"] == {"rejected:header(n_coeffs)": 1}
+
+
 # ------------------------------------------------------------------------------------------ fragments
 @pytest.mark.parametrize("basis", ["complex", "real"])
 @pytest.mark.parametrize("reorder", [0.0, 0.5])

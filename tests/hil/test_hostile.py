@@ -1,0 +1,310 @@
+"""The HIL nodes under hostile traffic: forged, malformed, replayed and flooding datagrams from another
+process on 127.0.0.1 (``channel.attack``) must not stop, hang or steer a node, and what happened is in
+the verdict and the accounts.
+
+Live tests bound their wall time and kill every child in a ``finally``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from channel.framing import FrameCodec
+from cosim.config import resolve
+from cosim.hil.nodes import ControllerNode
+from cosim.hil.orchestrator import _frame_accounts, _node_problems, assemble, hil_settings
+from cosim.hil.transport import Records, StopFlag, read_records
+from cosim.loop import run
+from cosim.network.settings import SENSOR_ID
+
+LO = "127.0.0.1"
+PY = sys.executable
+T = 2 * np.pi
+
+
+def cfg_of(**over):
+    return resolve(overrides={"plant.model": "exact", **over})
+
+
+def free_ports(n: int) -> list[int]:
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    for s in socks:
+        s.bind((LO, 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+def attacker(ports: list[int], duration: float, rate: float, seed: int, period_wall: float,
+             signed_forgeries: bool = False) -> subprocess.Popen:
+    """A separate attacker process: every kind of datagram, round robin over the ports."""
+    targets = [a for p in ports for a in ("--target", f"{LO}:{p}")]
+    return subprocess.Popen([PY, "-m", "channel.attack", *targets, "--n-coeffs", "101", "--basis", "complex",
+                             "--n-states", "2", "--count", "200000", "--duration", str(duration), "--rate",
+                             str(rate), "--seed", str(seed), "--period-wall", str(period_wall)]
+                            + (["--signed-forgeries"] if signed_forgeries else []),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def attack_stats(proc: subprocess.Popen) -> dict:
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    return json.loads(out.strip().splitlines()[-1])
+
+
+# ------------------------------------------------------------------------------------------ unit level
+def test_controller_node_refuses_states_that_cannot_be_ours(tmp_path):
+    """A forged PLANT_STATE for the last period, a huge k, a future k or the wrong n_states neither ends,
+    hangs, crashes nor steers the controller node: each is a counted rejection, and the genuine state of
+    period 0 is answered; a stop request ends it within a poll interval."""
+    cfg = cfg_of(**{"sim.periods": 20})
+    csock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    csock.bind((LO, 0))
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind((LO, 0))
+    sink.settimeout(5)
+    stop = StopFlag()
+    records = Records(tmp_path / "controller.jsonl")
+    node = ControllerNode(cfg, csock, sink.getsockname(), 50.0, records, stop, t0=time.monotonic())
+    th = threading.Thread(target=node.run, daemon=True)
+    th.start()
+    forger = FrameCodec(*SENSOR_ID)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for frame in (forger.state_frame(19, [0.1, 0.2]),            # the last period: used to end it
+                      forger.state_frame(2**32 - 1, [0.1, 0.2]),      # used to hang it (skip-ahead)
+                      forger.state_frame(10, [0.1, 0.2]),             # a future period: used to skip
+                      forger.state_frame(0, [0.1, 0.2, 0.3])):        # wrong n_states: used to crash it
+            tx.sendto(frame, csock.getsockname())
+        time.sleep(0.2)
+        assert th.is_alive()
+        tx.sendto(FrameCodec(*SENSOR_ID).state_frame(0, [0.0, 0.0]), csock.getsockname())
+        reply = FrameCodec().parse(sink.recv(4096))
+        assert (reply.message, reply.k) == ("SPARSE_CONTROL", 0)
+        assert th.is_alive()
+        t_stop = time.monotonic()
+        stop.reason = "test"
+        th.join(2)
+        assert not th.is_alive() and time.monotonic() - t_stop < 0.5
+    finally:
+        stop.reason = stop.reason or "test"
+        th.join(2)
+        for s in (csock, sink, tx):
+            s.close()
+        records.close()
+    recs = read_records(tmp_path / "controller.jsonl")
+    assert [r["k"] for r in recs if "k" in r and "event" not in r] == [0]
+    end = recs[-1]
+    assert end["event"] == "end" and end["rx"]["rejected_by"] == {"future_period": 3, "header(n_states)": 1}
+
+
+def test_frame_accounts_balance_and_never_clamp():
+    fwd = [{"foreign": 7, "dropped_full": 1, "link": {"lost": 3, "in_flight": 1}}]
+    rx = {"complete": 0, "accepted": 90, "ignored": 2, "late": 1, "rejected": 2, "duplicate": 5, "foreign": 40,
+          "rejected_by": {"crc(checksum)": 2}, "foreign_by": {"source": 40}}
+    a = _frame_accounts(100, rx, fwd)
+    assert (a["delivered"], a["lost"], a["foreign"], a["unaccounted"], a["balanced"]) == (92, 5, 47, 0, True)
+    # more frames seen than sent (foreign frames miscounted as genuine): shown, not clamped to zero
+    b = _frame_accounts(90, rx, fwd)
+    assert b["lost"] == -5 and b["balanced"] is False
+
+
+def test_node_problems_from_end_records_and_exit_codes():
+    ok_end = {"event": "end", "verdict": "ok"}
+    start = {"event": "start"}
+    assert _node_problems(ok_end, [start, ok_end], {"controller": 0, "plant": 0}) == []
+    assert _node_problems(ok_end, [start, ok_end], {"controller": -15, "plant": 0}) == []   # our SIGTERM
+    assert _node_problems(ok_end, [start, ok_end], {"controller": -9, "plant": 0})[0][0] == "failed"
+    vanished = _node_problems(ok_end, [start], {"controller": 1, "plant": 0})
+    assert vanished[0][0] == "failed" and "without its end record" in vanished[0][1]
+    degraded = _node_problems(ok_end, [start, {"event": "end", "verdict": "degraded", "message": "2 periods"}], {})
+    assert degraded == [("degraded", "controller node: 2 periods")]
+
+
+# ------------------------------------------------------------------------------------------ live attacks
+def _hil_under_attack(tmp_path: Path, insecure: bool, n: int = 10, scale: float = 8.0):
+    """cosim hil (the CLI a user types) with a fixed delay of 2.05 knots, attacked on all three ports."""
+    L = 40
+    over = {"sim.periods": n, "sim.steps_per_period": L, "channel.delay_s": 2.05 * T / L}
+    cfg = cfg_of(**over)
+    plant_port, ctrl_port, link_port = free_ports(3)
+    out = tmp_path / ("insecure" if insecure else "signed")
+    sets = [a for k, v in over.items() for a in ("--set", f"{k}={v!r}")]
+    cmd = [PY, "-m", "cosim", "hil", "--set", "plant.model=exact", *sets, "--time-scale", str(scale),
+           "--deadline", str(T / scale), "--plant-port", str(plant_port), "--controller-port", str(ctrl_port),
+           "--link-port", str(link_port), "--out", str(out), "--no-rerun", "--quiet"] + (["--insecure"] if insecure
+                                                                                         else [])
+    run_s = n * T / scale
+    atk = attacker([plant_port, ctrl_port, link_port], duration=run_s + 3, rate=600, seed=5, period_wall=T / scale)
+    t0 = time.monotonic()
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=run_s + 60)
+        wall = time.monotonic() - t0
+        stats = attack_stats(atk)                    # it ends by its own duration
+    finally:
+        if atk.poll() is None:
+            atk.kill()
+    pids = json.loads((out / "pids.json").read_text())
+    for pid in pids.values():
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    res = assemble(cfg, out, scale, hil_settings(cfg, {"hil.time_scale": scale, "hil.deadline_s": T / scale}))
+    return cfg, r, res, json.loads((out / "summary.json").read_text()), stats, wall, run_s
+
+
+@pytest.mark.parametrize("insecure", [False, True], ids=["signed", "insecure"])
+def test_cosim_hil_under_attack_equals_the_clean_run(tmp_path, insecure):
+    """Signed (default) or not, the nodes take datagrams only from their peer's address and check every
+    one, so an attacker on every port changes nothing: exit 0, verdict ok, the θ sequence and RMS of the
+    single-process run (tolerance: 0.95 knot = 19 ms of wall latency, as test_agrees_with_single_process_run),
+    and every attack datagram that reached a node is counted foreign."""
+    cfg, r, res, summary, stats, wall, run_s = _hil_under_attack(tmp_path, insecure)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert wall < run_s + 30
+    ref = run(cfg)
+    h = summary["hil"]
+    assert summary["verdict"] == "ok" and h["problems"] == [] and h["signed"] is (not insecure), h
+    for k in range(cfg["sim.periods"]):
+        assert np.array_equal(res.theta[k], ref.theta[k]), k
+        assert np.array_equal(res.theta_hat[k], ref.theta_hat[k]), k
+    assert res.rms == ref.rms
+    assert sum(stats["sent"].values()) > 1000
+    frames = h["frames"]
+    assert frames["foreign"] > 100 and frames["balanced"] and frames["lost"] == 0, frames
+    assert h["controller_rx"]["foreign"] > 100 and h["controller_rx"]["accepted"] == cfg["sim.periods"]
+
+
+def test_hand_started_insecure_nodes_survive_forgeries_that_reach_them(tmp_path):
+    """Nodes started by hand without --peer and --insecure: every forged datagram reaches the receive path.
+    Nothing stops, hangs or crashes them; the run ends on time with every period; each datagram is a
+    counted outcome; and the verdict says whether forged states or commands were acted on."""
+    n, scale = 30, 50.0
+    cfg = cfg_of(**{"sim.periods": n})
+    (tmp_path / "config.json").write_text(json.dumps(cfg.values))
+    pport, cport = free_ports(2)
+    common = [PY, "-m", "cosim", "node"]
+    opts = ["--config-json", str(tmp_path / "config.json"), "--time-scale", str(scale), "--exit-with-parent",
+            "--insecure", "--deadline", str(T / scale)]
+    procs = []
+    atk = None
+    try:
+        ctrl = subprocess.Popen(common + ["controller", *opts, "--listen", f"{LO}:{cport}", "--control-to",
+                                          f"{LO}:{pport}", "--records", str(tmp_path / "controller.jsonl")],
+                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        procs.append(ctrl)
+        plant = subprocess.Popen(common + ["plant", *opts, "--listen", f"{LO}:{pport}", "--state-to",
+                                           f"{LO}:{cport}", "--wait-go", "--records", str(tmp_path / "plant.jsonl")],
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        procs.append(plant)
+        assert ctrl.stdout.readline().startswith("READY controller")
+        assert plant.stdout.readline().startswith("READY plant")
+        atk = attacker([pport, cport], duration=n * T / scale + 2, rate=1500, seed=9, period_wall=T / scale)
+        time.sleep(0.3)                              # the attack starts before the run
+        plant.stdin.write("go\n")
+        plant.stdin.flush()
+        assert plant.wait(n * T / scale + 30) == 0
+        assert ctrl.wait(10) in (0, 1)               # ends by itself once the plant is quiet
+        stats = attack_stats(atk)
+    finally:
+        if atk is not None and atk.poll() is None:
+            atk.kill()
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+            p.wait(5)
+    res = assemble(cfg, tmp_path, scale, hil_settings(cfg, {"hil.time_scale": scale}))
+    assert res.periods == n
+    ctrl_end = [r for r in read_records(tmp_path / "controller.jsonl") if r.get("event") == "end"][-1]
+    plant_end = [r for r in read_records(tmp_path / "plant.jsonl") if r.get("event") == "end"][-1]
+    assert ctrl_end["answered_to"] == n and ctrl_end["errors"] == 0
+    prx, crx = plant_end["rx"], ctrl_end["rx"]
+    # every datagram fed was classified; the attack reached both receive paths and was refused on many counts
+    assert sum(prx[k] for k in ("complete", "accepted", "ignored", "late", "duplicate", "rejected", "foreign")) > n
+    assert crx["rejected"] > 50 and prx["rejected"] > 50
+    assert "future_period" in prx["rejected_by"] and "future_period" in crx["rejected_by"]
+    assert prx["foreign_by"]["peer_id"] > 10 and crx["foreign_by"]["peer_id"] > 10
+    assert sum(stats["sent"].values()) > 1000
+    # the verdict says what happened: states or commands the other node did not send were acted on, or not
+    plant_x = {r["k"]: r["x"] for r in read_records(tmp_path / "plant.jsonl") if "k" in r and "event" not in r}
+    ctrl_x = {r["k"]: r["x"] for r in read_records(tmp_path / "controller.jsonl") if "k" in r and "event" not in r}
+    forged = [k for k in ctrl_x if k in plant_x and ctrl_x[k] != plant_x[k]]
+    problems = res.extra["hil"]["problems"]
+    assert bool(forged) == any("states the plant did not send" in p for p in problems), (forged, problems)
+    assert (res.verdict == "degraded") == bool(problems), (res.verdict, problems)
+
+
+# ------------------------------------------------------------------------------------------ soak
+def _rss_kb(pid: int) -> int | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+@pytest.mark.slow
+def test_soak_lossy_reordering_duplicating_link_memory_flat_accounts_balanced(tmp_path):
+    """1500 periods at time scale 300 through a link that loses, reorders and duplicates: both nodes'
+    resident memory is flat after warm-up (< 3 MB growth from 20 % to 95 % of the run: the receive path's
+    bounded digests and windows fill, nothing else grows), no process is left, and the accounts balance:
+    sent = delivered + late + rejected + lost, with lost = what the link lost."""
+    from cosim.hil.orchestrator import run_hil
+    n, scale = 1500, 300.0
+    cfg = cfg_of(**{"sim.periods": n, "channel.loss": 0.1, "channel.reorder": 0.2,
+                    "channel.reorder_delay_s": 0.3, "channel.duplicate": 0.2, "sim.seed": 2})
+    samples: dict[int, list[tuple[float, int]]] = {}
+    done = threading.Event()
+    t_run = n * T / scale
+
+    def sample():
+        pids_file = tmp_path / "pids.json"
+        while not done.is_set():
+            if pids_file.exists():
+                try:
+                    pids = json.loads(pids_file.read_text())
+                except json.JSONDecodeError:
+                    pids = {}
+                for pid in pids.values():
+                    rss = _rss_kb(pid)
+                    if rss is not None:
+                        samples.setdefault(pid, []).append((time.monotonic(), rss))
+            done.wait(0.25)
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
+    try:
+        res = run_hil(cfg, tmp_path, hil_settings(cfg, {"hil.time_scale": scale, "hil.deadline_s": 0.4 * T / scale}),
+                      quiet=True, stderr=subprocess.DEVNULL, record=False)
+    finally:
+        done.set()
+        th.join(2)
+    pids = json.loads((tmp_path / "pids.json").read_text())
+    for pid in pids.values():
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    h = res.extra["hil"]
+    assert res.periods == n and res.verdict == "ok", (res.verdict, res.message)
+    f = h["frames"]
+    assert f["balanced"] and f["lost"] == f["lost_on_link"] + f["in_flight"] + f["dropped_by_forwarder"], f
+    assert f["sent"] == f["delivered"] + f["late"] + f["rejected"] + f["lost"]
+    assert f["lost_on_link"] > 0.05 * f["sent"] and f["duplicate"] > 0.1 * f["sent"], f
+    for role, pid in pids.items():
+        series = samples.get(pid, [])
+        t0 = series[0][0]
+        early = [r for t, r in series if t - t0 > 0.2 * t_run]
+        late = [r for t, r in series if t - t0 > 0.95 * t_run]
+        assert early and late, (role, len(series))
+        growth_mb = (late[0] - early[0]) / 1024
+        print(f"{role}: RSS {early[0] / 1024:.1f} MB at 20 %, {late[0] / 1024:.1f} MB at 95 % of the run")
+        assert growth_mb < 3.0, (role, growth_mb)
