@@ -23,11 +23,13 @@ Kinds (``--kinds``, default all; each is a generator, cycled round-robin per tar
                        PLANT_STATE with --n-states plausible entries, k as for control_*
     state_wrong_n      n_states = 16, n_states+1 or n_states-1 (never the expected one)
     state_nonfinite    NaN / +-inf / signalling-NaN bit patterns in x (struct-packed, valid CRC)
-    spoofed_ids        plausible SPARSE_CONTROL as the controller (1, 1) and PLANT_STATE as the sensor (2, 1)
+    spoofed_ids        plausible SPARSE_CONTROL and PLANT_STATE from other ids (3, 1) and (4, 1)
     replay             resend the datagrams of ``--replay-from`` (hex, one a line); skipped without a file
 Well-formed kinds (control_*, state_*, spoofed_ids) carry a valid CRC and are unsigned, or signed with a
-wrong random key (random link id and timestamp, some near 2**48) with ``--signed-forgeries``. Other kinds
-than spoofed_ids use a random attacker sysid/compid (sysid >= 3). Control payloads are random sparse theta
+wrong random key (random link id and timestamp, some near 2**48) with ``--signed-forgeries``. Well-formed
+kinds claim the genuine sender's ids (controller (1, 1), sensor (2, 1)), so they reach every check a
+receiver makes; spoofed_ids sends plausible traffic from other ids, random and truncated a random
+attacker sysid/compid (sysid >= 3). Control payloads are random sparse theta
 encoded by the real codec (``CodecConfig()``) for ``--n-coeffs`` / ``--basis``.
 
 Bounds: stops after ``count`` datagrams (sends attempted), ``duration_s`` or ``stop``, whichever comes first;
@@ -169,6 +171,8 @@ class _Ctx:
         self.rng, self.n_coeffs, self.basis, self.n_states = rng, n_coeffs, basis, n_states
         self.signed, self.k_now, self.replay = signed, k_now, replay
         self.attacker = self.forger((rng.randrange(3, 256), rng.randrange(256)))
+        # well-formed frames claim to be the genuine sender's, so they reach every check a receiver makes
+        self.as_controller, self.as_sensor = self.forger(CONTROLLER_ID), self.forger(SENSOR_ID)
 
     def forger(self, ids: tuple[int, int], signed: bool | None = None) -> _Forger:
         return _Forger(self.rng, ids, self.signed if signed is None else signed)
@@ -242,14 +246,14 @@ def _truncated(c: _Ctx) -> Iterator[bytes]:
 def _control_at(k_of: Callable[[_Ctx], int]) -> Callable[[_Ctx], Iterator[bytes]]:
     def gen(c: _Ctx) -> Iterator[bytes]:
         while True:
-            yield from c.attacker.packet(k_of(c), c.theta_packet())
+            yield from c.as_controller.packet(k_of(c), c.theta_packet())
     return gen
 
 
 def _control_current(c: _Ctx) -> Iterator[bytes]:
     while True:
         k = max(0, c.k_now() + c.rng.choice((-1, 0, 0, 1)))
-        yield c.attacker.packet(k, c.theta_packet(), frags=[0])[0]
+        yield c.as_controller.packet(k, c.theta_packet(), frags=[0])[0]
 
 
 def _control_wrong_n(c: _Ctx) -> Iterator[bytes]:
@@ -261,9 +265,9 @@ def _control_wrong_n(c: _Ctx) -> Iterator[bytes]:
     for variant in itertools.cycle(("encoded", "bitmap", "enumerative", "other")):
         k = c.k_now() + rng.randint(0, 2)
         if variant == "encoded":                             # a real, decodable packet with N = 65535
-            yield c.attacker.packet(k, c.theta_packet(huge, max_support=20))[0]
+            yield c.as_controller.packet(k, c.theta_packet(huge, max_support=20))[0]
         elif variant == "bitmap":                            # claims (nearly) full support, one fragment
-            yield c.attacker.control(k, n_coeffs=huge, basis=c.basis, index_coding="bitmap",
+            yield c.as_controller.control(k, n_coeffs=huge, basis=c.basis, index_coding="bitmap",
                                      n_support=rng.choice((n_huge, rng.randint(1000, n_huge))),
                                      data_bits=ONE_FRAG_BITS, chunk=rng.randbytes(CHUNK_BYTES))
         elif variant == "enumerative":                       # layout-consistent: the decoder ranks over n
@@ -274,14 +278,14 @@ def _control_wrong_n(c: _Ctx) -> Iterator[bytes]:
             data = bytearray(rng.randbytes(-(-bits // 8)))
             if bits % 8:
                 data[-1] &= (0xFF << (8 - bits % 8)) & 0xFF  # zero padding, as the codec requires
-            yield c.attacker.control(k, n_coeffs=huge, basis=c.basis, index_coding="enumerative",
+            yield c.as_controller.control(k, n_coeffs=huge, basis=c.basis, index_coding="enumerative",
                                      n_support=s, data_bits=bits, chunk=bytes(data))
         else:
             n = rng.choice(others)
             if n >= 1 and (c.basis == "real" or n % 2):
-                yield c.attacker.packet(k, c.theta_packet(n, max_support=20))[0]
+                yield c.as_controller.packet(k, c.theta_packet(n, max_support=20))[0]
             else:                                            # N the codec cannot encode: an empty packet
-                yield c.attacker.control(k, n_coeffs=n, basis=c.basis)
+                yield c.as_controller.control(k, n_coeffs=n, basis=c.basis)
 
 
 def _control_oversized(c: _Ctx) -> Iterator[bytes]:
@@ -294,7 +298,7 @@ def _control_oversized(c: _Ctx) -> Iterator[bytes]:
         if variant == "frag_index":
             index = 255
         size = min(CHUNK_BYTES, -(-U16_MAX // 8) - index * CHUNK_BYTES)   # the last one is shorter
-        yield c.attacker.control(k, n_coeffs=c.n_coeffs, basis=c.basis, index_coding="bitmap", n_support=n,
+        yield c.as_controller.control(k, n_coeffs=c.n_coeffs, basis=c.basis, index_coding="bitmap", n_support=n,
                                  data_bits=U16_MAX, frag_index=index, frag_count=frag_count,
                                  chunk=rng.randbytes(size if size > 0 else CHUNK_BYTES))
 
@@ -302,7 +306,7 @@ def _control_oversized(c: _Ctx) -> Iterator[bytes]:
 def _state_at(k_of: Callable[[_Ctx], int]) -> Callable[[_Ctx], Iterator[bytes]]:
     def gen(c: _Ctx) -> Iterator[bytes]:
         while True:
-            yield c.attacker.state(k_of(c), c.n_states, c.x(c.n_states))
+            yield c.as_sensor.state(k_of(c), c.n_states, c.x(c.n_states))
     return gen
 
 
@@ -310,7 +314,7 @@ def _state_wrong_n(c: _Ctx) -> Iterator[bytes]:
     wrong = [n for n in (MAX_STATES, c.n_states + 1, c.n_states - 1) if n != c.n_states and n >= 0]
     while True:
         n = c.rng.choice(wrong)
-        yield c.attacker.state(c.k_now() + c.rng.randint(0, 2), n, c.x(min(n, MAX_STATES)))
+        yield c.as_sensor.state(c.k_now() + c.rng.randint(0, 2), n, c.x(min(n, MAX_STATES)))
 
 
 def _state_nonfinite(c: _Ctx) -> Iterator[bytes]:
@@ -318,11 +322,12 @@ def _state_nonfinite(c: _Ctx) -> Iterator[bytes]:
         x = c.x(c.n_states)
         for j in c.rng.sample(range(c.n_states), c.rng.randint(1, c.n_states)):
             x[j] = c.rng.choice(NONFINITE)
-        yield c.attacker.state(c.k_now() + c.rng.randint(0, 2), c.n_states, x)
+        yield c.as_sensor.state(c.k_now() + c.rng.randint(0, 2), c.n_states, x)
 
 
 def _spoofed_ids(c: _Ctx) -> Iterator[bytes]:
-    controller, sensor = c.forger(CONTROLLER_ID), c.forger(SENSOR_ID)
+    """Plausible traffic in both directions from another sender's ids (the receiver's peer check)."""
+    controller, sensor = c.forger((CONTROLLER_ID[0] + 2, 1)), c.forger((SENSOR_ID[0] + 2, 1))
     while True:
         yield from controller.packet(c.k_now() + c.rng.randint(0, 2), c.theta_packet())
         yield sensor.state(c.k_now() + c.rng.randint(0, 2), c.n_states, c.x(c.n_states))

@@ -131,7 +131,7 @@ def test_every_kind_is_what_it_claims(sink, basis, n_coeffs):
     for kind, lo, hi in (("control_future", K0 + 1, K0 + 5), ("control_past", K0 - 50, K0 - 1),
                          ("control_huge_k", 2**32 - 1, 2**32 - 1), ("control_current", K0 - 1, K0 + 1)):
         fs = frames(kind, "SPARSE_CONTROL")
-        assert all(lo <= f.k <= hi and f.system_id >= 3 for f in fs), kind
+        assert all(lo <= f.k <= hi and (f.system_id, f.component_id) == CONTROLLER_ID for f in fs), kind
         assert all(f.fragment.n_coeffs == n_coeffs and f.fragment.basis == basis for f in fs), kind
     assert all(f.fragment.frag_index == 0 for f in frames("control_current", "SPARSE_CONTROL"))
 
@@ -155,6 +155,7 @@ def test_every_kind_is_what_it_claims(sink, basis, n_coeffs):
                          ("state_huge_k", 2**32 - 1, 2**32 - 1)):
         fs = frames(kind, "PLANT_STATE")
         assert all(lo <= f.k <= hi and len(f.x) == n_states and np.all(np.isfinite(f.x)) for f in fs), kind
+        assert all((f.system_id, f.component_id) == SENSOR_ID for f in fs), kind
     assert {len(f.x) for f in frames("state_wrong_n", "PLANT_STATE")} <= {16, n_states + 1, n_states - 1}
 
     for d in dg["state_nonfinite"]:                   # valid CRC (checked first), then the field check
@@ -165,7 +166,7 @@ def test_every_kind_is_what_it_claims(sink, basis, n_coeffs):
     spoofed = [parse(d) for d in dg["spoofed_ids"]]
     assert all(not isinstance(f, FrameError) for f in spoofed)
     assert {((f.system_id, f.component_id), f.message) for f in spoofed} == {
-        (CONTROLLER_ID, "SPARSE_CONTROL"), (SENSOR_ID, "PLANT_STATE")}
+        ((CONTROLLER_ID[0] + 2, 1), "SPARSE_CONTROL"), ((SENSOR_ID[0] + 2, 1), "PLANT_STATE")}
 
 
 def test_signed_forgeries_fail_verification(sink):

@@ -19,6 +19,8 @@ import numpy as np
 import pytest
 
 from channel.framing import FrameCodec
+from channel.link import LinkConfig
+from channel.udp_forwarder import UdpForwarder
 from cosim.config import resolve
 from cosim.hil.nodes import ControllerNode
 from cosim.hil.orchestrator import _frame_accounts, _node_problems, assemble, hil_settings
@@ -184,22 +186,25 @@ def test_cosim_hil_under_attack_equals_the_clean_run(tmp_path, insecure):
     assert h["controller_rx"]["foreign"] > 100 and h["controller_rx"]["accepted"] == cfg["sim.periods"]
 
 
-def test_hand_started_insecure_nodes_survive_forgeries_that_reach_them(tmp_path):
-    """Nodes started by hand without --peer and --insecure: every forged datagram reaches the receive path.
-    Nothing stops, hangs or crashes them; the run ends on time with every period; each datagram is a
-    counted outcome; and the verdict says whether forged states or commands were acted on."""
-    n, scale = 30, 50.0
-    cfg = cfg_of(**{"sim.periods": n})
+def _hand_started_under_attack(tmp_path: Path, cfg, scale: float, key: bool, rate: float):
+    """Plant and controller started by hand without --peer (every datagram reaches the receive path), the
+    controller sending to the plant through a forwarder with the configured delay (``channel.delay_s``),
+    both nodes attacked from before the start to after the end."""
+    n = cfg["sim.periods"]
+    if key:
+        (tmp_path / "key").write_bytes(os.urandom(32))
+        cfg = cfg.replace(**{"channel.signing_key_file": str(tmp_path / "key")})
     (tmp_path / "config.json").write_text(json.dumps(cfg.values))
     pport, cport = free_ports(2)
+    fwd = UdpForwarder((LO, 0), (LO, pport), LinkConfig(delay_s=cfg["channel.delay_s"]), time_scale=scale).start()
     common = [PY, "-m", "cosim", "node"]
     opts = ["--config-json", str(tmp_path / "config.json"), "--time-scale", str(scale), "--exit-with-parent",
-            "--insecure", "--deadline", str(T / scale)]
+            "--deadline", str(T / scale)] + ([] if key else ["--insecure"])
     procs = []
     atk = None
     try:
         ctrl = subprocess.Popen(common + ["controller", *opts, "--listen", f"{LO}:{cport}", "--control-to",
-                                          f"{LO}:{pport}", "--records", str(tmp_path / "controller.jsonl")],
+                                          f"{LO}:{fwd.address[1]}", "--records", str(tmp_path / "controller.jsonl")],
                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         procs.append(ctrl)
         plant = subprocess.Popen(common + ["plant", *opts, "--listen", f"{LO}:{pport}", "--state-to",
@@ -208,7 +213,8 @@ def test_hand_started_insecure_nodes_survive_forgeries_that_reach_them(tmp_path)
         procs.append(plant)
         assert ctrl.stdout.readline().startswith("READY controller")
         assert plant.stdout.readline().startswith("READY plant")
-        atk = attacker([pport, cport], duration=n * T / scale + 2, rate=1500, seed=9, period_wall=T / scale)
+        atk = attacker([pport, cport], duration=n * T / scale + 2, rate=rate, seed=9, period_wall=T / scale,
+                       signed_forgeries=key)
         time.sleep(0.3)                              # the attack starts before the run
         plant.stdin.write("go\n")
         plant.stdin.flush()
@@ -222,25 +228,46 @@ def test_hand_started_insecure_nodes_survive_forgeries_that_reach_them(tmp_path)
             if p.poll() is None:
                 p.kill()
             p.wait(5)
+        fwd.close()
     res = assemble(cfg, tmp_path, scale, hil_settings(cfg, {"hil.time_scale": scale}))
-    assert res.periods == n
     ctrl_end = [r for r in read_records(tmp_path / "controller.jsonl") if r.get("event") == "end"][-1]
     plant_end = [r for r in read_records(tmp_path / "plant.jsonl") if r.get("event") == "end"][-1]
-    assert ctrl_end["answered_to"] == n and ctrl_end["errors"] == 0
-    prx, crx = plant_end["rx"], ctrl_end["rx"]
-    # every datagram fed was classified; the attack reached both receive paths and was refused on many counts
-    assert sum(prx[k] for k in ("complete", "accepted", "ignored", "late", "duplicate", "rejected", "foreign")) > n
+    assert res.periods == n and ctrl_end["answered_to"] == n and ctrl_end["errors"] == 0
+    assert sum(stats["sent"].values()) > 1000
+    return res, plant_end["rx"], ctrl_end["rx"]
+
+
+def test_hand_started_insecure_nodes_survive_forgeries_that_reach_them(tmp_path):
+    """--insecure: nothing stops, hangs or crashes the nodes; the run ends on time with every period; each
+    datagram is a counted outcome; and the verdict says whether forged states or commands were acted on
+    (unsigned, they can be: forgeries with the genuine ids and a plausible k arrive first)."""
+    res, prx, crx = _hand_started_under_attack(tmp_path, cfg_of(**{"sim.periods": 30}), 50.0, key=False, rate=1500)
     assert crx["rejected"] > 50 and prx["rejected"] > 50
     assert "future_period" in prx["rejected_by"] and "future_period" in crx["rejected_by"]
     assert prx["foreign_by"]["peer_id"] > 10 and crx["foreign_by"]["peer_id"] > 10
-    assert sum(stats["sent"].values()) > 1000
-    # the verdict says what happened: states or commands the other node did not send were acted on, or not
     plant_x = {r["k"]: r["x"] for r in read_records(tmp_path / "plant.jsonl") if "k" in r and "event" not in r}
     ctrl_x = {r["k"]: r["x"] for r in read_records(tmp_path / "controller.jsonl") if "k" in r and "event" not in r}
     forged = [k for k in ctrl_x if k in plant_x and ctrl_x[k] != plant_x[k]]
     problems = res.extra["hil"]["problems"]
     assert bool(forged) == any("states the plant did not send" in p for p in problems), (forged, problems)
     assert (res.verdict == "degraded") == bool(problems), (res.verdict, problems)
+
+
+def test_hand_started_signed_nodes_refuse_every_forgery(tmp_path):
+    """The same attack on signed nodes (forgeries unsigned or signed with a wrong key, genuine ids, every
+    kind): all refused by the signature check, so the run equals the single-process one (2.05-knot delay,
+    tolerance 0.95 knot = 19 ms of wall latency at time scale 8) with verdict ok."""
+    L = 40
+    cfg = cfg_of(**{"sim.periods": 10, "sim.steps_per_period": L, "channel.delay_s": 2.05 * T / L})
+    res, prx, crx = _hand_started_under_attack(tmp_path, cfg, 8.0, key=True, rate=600)
+    ref = run(cfg)
+    assert res.verdict == "ok" and res.extra["hil"]["problems"] == [], res.message
+    for k in range(cfg["sim.periods"]):
+        assert np.array_equal(res.theta[k], ref.theta[k]), k
+        assert np.array_equal(res.theta_hat[k], ref.theta_hat[k]), k
+    assert res.rms == ref.rms
+    assert prx["rejected_by"]["bad_signature(signature)"] > 50 and crx["rejected_by"]["bad_signature(signature)"] > 50
+    assert prx["complete"] == crx["accepted"] == cfg["sim.periods"]
 
 
 # ------------------------------------------------------------------------------------------ soak
