@@ -77,10 +77,14 @@ from .transport import MAX_DATAGRAM, POLL_S, Records, StopFlag, vec
 SIGNS_OF_LIFE = ("complete", "accepted", "ignored", "late", "duplicate")   # outcomes of a peer's frame
 
 
+MIN_REPLAY_WINDOW_S = 0.5    # floor: an OS stall at a high time scale must not turn late frames into replays
+
+
 def replay_window(period_wall_s: float, allowance_s: float) -> int:
-    """Signing freshness window (10 us units): two periods plus the allowance — a frame older than that by
-    the receiver's clock cannot act any more (its deadline was at most one period after it was sent)."""
-    return max(1, int((2 * period_wall_s + allowance_s) * 1e5))
+    """Signing freshness window (10 us units): two periods plus the allowance, at least
+    ``MIN_REPLAY_WINDOW_S`` — a frame older than that by the receiver's clock cannot act any more (its
+    deadline was at most one period after it was sent); older ones, and copies inside it, are refused."""
+    return int(max(2 * period_wall_s + allowance_s, MIN_REPLAY_WINDOW_S) * 1e5)
 
 
 def drain(sock: socket.socket, until: float, handle) -> bool:

@@ -142,7 +142,9 @@ def _hil_under_attack(tmp_path: Path, insecure: bool, n: int = 10, scale: float 
     plant_port, ctrl_port, link_port = free_ports(3)
     out = tmp_path / ("insecure" if insecure else "signed")
     sets = [a for k, v in over.items() for a in ("--set", f"{k}={v!r}")]
+    # the insecure run sends the states through a second forwarder too (hil.state_link = forwarder)
     cmd = [PY, "-m", "cosim", "hil", "--set", "plant.model=exact", *sets, "--time-scale", str(scale),
+           *(["--state-link", "forwarder"] if insecure else []),
            "--deadline", str(T / scale), "--plant-port", str(plant_port), "--controller-port", str(ctrl_port),
            "--link-port", str(link_port), "--out", str(out), "--no-rerun", "--quiet"] + (["--insecure"] if insecure
                                                                                          else [])
@@ -326,6 +328,7 @@ def test_soak_lossy_reordering_duplicating_link_memory_flat_accounts_balanced(tm
     assert f["balanced"] and f["lost"] == f["lost_on_link"] + f["in_flight"] + f["dropped_by_forwarder"], f
     assert f["sent"] == f["delivered"] + f["late"] + f["rejected"] + f["lost"]
     assert f["lost_on_link"] > 0.05 * f["sent"] and f["duplicate"] > 0.1 * f["sent"], f
+    assert f["rejected"] == 0 and h["signed"], f      # signed, reordered and duplicated: nothing refused
     for role, pid in pids.items():
         series = samples.get(pid, [])
         t0 = series[0][0]
