@@ -54,7 +54,7 @@ def build_plant_model(cfg: Config) -> tuple[StateSpace, Basis, Dac]:
 
 def control_settings(cfg: Config) -> ControlSettings:
     c = cfg.section("control")
-    return ControlSettings(method=c["method"], samples=c["samples"], mu=c["mu"], mu2=c["mu2"],
+    return ControlSettings(method=c["method"], samples=c["samples"], sampler=c["sampler"], mu=c["mu"], mu2=c["mu2"],
                            iterations=c["iterations"], start=c["start"], step=c["step"],
                            cost_scale=c["cost_scale"], grid=cfg["basis.grid"], truncation=c["truncation"],
                            delay_compensation=c["delay_compensation"], delay_s=c["delay_s"],

@@ -201,6 +201,9 @@ SCHEMA: dict[str, Key] = {
     "basis.grid": Key("open", choice("closed", "open"), "sample grid with t = T (closed, as written) or [0, T)"),
     "control.method": Key("l1", choice("l1", "l2", "l2-truncated"), "controller: ℓ1 FISTA, L2-optimal, truncated L2"),
     "control.samples": Key(33, integer(1), "K: random samples per period (K ≤ N)"),
+    "control.sampler": Key("permutation", choice("permutation", "choice"),
+                           "how the K sample indices are drawn from the seeded generator: rng.permutation(N)[:K] "
+                           "or rng.choice(N, K, replace=False) (other draws for the same seed)"),
     "control.mu": Key(0.002, positive, "μ: ℓ1 regularisation"),
     "control.mu2": Key(0.0005, positive, "μ₂: L2 regularisation"),
     "control.iterations": Key(10, integer(1), "FISTA iterations per period"),
@@ -208,8 +211,8 @@ SCHEMA: dict[str, Key] = {
     "control.step": Key("bound", choice("bound", "sampled"),
                         "FISTA step 1/L: L = 2‖G‖² (bound, valid for every U) or 2‖UG‖² per period (sampled)"),
     "control.cost_scale": Key("nyquist", choice("sum", "integral", "nyquist"),
-                              "data terms: sums as written; ≈ the integral (ℓ1 T/K, L2 T/N per sample); or nyquist "
-                              "(ℓ1 samples weighted by the grid spacing h, L2 as written)"),
+                              "data terms: sums as written; ≈ the integral (ℓ1 T/K, L2 T/N per sample); or nyquist, "
+                              "a mixed reading (ℓ1 samples weighted by h = T/N, i.e. J1 with μ/h; L2 as written)"),
     "control.truncation": Key("shadow", choice("shadow", "history"),
                               "l2-truncated: s_k from ℓ1 at the same state (shadow) or an ℓ1 run's history"),
     "control.compute_s": Key(0.0, _compute_time,

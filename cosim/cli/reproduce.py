@@ -1,11 +1,12 @@
 """``cosim reproduce``: check every numerical claim of the paper under each reading; writes the Markdown
-report (``cosim.studies.reproduce``).
+report and its numbers as JSON beside it (``cosim.studies.reproduce``).
 
     cosim reproduce [PRESET | FILE.toml] [--set ...] [--out docs/reproduction.md] [--seeds N] [--quick]
 """
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 from ..studies.figures import BASE_SETTINGS
@@ -34,7 +35,9 @@ def cmd_reproduce(args) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(render(rep))
-    print(f"cosim reproduce: {rep.runs} runs in {rep.seconds:.1f} s; wrote {out}")
+    data = out.with_suffix(".json")
+    data.write_text(json.dumps(rep.to_json(), indent=1, ensure_ascii=False) + "\n")
+    print(f"cosim reproduce: {rep.runs} runs in {rep.seconds:.1f} s; wrote {out} and {data}")
     for key, (claim, paper) in PAPER.items():
         print(f"  {key:3s} {claim}: paper {paper}; holds under {', '.join(rep.holds_under(key)) or 'none'}")
     return 0

@@ -3,7 +3,9 @@
 Every period, from the sampled state x[k] and the reference samples r[k] = [r_k(t_1)..r_k(t_N)]:
 
 * ``l1`` (proposed): draw K of the N grid points uniformly without replacement, sorted
-  (i(1) < … < i(K); the selection U is redrawn each period from a seeded generator), form
+  (i(1) < … < i(K); the selection U is redrawn each period from a seeded generator, ``sampler``:
+  ``permutation`` = ``rng.permutation(N)[:K]``, or ``choice`` = ``rng.choice(N, K, replace=False)``, the
+  other common convention, so runs can be compared draw for draw with other code), form
   Φ = U G and α = U (r[k] − H x[k]) and run a fixed number of FISTA iterations on
   ‖Φθ − α‖² + μ‖θ‖₁ (eq. J1), from zero (cold) or from θ[k−1] (warm).
 * ``l2`` (conventional, eq. l2opt): θ₂ = (μ₂ I + Gᴴ G)⁻¹ Gᴴ (r[k] − H x[k]) on all N points.
@@ -13,9 +15,13 @@ Every period, from the sampled state x[k] and the reference samples r[k] = [r_k(
 
 Cost scaling (``data_weights``): ``sum`` uses the sums over samples as written; ``integral`` weights
 each sample by T/K (ℓ1, K random samples) or T/N (L2, all N grid points) so each data term
-approximates ∫₀ᵀ |y_k − r_k|² dt (the continuous cost of Problem 1); ``nyquist`` weights the ℓ1 samples
-by the grid spacing h (J1 as the Riemann sum h Σ of the integral it approximates) and keeps eq.
-(l2opt) as written — equivalent to the written J1 with μ/h in place of μ.
+approximates ∫₀ᵀ |y_k − r_k|² dt (the continuous cost of Problem 1): the consistent scaling of both
+laws. ``nyquist`` weights the ℓ1 samples by the grid spacing h = T/N and keeps eq. (l2opt) unweighted —
+a *mixed* reading, equivalent to the written J1 with μ/h in place of μ. h Σ over the K sampled points is
+not a Riemann sum of the integral (it covers about K/N of it; the consistent weight is T/K); the weight
+is there for what it does: it puts the ℓ1 optimum at the paper's μ ≈ 0.002 while the unweighted L2 law
+keeps the paper's stability boundary μ₂ ≈ 0.0005. Under one consistent scaling for both laws the two
+claims do not hold together (docs/reproduction.md).
 
 All computation is in the real cos/sin coordinates (``basis``), where the complex basis's
 conjugate symmetry is built in; θ is handed out in the configured basis.
@@ -50,6 +56,7 @@ _DELAY_CACHE = 64          # switch knots whose delayed maps are kept
 class ControlSettings:
     method: str = "l1"
     samples: int = 33
+    sampler: str = "permutation"  # "permutation" | "choice": how the K sample indices are drawn
     mu: float = 0.002
     mu2: float = 0.0005
     iterations: int = 10
@@ -160,9 +167,11 @@ class Controller:
         return self._reference_cache[row]
 
     def draw_samples(self) -> np.ndarray:
-        """i(1) < … < i(K): K distinct grid indices, uniform, redrawn every period."""
-        n = self.G.shape[0]
-        return np.sort(self.rng.permutation(n)[: self.settings.samples])
+        """i(1) < … < i(K): K distinct grid indices, uniform, redrawn every period (``sampler``)."""
+        n, K = self.G.shape[0], self.settings.samples
+        if self.settings.sampler == "choice":
+            return np.sort(self.rng.choice(n, K, replace=False))
+        return np.sort(self.rng.permutation(n)[:K])
 
     def l1(self, k: int, x: np.ndarray) -> np.ndarray:
         s = self.settings

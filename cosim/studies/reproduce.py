@@ -90,6 +90,7 @@ class Cell:
 
 
 def pm(values: Sequence[float], fmt: str = ".3g") -> str:
+    """"mean ± s" over the seeds, s the population standard deviation (ddof = 0), as the report states."""
     v = np.asarray(values, dtype=float)
     if v.size == 1:
         return format(float(v[0]), fmt)
@@ -242,9 +243,35 @@ class Report:
     command: str
     extra: dict[str, Any] = field(default_factory=dict)
     product: list[tuple[dict[str, str], dict[str, Cell]]] = field(default_factory=list)
+    overrides: dict[str, dict[str, Any]] = field(default_factory=dict)   # reading → its keys
 
     def holds_under(self, claim: str) -> list[str]:
         return [r for r in self.readings if self.cells[r][claim].holds]
+
+    def to_json(self) -> dict[str, Any]:
+        """What the Markdown report shows, machine-readable (``docs/reproduction.json``): every cell's text,
+        verdict and values, so other documents can quote the report's numbers and tests can check them.
+        The run time is left out (it is the machine's, not the result's)."""
+        def cell(c: Cell) -> dict[str, Any]:
+            return {"text": c.text, "holds": _plain(c.holds), "values": _plain(c.values)}
+        return {"command": self.command, "seeds": self.seeds, "std": "population (ddof = 0)", "mus": self.mus,
+                "runs": self.runs, "readings": {r: {"overrides": self.overrides.get(r, {}),
+                                                    "cells": {k: cell(c) for k, c in self.cells[r].items()}}
+                                                for r in self.readings},
+                "product": [{"overrides": ov, "holds": {k: _plain(c.holds) for k, c in cells.items()}}
+                            for ov, cells in self.product],
+                "extra": _plain(self.extra)}
+
+
+def _plain(v: Any) -> Any:
+    """JSON-native copy of a cell's values (numpy scalars and arrays to Python numbers and lists)."""
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
 
 
 def build_report(base: Config, step_base: Config, seeds: int = DEFAULT_SEEDS, quick: bool = False,
@@ -275,7 +302,7 @@ def build_report(base: Config, step_base: Config, seeds: int = DEFAULT_SEEDS, qu
     finally:
         bar.close()
     return Report([n for n, _ in readings], cells, configs, seed_list, mus, cache.runs,
-                  time.perf_counter() - t0, command, extra, product)
+                  time.perf_counter() - t0, command, extra, product, {n: dict(ov) for n, ov in readings})
 
 
 def _fmu_cross_check(cache: RunCache, base: Config) -> dict[str, Any]:

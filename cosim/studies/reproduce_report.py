@@ -3,7 +3,6 @@ what holds where, and the findings in words — generated from a ``Report`` of `
 so every number in the text is the number computed."""
 from __future__ import annotations
 
-import platform
 from typing import Any
 
 import numpy as np
@@ -44,14 +43,20 @@ def render(rep: Report) -> str:
              f"Plant `{cfg0['plant.model']}` (the exact LTI period map of the {cfg0['dac.kind'].upper()} DAC at "
              f"{cfg0['sim.steps_per_period']} steps per period), channel "
              f"{'enabled' if cfg0['channel.enabled'] else 'disabled (`channel.enabled = false`: the paper’s ideal channel, θ̂ = θ)'}. "
-             f"Seeds (`sim.seed`) {rep.seeds[0]}–{rep.seeds[-1]}: seed-dependent values are mean ± std over the "
-             f"{len(rep.seeds)} seed(s); the L2 controller uses all N grid points and does not depend on the seed. "
+             f"Seeds (`sim.seed`) {rep.seeds[0]}–{rep.seeds[-1]}: a seed-dependent value is given as "
+             f"mean ± standard deviation over the n = {len(rep.seeds)} seed(s), the population standard deviation "
+             f"(ddof = 0: √(Σ(v − v̄)²/n)); the L2 controller uses all N grid points and does not depend on the seed. "
+             f"Sample indices drawn with `control.sampler = {cfg0['control.sampler']}`. "
              f"μ sweep ({len(rep.mus)} points): {', '.join(f'{m:g}' for m in rep.mus)}. "
-             f"{rep.runs} closed-loop runs in {rep.seconds:.0f} s ({platform.python_implementation()} "
-             f"{platform.python_version()}).")
+             f"{rep.runs} closed-loop runs (the command prints how long they took).")
     L.append("")
+    options: dict[str, set] = {}
+    for name in R:
+        for key, value in rep.overrides[name].items():
+            options.setdefault(key, {cfg0[key]}).add(value)
+    combos = int(np.prod([len(v) for v in options.values()])) if options else 1
     L.append("**Readings.** The choices the paper leaves open are varied *one at a time* from the preset, "
-             "not as a full cartesian product (that would be 2⁶ = 64 combinations per claim):")
+             f"not as a full cartesian product (that would be {combos} combinations per claim):")
     L.append("")
     for name in R:
         L.append(f"- *{name}*: {_reading_desc(name, rep.configs[name])}")
@@ -74,16 +79,14 @@ def render(rep: Report) -> str:
              "([data](figures/fig3.csv))")
     L.append("- [Fig. 4 — ‖e_k‖ in dB and the sparsity history](figures/fig4.png) ([data](figures/fig4.csv))")
     L.append("")
+    L.extend(_mixed_reading(rep))
     L.append("## Claim by claim")
     L.append("")
     L.extend(_paragraphs(rep))
     if rep.product:
         L.append("## Full product of grid × start × basis × counting")
         L.append("")
-        L.append("The four choices named above in every combination (cost `sum`, step `bound` as in the preset; "
-                 "same seeds, sweep and criteria as the table). A row with ✓ in every column would be a reading "
-                 "that reproduces all claims; there is none: claims 1 and 3 fail under every combination, and claims 2 "
-                 "and 5 need opposite counting conventions (see their paragraphs).")
+        L.append(_product_summary(rep))
         L.append("")
         keys = [k for k, _ in PRODUCT]
         L.append("| " + " | ".join(k.split(".")[1] for k in keys) + " | " + " | ".join(PAPER) + " | holds |")
@@ -120,6 +123,79 @@ def _pct(rep: Report, reading: str) -> str:
     return f"{100 * (at / best - 1):.0f} %" if at else "?"
 
 
+def _argmin_by_scale(rep: Report) -> str:
+    """Where the ℓ1 optimum sits under each cost scaling present among the readings (from the cells)."""
+    T, N, K = (rep.configs[rep.readings[0]][k] for k in ("sim.period", "basis.harmonics", "control.samples"))
+    N = 2 * N + 1
+    weight = {"sum": "w = 1", "integral": f"w = T/K ≈ {T / K:.2g}", "nyquist": f"w = h = T/N ≈ {T / N:.2g}"}
+    parts = []
+    for r in rep.readings:
+        if r == rep.readings[0] or r.startswith("cost "):
+            scale = rep.configs[r]["control.cost_scale"]
+            parts.append(f"*{scale}* ({weight[scale]}{', the preset' if r == rep.readings[0] else ''}) at "
+                         f"{_v(rep, r, '1')['argmin']:g}")
+    return "The optimum per scaling: " + "; ".join(parts) + ". "
+
+
+def _scaling(cfg: Config) -> str:
+    return {"sum": "both data terms as written", "integral": "ℓ1 samples × T/K, L2 samples × T/N",
+            "nyquist": "ℓ1 samples × h = T/N, L2 as written"}[cfg["control.cost_scale"]]
+
+
+def _mixed_reading(rep: Report) -> list[str]:
+    """The finding on claims 1 and 4 together: which cost scalings make both hold (from the cells)."""
+    R = rep.readings
+    scaled = [r for r in R if r == R[0] or r.startswith("cost ")]
+    if len(scaled) < 2:
+        return []
+    consistent = [r for r in scaled if rep.configs[r]["control.cost_scale"] in ("sum", "integral")]
+    both = [r for r in scaled if rep.cells[r]["1"].holds and rep.cells[r]["4"].holds]
+
+    def state(r: str) -> str:
+        c1, c4 = _v(rep, r, "1"), _v(rep, r, "4")
+        cross = ", ".join(f"{m:.3g}" for m in c4["crossings"]) or "none"
+        return (f"*{r}* ({_scaling(rep.configs[r])}): optimal μ {c1['argmin']:g} {'✓' if rep.cells[r]['1'].holds else '✗'}, "
+                f"L2 boundary {cross} {'✓' if rep.cells[r]['4'].holds else '✗'}")
+    mixed = R[0] in both and rep.configs[R[0]]["control.cost_scale"] == "nyquist"
+    body = ("**The preset is a mixed reading.** Claims 1 (optimal μ ≈ 0.002) and 4 (L2 unstable below "
+            "μ₂ ≈ 0.0005) depend on how the data terms of the ℓ1 problem (J1) and of the L2 law (eq. l2opt) are "
+            "scaled against μ and μ₂. " + "; ".join(state(r) for r in scaled) + ". ")
+    if consistent and not any(r in both for r in consistent):
+        body += ("Under a scaling that treats both laws alike (" + ", ".join(f"*{r}*" for r in consistent)
+                 + ") the two claims do not hold together. ")
+    if mixed:
+        body += ("They hold together under the preset, which weights J1's samples by h = T/N — the written J1 with "
+                 "μ/h — and uses eq. (l2opt) unweighted. This is a finding, not a reading the paper's text "
+                 "supports: its μ ≈ 0.002 and its μ₂ boundary ≈ 0.0005 come from differently scaled problems (or "
+                 "from a weight on J1 it does not state). The preset keeps it because it reproduces both numbers; "
+                 "`control.cost_scale = sum` is the paper as written.")
+    return [body, ""]
+
+
+def _product_summary(rep: Report) -> str:
+    """The full product's caption: what was held fixed and what the table shows (from the cells)."""
+    base = rep.configs[rep.readings[0]]
+    keys = [k for k, _ in PRODUCT]
+    never = [c for c in PAPER if not any(cells[c].holds for _, cells in rep.product)]
+    always = [c for c in PAPER if all(cells[c].holds for _, cells in rep.product)]
+    together = {c: any(cells["2"].holds and cells[c].holds for _, cells in rep.product) for c in ("5",)}
+    best = max(sum(bool(cells[c].holds) for c in PAPER) for _, cells in rep.product)
+    text = (f"The {len(keys)} choices {', '.join('`' + k + '`' for k in keys)} in every combination, the others as in "
+            f"the preset (`control.cost_scale = {base['control.cost_scale']}`, `control.step = {base['control.step']}`); "
+            "same seeds, sweep and criteria as the table. A row with ✓ in every column would be a reading that "
+            f"reproduces all claims; the best row has {best} of {len(PAPER)}. ")
+    def claims(keys: list[str]) -> str:
+        return ("Claim " if len(keys) == 1 else "Claims ") + (", ".join(keys[:-1]) + " and " if len(keys) > 1 else "") \
+            + keys[-1] + (" holds" if len(keys) == 1 else " hold")
+    if never:
+        text += f"{claims(never)} under no combination. "
+    if always:
+        text += f"{claims(always)} under every one. "
+    if not together["5"]:
+        text += "Claims 2 and 5 never hold together: they need opposite counting conventions (see their paragraphs)."
+    return text
+
+
 def _paragraphs(rep: Report) -> list[str]:
     R, P = rep.readings, rep.readings[0]
     has = set(R)
@@ -129,6 +205,7 @@ def _paragraphs(rep: Report) -> list[str]:
         out.extend([f"**{title}** {body}", ""])
 
     v1 = _v(rep, P, "1")
+    K, N = rep.configs[P]["control.samples"], rep.configs[P].n_coeffs
     others = {r: _v(rep, r, "1")["argmin"] for r in R}
     para("1. Optimal μ ≈ 0.002.",
          f"Criterion: the argmin of the seed-mean RMS(e) over the sweep lies in [0.001, 0.004] (within a factor "
@@ -139,10 +216,12 @@ def _paragraphs(rep: Report) -> list[str]:
          "underdetermined, a small μ lets θ fit the 33 sampled points with a dense vector that is wrong between "
          "them, and the ℓ1 penalty is what selects the 4 harmonics of r. It rises again when μ is so large that "
          "the penalty shrinks those harmonics. Where the minimum sits depends only on how the data term is "
-         "scaled against μ: a weight w per sample is the written J1 with μ/w. With J1 exactly as written "
-         "(*cost sum*) the minimum lies near 0.03; *cost integral* (w = T/K ≈ 0.19) moves it to about 0.005; "
-         "the preset's *nyquist* scaling (w = h = T/N ≈ 0.062, the Riemann sum of the integral that J1 "
-         "approximates, the paper's L2 law kept as written) puts it at the paper's 0.002. "
+         "scaled against μ: a weight w per sample is the written J1 with μ/w. "
+         + _argmin_by_scale(rep) +
+         f"The *nyquist* weight is not a Riemann sum of the integral of Problem 1: h Σ over the K = {K} sampled "
+         f"points covers about K/N ≈ {K / N:.2f} of it (the consistent weight for K random samples is T/K, the "
+         "*integral* option); it is described here for what it does — the written J1 with μ/h — and it is the ℓ1 "
+         "half of the preset's mixed reading (above). "
          + ("" if rep.cells[P]["1"].holds else
             f"Under this configuration μ = 0.002 has {_pct(rep, P)} more RMS than the argmin, so the claim is not "
             "reproduced here. ")

@@ -157,6 +157,22 @@ def test_sample_sets_distinct_sorted_in_range_and_uniform():
     assert 50 < chi2 < 160   # χ²_100 quantiles 0.05% / 99.95% ≈ 59 / 153 (the counts' sum is fixed)
 
 
+@pytest.mark.parametrize("sampler", ["permutation", "choice"])
+def test_sampler_conventions_draw_what_numpy_draws(sampler):
+    """control.sampler: the sample sets are exactly those of the other implementation's convention, drawn
+    from an independent generator with the same seed (so runs can be compared draw for draw)."""
+    K, seed = 33, 11
+    c = make("complex", seed=seed, samples=K, sampler=sampler, start="warm")
+    _, samples = run_controller(c, periods=5)
+    rng = np.random.default_rng(seed)
+    draw = (lambda: rng.permutation(N)[:K]) if sampler == "permutation" else (lambda: rng.choice(N, K, replace=False))
+    for got in samples:
+        np.testing.assert_array_equal(got, np.sort(draw()))
+    other = "choice" if sampler == "permutation" else "permutation"
+    _, theirs = run_controller(make("complex", seed=seed, samples=K, sampler=other, start="warm"), periods=5)
+    assert any(not np.array_equal(a, b) for a, b in zip(samples, theirs))      # the conventions differ
+
+
 def run_controller(c, periods=6):
     """Feed the controller states from the exact period map; returns the θ sequence and sample sets."""
     model = PeriodModel(paper_plant(), Dac(Basis(T, M, "real"), "foh", L))

@@ -26,6 +26,22 @@ def row(text, claim):
     return [c.strip() for c in line.strip("|").split("|")]
 
 
+def test_plus_minus_is_the_population_standard_deviation():
+    assert reproduce.pm([1.0, 2.0, 3.0]) == f"2 ± {np.std([1.0, 2.0, 3.0], ddof=0):.2g}" == "2 ± 0.82"
+    assert reproduce.pm([5.0]) == "5"
+
+
+def test_the_json_beside_the_report_holds_its_cells(report, tmp_path_factory):
+    import json
+    path = next(tmp_path_factory.getbasetemp().glob("reproduce*/reproduction.json"))
+    data = json.loads(path.read_text())
+    assert data["std"] == "population (ddof = 0)" and list(data["readings"]) == ["preset", "grid closed"]
+    for r in data["readings"].values():
+        for claim, c in r["cells"].items():
+            assert c["text"] in report and isinstance(c["holds"], (bool, type(None)))
+    assert "runs in" not in report                   # the run time is printed, not part of the report
+
+
 def test_table_has_every_claim_and_the_quick_readings(report):
     header = next(ln for ln in report.splitlines() if ln.startswith("| # |"))
     assert "preset" in header and "grid closed" in header
