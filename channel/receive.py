@@ -19,11 +19,13 @@ header's worth of work:
 7. **reassembly** — fragments of k are kept per header as competing candidates (``Reassembler``,
    bounded), so a spoofed fragment cannot poison the genuine packet; the first candidate that completes
    *and decodes* is the period's packet (``complete``); a complete candidate that fails to decode is
-   ``rejected(codec(<field>))``; a fragment of a period already complete is ``ignored``.
+   ``rejected(codec(<field>))``; a fragment of a period already complete, or one the reassembler does
+   not keep (its bytes are there already, or its index holds ``MAX_VARIANTS`` others), is ``ignored``.
 
 Nothing raises: a bad datagram is a counted outcome. ``counts``/``rejected_by``/``foreign_by`` tally every
 datagram fed; a fragment first counted ``accepted`` whose packet then failed to decode (and that is in no
-packet that decoded) moves to ``rejected`` when the period is closed (``close`` returns those tags).
+packet that decoded, and still held: not evicted by a flood) moves to ``rejected`` when the period is
+closed (``close`` returns those tags). Memory per period is bounded by what the Reassembler holds.
 """
 from __future__ import annotations
 
@@ -88,9 +90,10 @@ class Reassembler:
     """SPARSE_CONTROL fragments of one period k → the candidate packets they complete.
 
     Fragments are grouped by their header (every field but the index and the chunk); per header and
-    index up to ``MAX_VARIANTS`` distinct chunks are kept. When a fragment makes a header complete, or adds
-    a variant to a complete header, ``add`` returns the packets it makes possible (each with the tags of
-    its fragments), at most ``MAX_TRIES``: first those whose MAVLink sequence numbers run consecutively
+    index up to ``MAX_VARIANTS`` distinct chunks are kept. ``add`` returns (stored, offered): whether the
+    fragment was kept (not when its chunk is already there, or its index holds ``MAX_VARIANTS`` already),
+    and, when it makes a header complete or adds a variant to a complete header, the packets it makes
+    possible (each with the tags of its fragments), at most ``MAX_TRIES``: first those whose MAVLink sequence numbers run consecutively
     (one sender numbers a packet's fragments so; a forger does not know the counter — a heuristic for the
     unsigned case, signing is the protection), then the oldest variants first. At most ``MAX_CANDIDATES`` headers are kept:
     a new one evicts the one holding the fewest fragments (the oldest of those), so a genuine packet whose
@@ -102,11 +105,17 @@ class Reassembler:
         self._cands: list[_Candidate] = []
         self._serial = itertools.count()
         self.evicted = 0
+        self._evicted_tags: list[Any] = []
 
     def reset(self, k: int) -> None:
-        self.k, self._cands = k, []
+        self.k, self._cands, self._evicted_tags = k, [], []
 
-    def add(self, frame: ParsedFrame, tag: Any = None) -> list[tuple[EncodedPacket, tuple]]:
+    def take_evicted(self) -> list[Any]:
+        """Tags of the fragments dropped with evicted candidates since the last call."""
+        out, self._evicted_tags = self._evicted_tags, []
+        return out
+
+    def add(self, frame: ParsedFrame, tag: Any = None) -> tuple[bool, list[tuple[EncodedPacket, tuple]]]:
         frag = frame.fragment
         if frag is None or frame.k != self.k:
             raise ValueError(f"Reassembler.add: expected a SPARSE_CONTROL fragment of k={self.k}")
@@ -114,21 +123,23 @@ class Reassembler:
         cand = next((c for c in self._cands if c.header == header), None)
         if cand is None:
             if len(self._cands) >= MAX_CANDIDATES:
-                self._cands.remove(min(self._cands, key=lambda c: (c.size, c.order)))
+                gone = min(self._cands, key=lambda c: (c.size, c.order))
+                self._cands.remove(gone)
+                self._evicted_tags += [v[1] for slot in gone.variants.values() for v in slot]
                 self.evicted += 1
             cand = _Candidate(header, frag.frag_count, order=next(self._serial))
             self._cands.append(cand)
         slot = cand.variants.setdefault(frag.frag_index, [])
         if any(v[0] == frag.chunk for v in slot) or len(slot) >= MAX_VARIANTS:
-            return []
+            return False, []
         slot.append((frag.chunk, tag, frame.seq))
         if len(cand.variants) < cand.count:
-            return []
+            return True, []
         # the combinations that use the new variant (the others were tried when they completed)
         axes = [[slot[-1]] if i == frag.frag_index else cand.variants[i] for i in range(cand.count)]
         combos = list(itertools.islice(itertools.product(*axes), MAX_TRIES * MAX_TRIES))
         combos.sort(key=lambda c: -sum((b[2] - a[2]) % 256 == 1 for a, b in zip(c, c[1:])))  # stable
-        return [(EncodedPacket(
+        return True, [(EncodedPacket(
             n_coeffs=frag.n_coeffs, basis=frag.basis, index_coding=frag.index_coding,
             value_coding=frag.value_coding, value_bits=frag.value_bits, scale=frag.scale,
             n_support=frag.n_support, data=b"".join(v[0] for v in combo), data_bits=frag.data_bits),
@@ -232,9 +243,14 @@ class Receiver:
         return None if frame.x is None else np.array(frame.x, dtype=np.float64)
 
     def _reassemble(self, frame: ParsedFrame, tag: Any) -> Outcome:
+        stored, offered = self.reassembler.add(frame, tag)
+        for gone in self.reassembler.take_evicted():   # bounded: only fragments the reassembler holds
+            self._tags.pop(gone, None)
+        if not stored:                                 # its bytes are there already, or its index is full
+            return self._out("ignored", frame=frame)
         self._tags[tag] = "accepted"
         failed = None
-        for packet, tags in self.reassembler.add(frame, tag):
+        for packet, tags in offered:
             try:
                 theta_hat = decode(packet)
             except CodecError as err:

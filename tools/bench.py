@@ -130,7 +130,7 @@ def bench_codec(repeats: int):
             reasm.reset(50)
             for frame in fc.control_frames(50, packet):
                 got = reasm.add(fc.parse(frame))
-            decode(got[0][0])
+            decode(got[1][0][0])
         print(f"codec {coding:8s} round trip {median_us(round_trip, repeats):8.1f} µs per packet "
               "(encode + frame + parse + decode)")
     n = index_space(result.config.n_coeffs, "complex")

@@ -362,23 +362,23 @@ class ControllerNode:
                     self.records.write(event="peer_lost", after_k=next_k - 1, t=now)
                     print(f"cosim node controller: no state from the plant for {now - last_rx:.3g} s "
                           f"(last k={next_k - 1}); waiting", file=sys.stderr, flush=True)
-                got: list[tuple[Any, float]] = []
+                got: list[tuple[Any, float]] = []           # the latest sign of life from the plant
 
                 def handle(data: bytes, source, t: float) -> bool:
                     self.rx.window(next_k, self._newest_begun(t, last))
                     out = self.rx.feed(data, source=source)
                     if out.kind in SIGNS_OF_LIFE:
-                        got.append((out, t))
+                        got[:] = [(out, t)]
                     return out.kind == "accepted" or bool(self.stop)
 
                 drain(self.sock, now + POLL_S, handle)
                 if not got:
                     continue
-                last_rx = got[-1][1]
+                out, t_rx = got[0]
+                last_rx = t_rx
                 if peer_lost:
                     peer_lost = False
-                    self.records.write(event="peer_back", k=got[-1][0].frame.k, t=last_rx)
-                out, t_rx = got[-1]
+                    self.records.write(event="peer_back", k=out.frame.k, t=last_rx)
                 if out.kind != "accepted":
                     continue
                 k = out.frame.k

@@ -38,7 +38,7 @@ def reassemble(ra: Reassembler, frame: ParsedFrame):
     """The single packet a fragment completes (None if it completes none)."""
     if ra.k != frame.k:
         ra.reset(frame.k)
-    out = ra.add(frame)
+    _, out = ra.add(frame)
     assert len(out) <= 1
     return out[0][0] if out else None
 
@@ -164,13 +164,17 @@ def test_reassembler_keeps_competing_candidates_and_ignores_duplicates():
     g = [rx.parse(f) for f in tx.control_frames(9, pkt)]
     assert len(g) == 3
     other = tx.control_frames(9, dataclasses.replace(pkt, scale=0.0, n_support=pkt.n_support - 1))
-    assert ra.add(rx.parse(other[0]), "forged-header") == []
-    spoof1 = dataclasses.replace(g[1], fragment=dataclasses.replace(g[1].fragment, chunk=bytes(CHUNK_BYTES)))
-    assert ra.add(g[0], "g0") == [] and ra.add(g[0], "g0-copy") == []      # an exact copy adds nothing
-    assert ra.add(spoof1, "spoof1") == [] and ra.add(g[1], "g1") == []
-    offered = ra.add(g[2], "g2")
-    assert [tags for _, tags in offered] == [("g0", "spoof1", "g2"), ("g0", "g1", "g2")]
-    assert offered[1][0] == dataclasses.replace(pkt, dropped=())
+    assert ra.add(rx.parse(other[0]), "forged-header") == (True, [])
+    spoof1 = dataclasses.replace(g[1], seq=99, fragment=dataclasses.replace(g[1].fragment, chunk=bytes(CHUNK_BYTES)))
+    assert ra.add(g[0], "g0") == (True, []) and ra.add(g[0], "g0-copy") == (False, [])   # a copy adds nothing
+    assert ra.add(spoof1, "spoof1") == (True, []) and ra.add(g[1], "g1") == (True, [])
+    for i in range(5):                               # at most MAX_VARIANTS chunks per index are kept
+        extra = dataclasses.replace(g[1].fragment, chunk=bytes([i + 1]) * CHUNK_BYTES)
+        assert ra.add(dataclasses.replace(g[1], seq=99, fragment=extra), f"x{i}")[0] is (i == 0)
+    stored, offered = ra.add(g[2], "g2")
+    assert stored
+    assert [tags for _, tags in offered] == [("g0", "g1", "g2"), ("g0", "spoof1", "g2"), ("g0", "x0", "g2")]
+    assert offered[0][0] == dataclasses.replace(pkt, dropped=())     # consecutive sequence numbers first
     with pytest.raises(ValueError):
         ra.add(rx.parse(tx.state_frame(9, [0.0])))
 

@@ -85,7 +85,7 @@ def run_pipeline(rx: FrameCodec, ra: Reassembler, datagram: bytes) -> None:
         if frame.message == "SPARSE_CONTROL":
             if ra.k != frame.k:
                 ra.reset(frame.k)
-            for pkt, _ in ra.add(frame):
+            for pkt, _ in ra.add(frame)[1]:
                 out = decode(pkt)
                 assert np.all(np.isfinite(out))
     except (FrameError, CodecError):

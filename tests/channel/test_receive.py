@@ -174,3 +174,31 @@ def test_expected_needs_its_shape():
         Expected("SPARSE_CONTROL", CTRL)
     with pytest.raises(ValueError):
         Expected("PLANT_STATE", SENSOR)
+
+
+def test_a_flood_of_plausible_fragments_for_one_period_is_held_in_bounded_memory():
+    """Thousands of forged fragments of the current period that pass every header check (other data, or
+    other supports): the receiver keeps at most MAX_CANDIDATES headers × MAX_VARIANTS chunks per index, and
+    the genuine packet arriving after the flood still completes."""
+    dense = CodecConfig("bitmap", "float32")
+    rx = Receiver(Expected("SPARSE_CONTROL", CTRL, 255, "real", dense))
+    rx.begin(0)
+    m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    rng = np.random.default_rng(8)
+    for i in range(4000):
+        s = int(rng.integers(1, 256))                 # a consistent header: bitmap + s float32 values
+        bits = 255 + 32 * s
+        count = -(-(-(-bits // 8)) // 235)
+        chunk = bytes(rng.integers(0, 256, 235, dtype=np.uint8))
+        frame = m.sparse_control_encode(0, 255, 0, 1, 0, 32, s, 0.0, bits, int(rng.integers(0, count)), count,
+                                        chunk).pack(m)
+        assert rx.feed(frame).kind in ("accepted", "ignored", "rejected")
+    held = sum(len(v) for c in rx.reassembler._cands for v in c.variants.values())
+    assert len(rx.reassembler._cands) <= receive.MAX_CANDIDATES and len(rx._tags) == held
+    assert held <= receive.MAX_CANDIDATES * receive.MAX_VARIANTS * 35
+    theta = rng.normal(size=255)
+    for f in FrameCodec(*CTRL).control_frames(0, encode(theta, "real", dense)):
+        out = rx.feed(f)
+    assert out.kind == "complete"
+    np.testing.assert_array_equal(out.value, theta.astype(np.float32))
+    assert sum(rx.counts.values()) == 4000 + len(FrameCodec(*CTRL).control_frames(0, encode(theta, "real", dense)))
