@@ -8,7 +8,8 @@ so a bad configuration never leaves a half-written run directory behind.
 Every choice the paper leaves open is a key (see DESIGN.md): ``basis.grid`` (with or without t = T),
 ``control.start`` (cold/warm FISTA), ``control.iterations``, ``control.step`` (the 1/L step),
 ``basis.kind`` (complex or real basis), ``metrics.nonzero_count`` (complex entries or real and
-imaginary parts), ``control.cost_scale`` (sum, integral or nyquist) and ``dac.kind`` (ideal, ZOH, FOH).
+imaginary parts), ``control.cost_scale`` (sum, integral or nyquist), ``control.sampler`` (how the K
+samples are drawn) and ``dac.kind`` (ideal, ZOH, FOH).
 """
 from __future__ import annotations
 
