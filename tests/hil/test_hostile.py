@@ -338,3 +338,35 @@ def test_soak_lossy_reordering_duplicating_link_memory_flat_accounts_balanced(tm
         growth_mb = (late[0] - early[0]) / 1024
         print(f"{role}: RSS {early[0] / 1024:.1f} MB at 20 %, {late[0] / 1024:.1f} MB at 95 % of the run")
         assert growth_mb < 3.0, (role, growth_mb)
+
+
+def test_a_vanished_node_fails_the_run_and_its_records_are_kept(tmp_path):
+    """SIGKILL the controller of a cosim hil run: the plant finishes under its dropout rule, and the verdict
+    is failed with the reason (no end record, killed by SIGKILL), not ok; the records up to then are kept."""
+    import signal as sig
+    from cosim.hil.orchestrator import run_hil
+    cfg = cfg_of(**{"sim.periods": 40})
+    scale = 40.0
+    out: dict = {}
+    th = threading.Thread(target=lambda: out.update(res=run_hil(
+        cfg, tmp_path, hil_settings(cfg, {"hil.time_scale": scale}), quiet=True, stderr=subprocess.DEVNULL,
+        record=False)))
+    th.start()
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            recs = read_records(tmp_path / "controller.jsonl")
+            if sum("k" in r and "event" not in r for r in recs) >= 10:
+                break
+            time.sleep(0.02)
+        pid = json.loads((tmp_path / "pids.json").read_text())["controller"]
+        os.kill(pid, sig.SIGKILL)
+    finally:
+        th.join(60)
+    res = out["res"]
+    assert res.periods == 40 and res.verdict == "failed", (res.verdict, res.message)
+    assert "ended without its end record" in res.message and "SIGKILL" in res.message
+    answered = [r["k"] for r in read_records(tmp_path / "controller.jsonl") if "k" in r and "event" not in r]
+    assert len(answered) >= 10 and res.extra["hil"]["deadline_misses"] >= 40 - len(answered) - 1
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["verdict"] == "failed"
