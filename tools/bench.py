@@ -10,7 +10,10 @@
    Target: ≤ 1.3× the bare loop.
 3. Sparse codec: encode + frame + parse + decode µs per packet, and the θ payload bits per
    period at the paper default for each index coding against the bound ⌈log2 C(n,s)⌉ + s·b.
-4. Recording: the paper-default run (FMU plant) with the rerun recorder against the same run
+4. Receive path (``channel.receive.Receiver``): µs per datagram for the genuine θ[50] frame, signed
+   and unsigned, and for hostile datagrams (the attacker's kinds), against ``FrameCodec.parse`` of the
+   same bytes alone — what the checks beyond parsing cost, and what a forged datagram costs a node.
+5. Recording: the paper-default run (FMU plant) with the rerun recorder against the same run
    without it.  Target: logging ≤ 20 % of the run time.
 """
 from __future__ import annotations
@@ -144,6 +147,67 @@ def bench_codec(repeats: int):
     _ = index_bits
 
 
+def bench_receive(repeats: int):
+    import socket
+    from channel.attack import ALL_KINDS, run_attack
+    from channel.codec import CodecConfig, encode
+    from channel.framing import FrameCodec, FrameError
+    from channel.receive import Expected, Receiver
+    from cosim.config import resolve
+    from cosim.loop import run
+    theta = run(resolve("paper", overrides={"plant.model": "exact"})).theta[50]
+    key = bytes(range(32))
+    expected = Expected("SPARSE_CONTROL", (1, 1), 101, "complex", CodecConfig())
+    for signed in (False, True):
+        frame = FrameCodec(signing_key=key if signed else None).control_frames(50, encode(theta, "complex",
+                                                                                          CodecConfig()))[0]
+
+        # fresh endpoints, built outside the timing (a second feed of the same bytes is a copy)
+        parsers = iter([FrameCodec(signing_key=key if signed else None) for _ in range(repeats)])
+        receivers = [Receiver(expected, key if signed else None) for _ in range(repeats)]
+        for r in receivers:
+            r.begin(50)
+        receivers = iter(receivers)
+
+        def parse_only():
+            next(parsers).parse(frame)
+
+        def receive():
+            assert next(receivers).feed(frame).kind == "complete"
+        base, ours = median_us(parse_only, repeats), median_us(receive, repeats)
+        print(f"receive θ[50] {'signed  ' if signed else 'unsigned'}  {ours:7.1f} µs per datagram "
+              f"(parse alone {base:.1f} µs → ratio {ours / base:.2f}; checks, reassembly and decode included)")
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sink.setblocking(False)
+    run_attack([sink.getsockname()], n_coeffs=101, basis="complex", n_states=2, count=20 * len(ALL_KINDS),
+               duration_s=10, rate_hz=0, seed=1, period_wall_s=1e9)
+    hostile = []
+    while True:
+        try:
+            hostile.append(sink.recv(65535))
+        except BlockingIOError:
+            break
+    sink.close()
+    rx = Receiver(expected)
+    rx.begin(0)
+    parser = FrameCodec()
+
+    def parse_all():
+        for d in hostile:
+            try:
+                parser.parse(d)
+            except FrameError:
+                pass
+
+    def feed_all():
+        for d in hostile:
+            rx.feed(d)
+    base, ours = median_us(parse_all, max(3, repeats // 20)), median_us(feed_all, max(3, repeats // 20))
+    print(f"receive hostile mix      {ours / len(hostile):7.1f} µs per datagram over {len(hostile)} of every attack "
+          f"kind (parse alone {base / len(hostile):.1f} µs → ratio {ours / base:.2f})")
+
+
 def bench_recorder(repeats: int):
     import tempfile
     from pathlib import Path
@@ -186,6 +250,7 @@ def main():
     bench_controller(repeats)
     bench_loop(10 if args.quick else 101)
     bench_codec(50 if args.quick else 500)
+    bench_receive(50 if args.quick else 500)
     bench_recorder(2 if args.quick else 7)
 
 
