@@ -42,6 +42,7 @@ Watching a run with standard tooling (``--mirror`` copies every datagram the pla
 """
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
@@ -131,7 +132,7 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
         key = (load_signing_key(cfg["channel.signing_key_file"]) if cfg["channel.signing_key_file"]
                else os.urandom(32))
     socks, procs, fwds = [], [], []
-    interrupted = False
+    interrupted = frozen = False
     t_start = time.perf_counter()
     info: dict[str, Any] = {}
     try:
@@ -195,6 +196,11 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
         socks.clear()
         _wait_ready(ctrl, "controller", hs["startup_timeout_s"])
         _wait_ready(plant, "plant", hs["startup_timeout_s"])
+        # the forwarders are threads of this process: a full collection of its heap (large when run_hil is
+        # called from a long-lived program) would stop them for tens of ms, i.e. add latency to the link
+        gc.collect()
+        gc.freeze()
+        frozen = True
         for f in fwds:
             f.start()
         t0 = time.monotonic() + 0.02          # the plant's clock origin, known to both nodes
@@ -233,6 +239,8 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
                     stream.close()
         if len(procs) == 2:
             info["exit_codes"] = {"controller": procs[0].returncode, "plant": procs[1].returncode}
+        if frozen:
+            gc.unfreeze()
     result = assemble(cfg, out, scale, hs, info, interrupted)
     result.wall_s = time.perf_counter() - t_start
     write_run(result, out)
