@@ -134,9 +134,16 @@ def test_node_problems_from_end_records_and_exit_codes():
 
 
 # ------------------------------------------------------------------------------------------ live attacks
+# The attacked runs compare θ bit for bit with the single-process run, which holds while the real latency
+# (OS, compute, forwarder) stays under 0.95 knot. With an attacker, four processes share the 2 cores and a
+# node was seen stalled for 39 ms once, so these runs use L = 10 knots per period: 0.95 τ / 8 = 75 ms of
+# wall time at time scale 8 (test_hil.py's unattacked runs use L = 40, 19 ms).
+KNOTS = 10
+
+
 def _hil_under_attack(tmp_path: Path, insecure: bool, n: int = 10, scale: float = 8.0):
     """cosim hil (the CLI a user types) with a fixed delay of 2.05 knots, attacked on all three ports."""
-    L = 40
+    L = KNOTS
     over = {"sim.periods": n, "sim.steps_per_period": L, "channel.delay_s": 2.05 * T / L}
     cfg = cfg_of(**over)
     plant_port, ctrl_port, link_port = free_ports(3)
@@ -170,7 +177,7 @@ def _hil_under_attack(tmp_path: Path, insecure: bool, n: int = 10, scale: float 
 def test_cosim_hil_under_attack_equals_the_clean_run(tmp_path, insecure):
     """Signed (default) or not, the nodes take datagrams only from their peer's address and check every
     one, so an attacker on every port changes nothing: exit 0, verdict ok, the θ sequence and RMS of the
-    single-process run (tolerance: 0.95 knot = 19 ms of wall latency, as test_agrees_with_single_process_run),
+    single-process run (tolerance: 0.95 knot = 75 ms of wall latency, see KNOTS),
     and every attack datagram that reached a node is counted foreign."""
     cfg, r, res, summary, stats, wall, run_s = _hil_under_attack(tmp_path, insecure)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -258,8 +265,8 @@ def test_hand_started_insecure_nodes_survive_forgeries_that_reach_them(tmp_path)
 def test_hand_started_signed_nodes_refuse_every_forgery(tmp_path):
     """The same attack on signed nodes (forgeries unsigned or signed with a wrong key, genuine ids, every
     kind): all refused by the signature check, so the run equals the single-process one (2.05-knot delay,
-    tolerance 0.95 knot = 19 ms of wall latency at time scale 8) with verdict ok."""
-    L = 40
+    tolerance 0.95 knot = 75 ms of wall latency at time scale 8, see KNOTS) with verdict ok."""
+    L = KNOTS
     cfg = cfg_of(**{"sim.periods": 10, "sim.steps_per_period": L, "channel.delay_s": 2.05 * T / L})
     res, prx, crx = _hand_started_under_attack(tmp_path, cfg, 8.0, key=True, rate=600)
     ref = run(cfg)
