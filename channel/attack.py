@@ -65,8 +65,10 @@ from channel.codec import CodecConfig, EncodedPacket
 from channel.dialect import cosim_ncs as mav
 from channel.framing import (
     CHUNK_BYTES,
+    CONTROLLER_ID,
     HEADER_LEN,
     MAX_STATES,
+    SENSOR_ID,
     FrameCodec,
     FrameError,
     frag_count_for,
@@ -74,8 +76,6 @@ from channel.framing import (
 
 __all__ = ["ALL_KINDS", "CONTROLLER_ID", "SENSOR_ID", "AttackStats", "main", "read_replay_file", "run_attack"]
 
-CONTROLLER_ID = (1, 1)          # genuine (sysid, compid), as in cosim/network/settings.py
-SENSOR_ID = (2, 1)
 K_MAX = 2**32 - 1               # uint32 k
 U16_MAX = 2**16 - 1
 ONE_FRAG_BITS = 8 * CHUNK_BYTES  # largest data_bits that still fits one fragment

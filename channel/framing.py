@@ -49,6 +49,8 @@ from channel import codec
 from channel.codec import EncodedPacket
 from channel.dialect import cosim_ncs as mav
 
+CONTROLLER_ID = (1, 1)             # (system_id, component_id) of the controller's frames
+SENSOR_ID = (2, 1)                 # idem, the sensor's
 CHUNK_BYTES = 235                  # = len(SPARSE_CONTROL.data); 20 header bytes + 235 = 255
 MAX_STATES = 16                    # = len(PLANT_STATE.x)
 HEADER_LEN = 10

@@ -155,7 +155,6 @@ class Receiver:
         self.expected = expected
         kw = {} if replay_window is None else {"replay_window": int(replay_window)}
         self._rx = FrameCodec(*expected.peer, signing_key=signing_key, clock=clock, **kw)
-        self.signed = signing_key is not None
         self.lo, self.hi, self.open = 0, -1, False
         self.reassembler = Reassembler()
         self.theta_hat: np.ndarray | None = None
@@ -230,7 +229,7 @@ class Receiver:
         if e.message == "PLANT_STATE":
             if len(frame.x) != e.n_states:
                 return self._out("rejected", "header(n_states)")
-            return self._out("accepted", frame=frame, value=np.array(frame.x, dtype=np.float64))
+            return self._out("accepted", frame=frame, value=self._state(frame))
         bad = header_error(frame.fragment, e.n_coeffs, e.basis, e.codec)
         if bad is not None:
             return self._out("rejected", f"header({bad.field})")

@@ -8,15 +8,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from channel.codec import CodecConfig
-
 from .config import Config
 from .control.controller import ControlSettings
 from .model.basis import Basis
 from .model.dac import Dac
 from .model.lti import PeriodModel, StateSpace
 from .network.ideal import Channel, IdealChannel
-from .network.settings import codec_config, load_signing_key
 from .plant.errors import FmuSetupError
 from .plant.exact import ExactPlant
 
@@ -115,10 +112,3 @@ def controller_model(cfg: Config, plant_ss: StateSpace, dac: Dac, open_plant: Ca
     finally:
         plant.close()
 
-
-def codec_settings(cfg: Config) -> tuple[CodecConfig, bytes | None]:
-    """The codec (``channel.index_coding`` … ``channel.budget_bits``) and the signing key of ``cfg``."""
-    c = cfg.section("channel")
-    codec = codec_config(c)
-    key = load_signing_key(c["signing_key_file"]) if c["signing_key_file"] else None
-    return codec, key

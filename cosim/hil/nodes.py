@@ -62,7 +62,7 @@ from channel.codec import encode
 from channel.framing import FrameCodec
 from channel.receive import Expected, Receiver
 
-from ..assemble import build_plant_model, codec_settings, control_settings, make_plant, reference_function
+from ..assemble import build_plant_model, control_settings, make_plant, reference_function
 from ..config import Config
 from ..control.controller import Controller, group_sizes
 from ..loop import diverged
@@ -71,7 +71,7 @@ from ..model.lti import PeriodModel
 from ..model.metrics import nonzeros, simpson_weights
 from ..plant.errors import FmuError
 from ..plant.actuator import Actuator
-from ..network.settings import CONTROLLER_ID, SENSOR_ID
+from ..network.settings import CONTROLLER_ID, SENSOR_ID, codec_config
 from .transport import MAX_DATAGRAM, POLL_S, Records, StopFlag, vec
 
 SIGNS_OF_LIFE = ("complete", "accepted", "ignored", "late", "duplicate")   # outcomes of a peer's frame
@@ -125,7 +125,7 @@ class PlantNode:
         self.budget_s = min(deadline_s / self.time_scale + allowance_s, self.Tw)
         self.actuator = Actuator(self.dac, cfg["channel.dropout"], self.basis.kind)
         self.allowance_s = allowance_s
-        codec, _ = codec_settings(cfg)
+        codec = codec_config(cfg.section("channel"))
         self.signed = signing_key is not None
         self.t0 = t0
         self.rx = Receiver(Expected("SPARSE_CONTROL", CONTROLLER_ID, cfg.n_coeffs, cfg["basis.kind"], codec,
@@ -142,6 +142,10 @@ class PlantNode:
             self.sock.sendto(data, to)
         except OSError:          # e.g. ECONNREFUSED echoed by an earlier send: the peer is gone, keep going
             pass
+        self._mirror_copy(data)
+
+    def _mirror_copy(self, data: bytes) -> None:
+        """A copy of every datagram sent or received to the watcher (--mirror), if any; never fails the node."""
         if self._mirror_sock is not None:
             try:
                 self._mirror_sock.sendto(data, self.mirror)
@@ -153,11 +157,7 @@ class PlantNode:
         done: list[float] = []
 
         def handle(data: bytes, source, t: float) -> bool:
-            if self._mirror_sock is not None:
-                try:
-                    self._mirror_sock.sendto(data, self.mirror)
-                except OSError:
-                    pass
+            self._mirror_copy(data)
             out = self.rx.feed(data, source=source)
             if out.kind in SIGNS_OF_LIFE:
                 self.peer_frames += 1
@@ -278,7 +278,7 @@ class ControllerNode:
         self.draws_per_period = int(settings.method == "l1" or (settings.method == "l2-truncated"
                                                                  and schedule is None))
         self.kind = basis.kind
-        self.codec, _ = codec_settings(cfg)
+        self.codec = codec_config(cfg.section("channel"))
         self.signed = signing_key is not None
         self.tx = FrameCodec(*CONTROLLER_ID, signing_key=signing_key)
         self.Tw = basis.period / time_scale

@@ -438,9 +438,9 @@ def _integrity_problems(cfg: Config, periods: list[dict], ctrl: dict[int, dict])
     """Did the controller act on the states the plant sent, and did the plant apply the commands the
     controller sent? (An unsigned run can be steered by anyone who reaches a port; this says whether it was.)"""
     from channel.codec import decode, encode
-    from ..assemble import codec_settings
+    from ..network.settings import codec_config
     from .transport import unvec
-    codec, _ = codec_settings(cfg)
+    codec = codec_config(cfg.section("channel"))
     forged_states, forged_commands = [], []
     for p in periods:
         c = ctrl.get(p["k"])

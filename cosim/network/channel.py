@@ -246,7 +246,7 @@ class NetworkChannel:
         if kind == "duplicate":                        # the link's copy arrived first and was taken
             kind, reason = self._copy_first.pop(d.id, ("ignored", None))
         self._copy_first.pop(d.id, None)
-        self._set_fate(fr, _FATE_OF.get(kind, "delivered"), reason, d.t_arrival)
+        self._set_fate(fr, _FATE_OF[kind], reason, d.t_arrival)
 
     def _set_fate(self, fr: FrameRecord, fate: str, reason: str | None, t: float | None) -> None:
         fr.fate, fr.reason, fr.t_arrival = fate, reason, t

@@ -7,12 +7,11 @@ from pathlib import Path
 from typing import Any
 
 from channel.codec import CodecConfig
+from channel.framing import CONTROLLER_ID, SENSOR_ID  # noqa: F401  (who speaks on the wire; re-exported)
 
 from ..model.delay import PRE_ARRIVAL_RULES
 
 DROPOUT_POLICIES = PRE_ARRIVAL_RULES          # what the actuator plays until θ̂[k] arrives
-CONTROLLER_ID = (1, 1)   # (system_id, component_id) of the controller's frames
-SENSOR_ID = (2, 1)       # idem, the sensor's
 SIGNING_T0 = 1           # first signing timestamp: deterministic, +1 per frame (FrameCodec)
 
 CHANNEL_KEYS: dict[str, Any] = {

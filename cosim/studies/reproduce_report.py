@@ -125,8 +125,8 @@ def _pct(rep: Report, reading: str) -> str:
 
 def _argmin_by_scale(rep: Report) -> str:
     """Where the ℓ1 optimum sits under each cost scaling present among the readings (from the cells)."""
-    T, N, K = (rep.configs[rep.readings[0]][k] for k in ("sim.period", "basis.harmonics", "control.samples"))
-    N = 2 * N + 1
+    cfg = rep.configs[rep.readings[0]]
+    T, N, K = cfg["sim.period"], cfg.n_coeffs, cfg["control.samples"]
     weight = {"sum": "w = 1", "integral": f"w = T/K ≈ {T / K:.2g}", "nyquist": f"w = h = T/N ≈ {T / N:.2g}"}
     parts = []
     for r in rep.readings:
@@ -178,7 +178,7 @@ def _product_summary(rep: Report) -> str:
     keys = [k for k, _ in PRODUCT]
     never = [c for c in PAPER if not any(cells[c].holds for _, cells in rep.product)]
     always = [c for c in PAPER if all(cells[c].holds for _, cells in rep.product)]
-    together = {c: any(cells["2"].holds and cells[c].holds for _, cells in rep.product) for c in ("5",)}
+    counts_agree = any(cells["2"].holds and cells["5"].holds for _, cells in rep.product)
     best = max(sum(bool(cells[c].holds) for c in PAPER) for _, cells in rep.product)
     text = (f"The {len(keys)} choices {', '.join('`' + k + '`' for k in keys)} in every combination, the others as in "
             f"the preset (`control.cost_scale = {base['control.cost_scale']}`, `control.step = {base['control.step']}`); "
@@ -191,7 +191,7 @@ def _product_summary(rep: Report) -> str:
         text += f"{claims(never)} under no combination. "
     if always:
         text += f"{claims(always)} under every one. "
-    if not together["5"]:
+    if not counts_agree:
         text += "Claims 2 and 5 never hold together: they need opposite counting conventions (see their paragraphs)."
     return text
 
