@@ -14,7 +14,7 @@ from .model.basis import Basis
 from .model.dac import Dac
 from .model.lti import PeriodModel, StateSpace
 from .network.ideal import Channel, IdealChannel
-from .plant.errors import FmuSetupError
+from .plant.errors import FmuSetupError, UnfitModelError
 from .plant.exact import ExactPlant
 
 
@@ -87,10 +87,12 @@ def make_plant(cfg: Config, plant: StateSpace, dac: Dac):
     params.update(cfg.section("plant.parameters"))
     return FmuPlant(path, dac, interface=cfg["plant.interface"], input_name=cfg["plant.input"],
                     output_name=cfg["plant.output"], parameters=params,
-                    rtol=cfg["plant.rtol"], atol=cfg["plant.atol"], states=cfg["plant.states"] or None)
+                    rtol=cfg["plant.rtol"], atol=cfg["plant.atol"], states=cfg["plant.states"] or None,
+                    solver=cfg["plant.solver"], max_steps=cfg["plant.max_steps"])
 
 
-def controller_model(cfg: Config, plant_ss: StateSpace, dac: Dac, open_plant: Callable[[], Any]):
+def controller_model(cfg: Config, plant_ss: StateSpace, dac: Dac, open_plant: Callable[[], Any],
+                     progress: Callable[[int, int], None] | None = None):
     """``plant.model_source``: the controller's model from (A, b, c, d) or identified from the FMU.
 
     auto: config for the exact plant and the built-in FMU, identify for any ``plant.fmu``.
@@ -108,7 +110,10 @@ def controller_model(cfg: Config, plant_ss: StateSpace, dac: Dac, open_plant: Ca
     plant = open_plant()
     try:
         known = None if cfg["plant.fmu"] else plant_ss
-        return identify(plant, dac, times, known=known, seed=cfg["sim.seed"])
+        model = identify(plant, dac, times, known=known, seed=cfg["sim.seed"], progress=progress)
     finally:
         plant.close()
+    if model.report["stop"]:
+        raise UnfitModelError(" ".join(model.report["stop"]))
+    return model
 

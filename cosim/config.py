@@ -196,6 +196,8 @@ SCHEMA: dict[str, Key] = {
     "sim.period": Key("2*pi", positive, "control period T in seconds (expressions in pi allowed)"),
     "sim.steps_per_period": Key(800, integer(2), "communication steps L per period (DAC rate L/T); even"),
     "sim.seed": Key(0, integer(0), "seed of the random sampling (and of the link)"),
+    "sim.open_loop": Key(True, boolean, "compare with the open loop (u = 0 on the same plant path): verdict "
+                                        "'poor' when the loop is not better, or when its error grows"),
     "sim.divergence_bound": Key(1e6, positive, "‖x[k]‖ above this ends the run as unstable"),
     "basis.harmonics": Key(50, integer(1), "M: highest harmonic; N = 2M+1 coefficients"),
     "basis.kind": Key("complex", choice("complex", "real"), "complex exponentials (paper) or real cos/sin"),
@@ -250,8 +252,12 @@ SCHEMA: dict[str, Key] = {
     "plant.model_source": Key("auto", choice("auto", "config", "identify"),
                               "controller model: (A, b, c, d) from config, identified from the FMU, or auto "
                               "(config for the built-in plant, identify for plant.fmu)"),
-    "plant.rtol": Key(1e-10, positive, "Model Exchange: relative tolerance of the integrator"),
+    "plant.rtol": Key(1e-10, positive, "Model Exchange: relative tolerance of the integrator (CVODE)"),
     "plant.atol": Key(1e-12, positive, "Model Exchange: absolute tolerance of the integrator"),
+    "plant.solver": Key("bdf", choice("bdf", "adams"), "Model Exchange: CVODE's BDF (stiff models) or Adams "
+                                                       "(non-stiff; fewer evaluations)"),
+    "plant.max_steps": Key(100_000, integer(1), "Model Exchange: most integrator steps between two stops "
+                                                "(knots, events) before the model counts as stuck"),
     "dac.kind": Key("foh", choice("ideal", "zoh", "foh"), "DAC between knots: ideal band-limited u, ZOH or FOH"),
     "metrics.nonzero_count": Key("parts", choice("complex", "parts"),
                                  "‖θ‖₀: nonzero complex entries, or nonzero real and imaginary parts"),

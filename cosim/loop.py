@@ -18,17 +18,21 @@ and keeps every period completed before the failure.
 from __future__ import annotations
 
 import time
-from typing import Callable
+from dataclasses import dataclass
+from typing import Any, Callable
 
 import numpy as np
 
 from .assemble import build_plant_model, control_settings, controller_model, make_channel, make_plant, reference_function
-from .model.basis import real_coordinates
+from .model.basis import Basis, real_coordinates
+from .model.dac import Dac
+from .model.lti import StateSpace
 from .config import Config
-from .control.controller import Controller, group_sizes
+from .control.controller import ControlSettings, Controller, group_sizes
 from .network.ideal import Channel
 from .results import Result, Timing
-from .plant.errors import FmuError
+from .plant.errors import FmuError, UnfitModelError
+from .verdict import judge, open_loop
 from .plant.actuator import Actuator
 from .model.metrics import nonzeros, simpson_weights
 
@@ -43,24 +47,49 @@ def diverged(k: int, x_next: np.ndarray, e: np.ndarray, bound: float) -> str | N
     return None
 
 
-def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], None] | None = None,
-        on_period: Callable[[int, Result], None] | None = None,
-        truncation_schedule: list[int] | None = None) -> Result:
-    """One closed-loop run of ``cfg``.  ``progress(k)`` is called after each period."""
-    t_start = time.perf_counter()
+@dataclass
+class Setup:
+    """Everything a run needs before its first period: made (and checked) before any file is written."""
+    plant_ss: StateSpace
+    basis: Basis
+    dac: Dac
+    settings: ControlSettings
+    reference: Callable[[np.ndarray], np.ndarray]
+    model: Any
+    truncation_schedule: list[int] | None
+
+
+def prepare(cfg: Config, truncation_schedule: list[int] | None = None,
+            progress: Callable[[int, int], None] | None = None) -> Setup:
+    """The plant model, the controller's model (identified and checked for an FMU) and the settings.
+
+    Raises ``FmuSetupError`` (the FMU cannot be used as configured), ``FmuError`` (an FMI call failed
+    while identifying) or ``UnfitModelError`` (the identified model is unfit to control with).
+    ``progress(done, total)``: the identification's probe periods."""
     plant_ss, basis, dac = build_plant_model(cfg)
     settings = control_settings(cfg)
     if settings.method == "l2-truncated" and settings.truncation == "history" and truncation_schedule is None:
-        l1 = run(cfg.replace(**{"control.method": "l1"}))
-        truncation_schedule = l1.groups
-    reference = reference_function(cfg)
+        truncation_schedule = run(cfg.replace(**{"control.method": "l1"})).groups
+    model = controller_model(cfg, plant_ss, dac, lambda: make_plant(cfg, plant_ss, dac), progress)
+    return Setup(plant_ss, basis, dac, settings, reference_function(cfg), model, truncation_schedule)
+
+
+def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], None] | None = None,
+        on_period: Callable[[int, Result], None] | None = None,
+        truncation_schedule: list[int] | None = None, setup: Setup | None = None) -> Result:
+    """One closed-loop run of ``cfg`` (from ``setup`` if it was prepared already).  ``progress(k)`` is
+    called after each period."""
+    t_start = time.perf_counter()
     result = Result(config=cfg)
-    try:
-        model = controller_model(cfg, plant_ss, dac, lambda: make_plant(cfg, plant_ss, dac))
-    except FmuError as err:
-        result.verdict, result.message = "failed", f"while identifying the plant model: {err}"
-        result.wall_s = time.perf_counter() - t_start
-        return result
+    if setup is None:
+        try:
+            setup = prepare(cfg, truncation_schedule)
+        except (FmuError, UnfitModelError) as err:
+            result.verdict, result.message = "failed", f"while identifying the plant model: {err}"
+            result.wall_s = time.perf_counter() - t_start
+            return result
+    plant_ss, basis, dac, settings = setup.plant_ss, setup.basis, setup.dac, setup.settings
+    reference, model, truncation_schedule = setup.reference, setup.model, setup.truncation_schedule
     if getattr(model, "report", None):
         result.extra["identification"] = model.report
     controller = Controller(model, settings, reference, cfg["sim.seed"],
@@ -115,10 +144,27 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
     finally:
         plant.close()
     result.x_final = x
+    if result.verdict == "ok" and result.periods:
+        _judge(result, cfg, lambda: make_plant(cfg, plant_ss, dac), dac, reference)
     result.wall_s = time.perf_counter() - t_start
     if hasattr(channel, "summary"):
         _attach_channel_report(result, channel, T)
     return result
+
+
+def _judge(result: Result, cfg: Config, open_plant, dac: Dac, reference) -> None:
+    """``cosim.verdict``: the open loop on a fresh plant node (``sim.open_loop``), the error's trend."""
+    open_sq = None
+    if cfg["sim.open_loop"]:
+        plant = open_plant()
+        try:
+            open_sq = open_loop(plant, dac, reference, result.periods)
+        except FmuError as err:
+            result.extra["open_loop_error"] = f"the open-loop run failed: {err}"
+        finally:
+            plant.close()
+    result.verdict, result.message, facts = judge(result.error_sq, open_sq, cfg["sim.period"])
+    result.extra["control"] = facts
 
 
 def _attach_channel_report(result: Result, channel, period: float) -> None:

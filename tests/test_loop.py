@@ -285,7 +285,8 @@ def test_F_matches_simulation_zero_reference(basis_kind, mu2):
                     "basis.kind": basis_kind, "sim.periods": periods, "sim.steps_per_period": 100,
                     **IDEAL})
     res = run(cfg)
-    assert res.verdict == "ok" and res.periods == periods
+    # 'poor' for μ₂ = 1e-4 (ρ(F) > 1: the error grows) and 1e-3 (worse than u = 0 from this x0)
+    assert res.verdict in ("ok", "poor") and res.periods == periods
     F = L2LoopMap(cfg).F(mu2)
     x = np.array([1.0, -0.5])
     for k in range(periods):

@@ -14,12 +14,16 @@
 
 Each command module has ``register(subparsers)``; the arguments they share are in ``cosim.cli.args``.
 Command modules import their heavy dependencies inside the command, so ``cosim --help`` and a HIL
-node start quickly.
+node start quickly.  ``main`` turns the project's errors into one ``cosim: ...`` line (exit 2 for a
+setup that cannot run, 1 for an FMI call that failed) and Python warnings into ``warning: ...`` lines.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
+import warnings
+from typing import Iterator
 
 from ..config import ConfigError
 from . import delays, figures, frame, hil, keys, node, probe, reproduce, run, stability, view
@@ -37,18 +41,36 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@contextlib.contextmanager
+def one_line_warnings() -> Iterator[None]:
+    """Python warnings as ``warning: <message>`` on stderr, without the file:line and source line of
+    the default format (a user reads the message, not where in cosim it was raised)."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"warning: {message}", file=file or sys.stderr)
+    previous = warnings.showwarning
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = previous
+
+
 def main(argv: list[str] | None = None) -> int:
     from ..plant.build import FmuBuildError
-    from ..plant.errors import FmuSetupError
+    from ..plant.errors import FmuError, FmuSetupError
     args = build_parser().parse_args(argv)
     try:
-        return args.func(args)
+        with one_line_warnings():
+            return args.func(args)
     except ConfigError as e:
         print(f"cosim: configuration error: {e}", file=sys.stderr)
         return 2
     except (FileNotFoundError, FmuSetupError, FmuBuildError) as e:
         print(f"cosim: {e}", file=sys.stderr)
         return 2
+    except FmuError as e:
+        print(f"cosim: {e}", file=sys.stderr)
+        return 1
     except BrokenPipeError:  # `cosim ... | head`: the reader left; the run's files are written
         sys.stderr.close()
         return 0

@@ -42,6 +42,41 @@ def config_from_args(args: argparse.Namespace, base: Iterable[str] = ()) -> Conf
     return resolve(preset=source or "paper", overrides=overrides)
 
 
+class Lines:
+    """Progress off a terminal (a log, CI, a pipe): one line on stderr at most every ``every`` seconds."""
+
+    def __init__(self, desc: str, unit: str, every: float = 10.0):
+        import time
+        self.desc, self.unit, self.every, self._clock = desc, unit, every, time.monotonic
+        self.start = self.last = self._clock()
+
+    def __call__(self, done: int, total: int) -> None:
+        now = self._clock()
+        if now - self.last >= self.every or (done >= total and now - self.start >= self.every):
+            self.last = now
+            print(f"{self.desc}: {done}/{total} {self.unit}s ({now - self.start:.0f} s)", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        pass
+
+
+def work_progress(desc: str, unit: str, quiet: bool):
+    """``progress(done, total)`` for long set-up work (the identification's probe periods): a tqdm bar on a
+    terminal, periodic lines otherwise, None when quiet.  ``.close()`` when done."""
+    if quiet:
+        return None
+    if not sys.stderr.isatty():
+        return Lines(desc, unit)
+    from tqdm import tqdm
+
+    class Bar(tqdm):
+        def __call__(self, done, total):
+            if total != self.total:
+                self.total = total
+            self.update(done - self.n)
+    return Bar(total=1, unit=unit, desc=desc, leave=False)
+
+
 def period_progress(total: int, quiet: bool):
     """A tqdm bar over the periods of one run (None when quiet or stderr is not a terminal);
     ``bar.update_to(k)`` after period k."""

@@ -36,6 +36,12 @@ def nonzeros(theta: np.ndarray, convention: str = "parts") -> int:
     raise ValueError(f"unknown nonzero-count convention {convention!r}")
 
 
+def nonzero_capacity(n_coeffs: int, convention: str, basis_kind: str) -> int:
+    """The largest ‖θ‖₀ under the convention: N entries, or for the complex basis under 'parts' their real
+    and imaginary parts, 2N − 1 (θ₀ is real for a real u: θ₋ₘ = conj θₘ)."""
+    return 2 * n_coeffs - 1 if convention == "parts" and basis_kind == "complex" else n_coeffs
+
+
 def to_db(norm: np.ndarray) -> np.ndarray:
     """20 log10 of a norm; −inf for an exact zero (no warning)."""
     norm = np.asarray(norm, dtype=float)

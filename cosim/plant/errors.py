@@ -13,7 +13,7 @@ class FmuError(RuntimeError):
     """An FMU call failed; carries the FMI function, status, period and the FMU's log lines."""
 
     def __init__(self, function: str, status: str, k: int | None, log: list[str], hint: str = ""):
-        self.function, self.status, self.k, self.log = function, status, k, list(log)
+        self.function, self.status, self.k, self.log, self.hint = function, status, k, list(log), hint
         where = f" at period k={k}" if k is not None else ""
         lines = "".join(f"\n  FMU log: {line}" for line in self.log[-10:]) or "\n  (the FMU logged nothing)"
         super().__init__(f"{function} returned {status}{where}{lines}" + (f"\n  hint: {hint}" if hint else ""))
@@ -21,3 +21,7 @@ class FmuError(RuntimeError):
 
 class FmuSetupError(ValueError):
     """The FMU cannot be used as configured (missing variable, no binary, no states, ...)."""
+
+
+class UnfitModelError(RuntimeError):
+    """The model identified from the FMU is unfit to control with (``cosim.plant.model_checks``)."""

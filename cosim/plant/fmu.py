@@ -29,10 +29,11 @@ from typing import Any, Iterator
 import numpy as np
 
 from ..model.dac import Dac
-from .description import NO_STATES_HINT, REAL_TYPES, check_binary, discovered_states, resolve_variable, variable_size
+from .description import (REAL_TYPES, check_binary, discovered_states, read_description, resolve_variable,
+                          variable_size)
 from .errors import FmuError, FmuSetupError, status_name
 from .fmu_cs import advance_cs
-from .fmu_me import advance_me
+from .fmu_me import MeMaster, advance_me
 from .interface import DacOutput, PeriodTrace
 
 _LOG_KEEP = 2000
@@ -44,52 +45,55 @@ class FmuPlant:
 
     ``parameters``: name → value (a list for an FMI 3.0 array; structural parameters go through
     Configuration Mode).  ``states``: names of the variables the sensor reads (default: the
-    derivative-linked continuous states).  ``method``/``rtol``/``atol``: the Model Exchange solver.
+    derivative-linked continuous states).  ``rtol``/``atol``/``max_steps``/``solver`` ('bdf' or 'adams'):
+    the Model Exchange integrator (CVODE, ``cosim.plant.fmu_me``).
     """
 
     def __init__(self, path: str | Path, dac: Dac, interface: str = "cs", input_name: str = "u",
                  output_name: str = "y", parameters: dict[str, Any] | None = None,
                  rtol: float = 1e-10, atol: float = 1e-12, states: list[str] | None = None,
-                 method: str = "DOP853"):
+                 max_steps: int = 100_000, solver: str = "bdf"):
         import fmpy
-        from fmpy import read_model_description
 
+        # every check that needs only the model description, in the order a user fixes them: the file,
+        # the interface, the binary, input and output, parameters, states, and what the DAC needs
         self.path = Path(path)
         if not self.path.is_file():
             raise FileNotFoundError(f"plant.fmu: no FMU file at {self.path}")
-        self.md = md = read_model_description(str(self.path))
+        self.md = md = read_description(self.path)
         self.dac = dac
         self.interface = interface
         self.fmi3 = md.fmiVersion.startswith("3")
-        self.rtol, self.atol, self.method = rtol, atol, method
+        self.rtol, self.atol, self.max_steps, self.solver = rtol, atol, max_steps, solver
         self.kind = kind = md.coSimulation if interface == "cs" else md.modelExchange
         if kind is None:
             offered = [n for n, k in (("cs", md.coSimulation), ("me", md.modelExchange)) if k]
             raise FmuSetupError(f"plant.interface = {interface!r}: the FMU {md.modelName!r} offers only {offered}")
         check_binary(self.path, md)
-        self.input_derivatives = bool(interface == "cs" and not self.fmi3 and kind.canInterpolateInputs)
-        if interface == "cs" and dac.kind == "ideal":
-            raise FmuSetupError("dac.kind = 'ideal' cannot drive a Co-Simulation FMU (it sees one value per "
-                                "step); use dac.kind = 'foh' or 'zoh', or plant.interface = 'me'")
-        if interface == "cs" and dac.kind == "foh" and not self.input_derivatives:
-            raise FmuSetupError(f"dac.kind = 'foh' needs input derivatives (FMI 2.0 canInterpolateInputs), which "
-                                f"this FMI {md.fmiVersion} Co-Simulation FMU does not offer; use dac.kind = 'zoh'"
-                                + (" or plant.interface = 'me'" if md.modelExchange else ""))
+        self.parameters = dict(parameters or {})
         self.u_var = self._io_variable(input_name, "plant.input", "input")
         self.y_var = self._io_variable(output_name, "plant.output", "output")
-        self.parameters = dict(parameters or {})
-        self._param_vars = {n: resolve_variable(md, n, f"plant.parameters.{n}") for n in self.parameters}
+        self._param_vars = {n: self._parameter_variable(n, v) for n, v in self.parameters.items()}
+        self.states_given = bool(states)
         if states:
             self.states = [resolve_variable(md, n, "plant.states") for n in states]
             bad = [v.name for v in self.states if v.type not in REAL_TYPES]
             if bad:
                 raise FmuSetupError(f"plant.states: {bad} are not real variables")
         else:
-            self.states = discovered_states(md)
-            if not self.states:
-                raise FmuSetupError(f"the FMU {md.modelName!r} declares no continuous states: {NO_STATES_HINT}")
-        self.state_sizes = [variable_size(md, v, self.parameters) for v in self.states]
+            self.states = discovered_states(md)   # none: a static plant (y depends on u only), checked
+        self.state_sizes = [variable_size(md, v, self.parameters) for v in self.states]   # by identify
         self.n_states = int(sum(self.state_sizes))
+        self.input_derivatives = bool(interface == "cs" and not self.fmi3 and kind.canInterpolateInputs)
+        if interface == "cs" and dac.kind == "ideal":
+            raise FmuSetupError("dac.kind = 'ideal' cannot drive a Co-Simulation FMU (it sees one value per "
+                                "step); use dac.kind = 'foh' or 'zoh', or plant.interface = 'me'")
+        if interface == "cs" and dac.kind == "foh" and not self.input_derivatives:
+            why = ("FMI 3.0 Co-Simulation has no input derivatives (FMI 2.0's fmi2SetRealInputDerivatives was "
+                   "not carried over)" if self.fmi3 else
+                   "this FMI 2.0 Co-Simulation FMU has canInterpolateInputs = false")
+            raise FmuSetupError(f"dac.kind = 'foh' needs the input's slope on each step, and {why}; use "
+                                "dac.kind = 'zoh'" + (" or plant.interface = 'me'" if md.modelExchange else ""))
         self.me_states_are_sensor = interface == "me" and [v.name for v in self.states] == \
             [v.name for v in discovered_states(md)]
         self.can_get_set_state = bool(kind.canGetAndSetFMUstate)
@@ -102,9 +106,14 @@ class FmuPlant:
         fmpy.extract(str(self.path), self._unzip)
         try:
             self._start()
-        except Exception:
+        except (FmuError, FmuSetupError):
             self.close()
             raise
+        except Exception as e:  # noqa: BLE001 - fmpy raises bare Exceptions for a library or instance it cannot make
+            self.close()
+            raise FmuError(f"fmi{3 if self.fmi3 else 2}Instantiate", "failed", None, self.log,
+                           hint=f"{e}; the FMU's binary for this platform could not be loaded or instantiated "
+                                "(check it with the tool that exported it, or fmpy's `fmpy validate`)") from None
 
     def _io_variable(self, name: str, key: str, causality: str):
         md = self.md
@@ -123,6 +132,32 @@ class FmuPlant:
         if causality == "input" and var.causality != "input":
             raise FmuSetupError(f"{key} = {name!r} has causality {var.causality!r}, not 'input' "
                                 f"(inputs: {', '.join(real)})")
+        if causality == "output" and (var.causality not in ("output", "local") or var.variability in
+                                      ("constant", "fixed", "tunable")):
+            raise FmuSetupError(f"{key} = {name!r} is a {var.variability or ''} {var.causality} variable: it "
+                                f"does not follow the input, so there is nothing to control; choose an output "
+                                f"({', '.join(real)})")
+        size = variable_size(md, var, self.parameters)
+        if size != 1:
+            raise FmuSetupError(f"{key} = {name!r} is an FMI 3.0 array of {size} values; the plant's {causality} "
+                                f"is one scalar (scalar real {causality}s: "
+                                f"{', '.join(n for n in real if variable_size(md, resolve_variable(md, n, key)) == 1) or 'none'})")
+        return var
+
+    def _parameter_variable(self, name: str, value):
+        """The variable ``plant.parameters.NAME`` sets: one that can be set before the run, with as many
+        values as it has elements."""
+        var = resolve_variable(self.md, name, f"plant.parameters.{name}")
+        if var.causality in ("output", "calculatedParameter", "independent") or var.variability == "constant":
+            raise FmuSetupError(f"plant.parameters.{name}: {name!r} is a {var.variability} {var.causality} "
+                                "variable, which an FMU does not let anyone set; parameters are listed by "
+                                f"cosim probe {self.path.name}")
+        given = int(np.size(np.asarray(value, dtype=object)))
+        size = variable_size(self.md, var, self.parameters)
+        if given != size:
+            raise FmuSetupError(f"plant.parameters.{name}: {given} value{'s' if given != 1 else ''} for "
+                                f"{var.type}{f'[{size}]' if size != 1 else ''}; give {size} "
+                                f"({'a list, row-major' if size != 1 else 'one number'})")
         return var
 
     # -- the one place FMI failures are translated ------------------------------------------------
@@ -188,23 +223,13 @@ class FmuPlant:
             if initial_state is not None:
                 self._set_state_values(initial_state)
             self.fmu.exitInitializationMode()
-            if self.interface == "me":
-                self._event_iteration()
-                self.fmu.enterContinuousTimeMode()
-        self._bind_fast_calls()
+            self._bind_fast_calls()
+            if self.interface == "me":   # the FMU is in Event Mode: the initial event iteration
+                self.me.event_update(0.0, "initial", enter=False)
+                self._initial_next_event = self.me.next_event
         if self.can_get_set_state and initial_state is None:
             with self._guard("fmiGetFMUState"):
                 self._snapshot = self.fmu.getFMUState() if self.fmi3 else self.fmu.getFMUstate()
-
-    def _event_iteration(self):
-        if self.fmi3:
-            for _ in range(100):
-                if not self.fmu.updateDiscreteStates()[0]:
-                    break
-        else:
-            for _ in range(100):
-                if not self.fmu.newDiscreteStates()[0]:
-                    break
 
     def _set_by_name(self, name: str, value):
         var = self._param_vars.get(name) or resolve_variable(self.md, name, "variable")
@@ -257,6 +282,7 @@ class FmuPlant:
         if self.interface == "me":
             with self._guard("fmiSetTime"):
                 self.fmu.setTime(0.0)
+            self.me.next_event, self.me.z_signs = self._initial_next_event, None
         if initial_state is not None:
             if self.state_setting != "me":
                 raise FmuSetupError(f"the FMU {self.md.modelName!r} cannot be put into a chosen state "
@@ -280,6 +306,7 @@ class FmuPlant:
                 self.fmu.fmi3SetContinuousStates(self.fmu.component, buf, n)
             else:
                 self.fmu.fmi2SetContinuousStates(self.fmu.component, buf, n)
+        self.me.z_signs = None   # the discrete states may not fit the new x: iterate at the next start
 
     def _bind_fast_calls(self):
         """The per-step calls with pre-built ctypes arguments, one foreign call each (fmpy checks each
@@ -309,10 +336,10 @@ class FmuPlant:
                 self.set_du = lambda: f.fmi2SetRealInputDerivatives(c, vr_u, 1, order, self.du_buf)
                 self.do_step = lambda t, h: f.fmi2DoStep(c, t, h, True)
         if self.interface == "me":
-            self.n_me = (f.getNumberOfContinuousStates() if self.fmi3 else self.md.numberOfContinuousStates)
             needs = (getattr(self.kind, "needsCompletedIntegratorStep", True) if self.fmi3
                      else not getattr(self.kind, "completedIntegratorStepNotNeeded", False))
             self.needs_completed_step = bool(needs)
+            self.me = MeMaster(self)
 
     # -- the plant node ---------------------------------------------------------------------------
     def state(self) -> np.ndarray:
@@ -345,6 +372,9 @@ class FmuPlant:
             self.fmu.freeInstance()
         except Exception:  # noqa: BLE001
             pass
+        if getattr(self, "me", None) is not None:
+            self.me.cvode.close()
+            self.me = None
         self.fmu, self._snapshot = None, None
 
     def close(self):

@@ -1,85 +1,227 @@
-"""One period of a Model Exchange FMU: the project integrates ẋ = f(x, u(t)) itself with scipy's
-``solve_ivp`` (``method``, ``rtol``, ``atol`` of the plant) and evaluates u(t) from the DAC at the
-solver's own times, so any DAC kind (including ``ideal``) is fed exactly as configured."""
+"""One period of a Model Exchange FMU: the project is the master and integrates ẋ = f(x, u(t)) itself.
+
+The master loop is the standard one of the FMI standard (FMI 2.0 §3.2.3, FMI 3.0 §3.2.1; fmpy's
+``simulate_fmu`` runs the same loop), with CVODE (``cosim.plant.cvode``) as the integrator:
+
+* **no step crosses a kink of u**: a hold DAC (ZOH, FOH) is integrated knot interval by knot interval,
+  each with the interval's own u(t) = u_i + u̇_i (t − iτ), and the integrator restarts at every knot (a
+  multistep method's history does not carry over a jump of u or u̇); the ideal DAC is smooth, and is
+  split only at the switch to θ̂[k] when θ̂[k] arrives inside the period;
+* **state events**: the FMU's event indicators z(t) are root functions of the integration, so a sign
+  change is located in time, the FMU's event iteration runs there (``fmi2EnterEventMode`` and
+  ``fmi2NewDiscreteStates`` / ``fmi3UpdateDiscreteStates`` until converged) and the integration restarts
+  from the — possibly re-initialised — states;
+* **time events**: the next event time the FMU announces is a stop of the integration;
+* **input events**: where u jumps (a ZOH knot, the switch to θ̂[k], a new period), the indicators are
+  compared before and after the jump and an event iteration runs if one changed sign (a limiter on
+  u engages at once, not one integration step late);
+* **step events**: ``completedIntegratorStep`` is called at every stop and its request honoured.
+
+Outputs are read at the communication points iτ (left limits: the input of the interval that ends
+there) and at ``extra_times``.  Each event is counted in ``MeMaster.events``.
+"""
 from __future__ import annotations
 
 import ctypes
 
 import numpy as np
 
+from .cvode import Cvode, CvodeError
 from .errors import FmuError
 from .interface import DacOutput, PeriodTrace
 
+#: event iterations at one instant, and events in one period, before the model counts as chattering
+MAX_ITERATIONS, MAX_EVENTS_PER_PERIOD = 100, 10_000
+
+
+class MeMaster:
+    """The Model Exchange master of one FMU instance: integrator, event indicators, the next time event."""
+
+    def __init__(self, plant):
+        f, c = plant.fmu, plant.fmu.component
+        self.plant, self.f, self.c = plant, f, c
+        self.fmi3 = plant.fmi3
+        self.n = n = int(f.getNumberOfContinuousStates() if plant.fmi3 else plant.md.numberOfContinuousStates)
+        self.nz = nz = int(f.getNumberOfEventIndicators() if plant.fmi3 else plant.md.numberOfEventIndicators or 0)
+        self.set_time = f.fmi3SetTime if plant.fmi3 else f.fmi2SetTime
+        self.set_x = f.fmi3SetContinuousStates if plant.fmi3 else f.fmi2SetContinuousStates
+        self.get_x = f.fmi3GetContinuousStates if plant.fmi3 else f.fmi2GetContinuousStates
+        self.get_dx = f.fmi3GetContinuousStateDerivatives if plant.fmi3 else f.fmi2GetDerivatives
+        self.get_z = f.fmi3GetEventIndicators if plant.fmi3 else f.fmi2GetEventIndicators
+        self.z = (ctypes.c_double * max(nz, 1))()
+        self.x_buf = (ctypes.c_double * max(n, 1))()
+        self.next_event: float | None = None
+        self.z_signs: np.ndarray | None = None     # signs at the last stop; None: unknown (reset, states set)
+        self.events = {"initial": 0, "state": 0, "time": 0, "input": 0, "step": 0}
+        self.cvode = Cvode(n, nz, self._rhs, self._roots if nz else None, plant.rtol, plant.atol,
+                           plant.max_steps, plant.solver)
+        # the input of the interval being integrated: u(t) = value + slope (t − start), or a smooth function
+        self.value, self.slope, self.start, self.smooth = 0.0, 0.0, 0.0, None
+
+    # -- what CVODE calls -------------------------------------------------------------------------
+    def _u(self, t: float) -> float:
+        return self.smooth(t) if self.smooth is not None else self.value + self.slope * (t - self.start)
+
+    def _point(self, t: float, x_ptr) -> None:
+        self.set_time(self.c, t)
+        if self.n:
+            self.set_x(self.c, x_ptr, self.n)
+        self.plant.u_buf[0] = self._u(t)
+        self.plant.set_u()
+
+    def _rhs(self, t, x_ptr, dx_ptr):
+        self._point(t, x_ptr)
+        self.get_dx(self.c, dx_ptr, self.n)
+
+    def _roots(self, t, x_ptr, z_ptr):
+        self._point(t, x_ptr)
+        self.get_z(self.c, z_ptr, self.nz)
+
+    # -- the master's own steps -------------------------------------------------------------------
+    def at(self, t: float) -> None:
+        """Put the FMU at (t, x(t), u(t)) of the integration."""
+        self._point(t, self.cvode.x.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
+
+    def signs(self) -> np.ndarray:
+        self.get_z(self.c, self.z, self.nz)
+        return np.signbit(np.frombuffer(self.z, dtype=float, count=self.nz))
+
+    def event_update(self, t: float, kind: str, enter: bool = True) -> None:
+        """The event iteration at t (FMI: Event Mode until the discrete states converge), then a new
+        integration from the FMU's states; the FMU must be at (t, x, u) already."""
+        f = self.f
+        if enter:
+            f.enterEventMode()
+        for _ in range(MAX_ITERATIONS):
+            info = f.updateDiscreteStates() if self.fmi3 else f.newDiscreteStates()
+            needed, terminate, _, _, next_defined, next_time = info
+            if terminate:
+                raise FmuError("fmi3UpdateDiscreteStates" if self.fmi3 else "fmi2NewDiscreteStates",
+                               "terminateSimulation", self.plant.k, self.plant.log,
+                               hint=f"the FMU asked to end the simulation at t = {t:.6g} (an assertion or a "
+                                    "terminal condition of the model)")
+            if not needed:
+                break
+        else:
+            raise FmuError("fmi3UpdateDiscreteStates" if self.fmi3 else "fmi2NewDiscreteStates",
+                           "not converged", self.plant.k, self.plant.log,
+                           hint=f"the event iteration at t = {t:.6g} did not converge in {MAX_ITERATIONS} rounds")
+        self.next_event = float(next_time) if next_defined else None
+        f.enterContinuousTimeMode()
+        self.events[kind] += 1
+        self.restart(t)
+
+    def restart(self, t: float) -> None:
+        """A new integration from the FMU's current states at t."""
+        if self.n:
+            self.get_x(self.c, self.x_buf, self.n)
+        self.cvode.restart(t, np.frombuffer(self.x_buf, dtype=float, count=self.n) if self.n else None)
+        if self.nz:
+            self.z_signs = self.signs()
+
+    def set_input(self, value: float = 0.0, slope: float = 0.0, start: float = 0.0, smooth=None) -> None:
+        self.value, self.slope, self.start, self.smooth = value, slope, start, smooth
+
+    def jump(self, t: float, restart: bool) -> None:
+        """The input was just changed at t: an input event if an indicator changed sign, else (for a jump of
+        u or its slope) a new integration; ``z_signs`` None (after a reset) always iterates."""
+        self.at(t)
+        if self.nz and (self.z_signs is None or np.any(self.signs() != self.z_signs)):
+            self.event_update(t, "input")
+        elif restart:
+            self.restart(t)
+
+    def integrate(self, t: float, b: float, outputs: list[float], record) -> float:
+        """From t to the interval end b, reading y at ``outputs`` (absolute times in (t, b]); returns b."""
+        out = iter(outputs)
+        target = next(out, None)
+        events = 0
+        tol = 1e-12 * max(1.0, abs(b))
+        while t < b - tol:
+            stop = b if self.next_event is None or self.next_event >= b - tol else max(self.next_event, t)
+            tout = min(target if target is not None else b, stop)
+            t, crossed = self.cvode.advance(tout, stop)
+            self.at(t)
+            while target is not None and abs(t - target) <= tol:   # (several times may round to one t)
+                record(target)
+                target = next(out, None)
+            step_event = False
+            if self.plant.needs_completed_step:
+                step_event, terminate = self.f.completedIntegratorStep()
+                if terminate:
+                    raise FmuError("completedIntegratorStep", "terminateSimulation", self.plant.k, self.plant.log)
+            if crossed is not None:
+                self.event_update(t, "state")
+            elif self.next_event is not None and t >= self.next_event - tol:
+                self.event_update(t, "time")
+            elif step_event:
+                self.event_update(t, "step")
+            else:
+                continue
+            events += 1
+            if events > MAX_EVENTS_PER_PERIOD:
+                raise FmuError("fmi2GetEventIndicators", "chattering", self.plant.k, self.plant.log,
+                               hint=f"more than {MAX_EVENTS_PER_PERIOD} events in one interval up to "
+                                    f"t = {t:.6g}: the model switches without end (chattering)")
+        while target is not None:      # outputs within the tolerance of b, after b was reached
+            record(target)
+            target = next(out, None)
+        if self.nz:
+            self.z_signs = self.signs()
+        return b
+
 
 def advance_me(plant, k: int, u: DacOutput, extra_times) -> PeriodTrace:
-    """Model Exchange: integrate ẋ = f(x, u(t)) over period k with ``solve_ivp``, u(t) evaluated from the
-    DAC at the solver's own times; outputs at the L+1 communication points (and ``extra_times``)."""
-    from scipy.integrate import solve_ivp
-    L, tau = u.dac.steps_per_period, u.dac.step
-    T = u.dac.basis.period
-    t0 = k * T
-    n = plant.n_me
-    x_buf = (ctypes.c_double * n)()
-    dx_buf = (ctypes.c_double * n)()
-    f, c = plant.fmu, plant.fmu.component
+    """Model Exchange: period k by the master loop above; y at the L+1 communication points (and at
+    ``extra_times`` ∈ [0, T] relative to the period start)."""
+    me: MeMaster = plant.me
     dac = u.dac
-    u_of = u.evaluator()
-    set_time = f.fmi3SetTime if plant.fmi3 else f.fmi2SetTime
-    set_x = f.fmi3SetContinuousStates if plant.fmi3 else f.fmi2SetContinuousStates
-    get_x = f.fmi3GetContinuousStates if plant.fmi3 else f.fmi2GetContinuousStates
-    get_dx = f.fmi3GetContinuousStateDerivatives if plant.fmi3 else f.fmi2GetDerivatives
-
-    def set_point(t, x, u_fn=u_of):
-        set_time(c, t)
-        x_buf[:] = list(x)
-        set_x(c, x_buf, n)
-        # left limit at the period end: the DAC of period k only knows θ̂[k]
-        plant.u_buf[0] = u_fn(min(t - t0, T))
-        plant.set_u()
-
-    def rhs_with(u_fn):
-        def rhs(t, x):
-            set_point(t, x, u_fn)
-            get_dx(c, dx_buf, n)
-            return np.frombuffer(dx_buf, dtype=float).copy()
-        return rhs
-
-    get_x(c, x_buf, n)
-    x0 = np.frombuffer(x_buf, dtype=float).copy()
+    L, tau, T = dac.steps_per_period, dac.step, dac.basis.period
+    t0 = k * T
     rel = np.arange(L + 1) * tau
     if extra_times is not None:
         rel = np.union1d(rel, np.clip(np.asarray(extra_times, dtype=float), 0.0, T))
-    t_eval = t0 + rel
-    # Hold DACs have kinks at the knots: the step is capped at τ there; ideal is smooth.  A switch to
-    # θ̂[k] inside the period (a delayed arrival) is a jump: integrate up to it and on from it, the
-    # second piece with θ̂[k]'s own u(t) so no solver stage sees the pre-arrival value after the switch.
-    max_step = tau if dac.kind != "ideal" else np.inf
-    end = rel[-1]
-    pieces = [(0.0, end, u_of)]
-    if 0 < u.switch < L:
-        pieces = [(0.0, u.switch_time, u_of), (u.switch_time, end, dac.evaluator(u.theta_real))]
-    states = np.empty((x0.size, len(t_eval)))
-    x_start = x0
-    for a, b, u_fn in pieces:
-        sel = (rel >= a) & (rel <= b) if a == 0.0 else (rel > a) & (rel <= b)
-        ts = t_eval[sel] if a == 0.0 else np.concatenate([[t0 + a], t_eval[sel]])
-        sol = solve_ivp(rhs_with(u_fn), (t0 + a, t0 + b), x_start, method=plant.method, t_eval=ts,
-                        rtol=plant.rtol, atol=plant.atol, max_step=max_step)
-        if not sol.success:
-            raise FmuError("solve_ivp", "error", k, plant.log + [sol.message])
-        states[:, sel] = sol.y if a == 0.0 else sol.y[:, 1:]
-        x_start = sol.y[:, -1]
-    y_all = np.empty(len(t_eval))
-    for i, t in enumerate(t_eval):
-        set_point(t, states[:, i])
+    times = (t0 + rel).tolist()       # distinct relative times can round to one absolute time
+    y_at: dict[float, float] = {}
+
+    def record(t: float) -> None:
         plant.get_y()
-        y_all[i] = plant.y_buf[0]
-    set_point(t_eval[-1], states[:, -1])   # leave the FMU at the period end
-    if plant.needs_completed_step:
-        f.completedIntegratorStep()
+        y_at[t] = plant.y_buf[0]
+
+    # the intervals with their own u(t): knot intervals for a hold DAC, around the switch for the ideal one
+    if dac.kind == "ideal":
+        pre, post = dac.evaluator(u.pre_real) if u.switch else None, dac.evaluator(u.theta_real)
+        cut = u.switch_time if 0 < u.switch < L else None
+        pieces = ([(0.0, cut, dict(smooth=lambda t: pre(t - t0))), (cut, T, dict(smooth=lambda t: post(t - t0)))]
+                  if cut is not None else [(0.0, T, dict(smooth=lambda t: post(t - t0)))])
+    else:
+        values, slopes = u.values.tolist(), u.slopes.tolist()
+        pieces = [(i * tau, (i + 1) * tau, dict(value=values[i], slope=slopes[i], start=t0 + i * tau))
+                  for i in range(L)]
+        pieces[-1] = (pieces[-1][0], T, pieces[-1][2])      # the period ends at T exactly
+    try:
+        me.set_input(**pieces[0][2])
+        me.restart(t0)                    # the states may have been set since the last period
+        me.jump(t0, restart=False)
+        record(times[0])
+        j = 1
+        for i, (a, b, inp) in enumerate(pieces):
+            if i:
+                me.set_input(**inp)
+                me.jump(t0 + a, restart=True)
+            end = t0 + b
+            stop_j = j
+            while stop_j < len(times) and times[stop_j] <= end + 1e-12 * max(1.0, abs(end)):
+                stop_j += 1
+            me.integrate(t0 + a, end, times[j:stop_j], record)
+            j = stop_j
+    except CvodeError as e:
+        raise FmuError("CVode", "error", k, plant.log + [str(e)],
+                       hint="the Model Exchange integration failed; try plant.rtol/plant.atol, or check the "
+                            "model's free response (cosim probe --identify)") from None
+    y_all = np.array([y_at[t] for t in times])
     grid_idx = np.searchsorted(rel, np.arange(L + 1) * tau)
     y_extra = None
     if extra_times is not None:
         y_extra = y_all[np.searchsorted(rel, np.clip(np.asarray(extra_times, dtype=float), 0.0, T))]
-    u_grid = u.input_at(np.arange(L + 1) * tau)
-    return PeriodTrace(y=y_all[grid_idx], u=u_grid, y_extra=y_extra)
+    return PeriodTrace(y=y_all[grid_idx], u=u.input_at(np.arange(L + 1) * tau), y_extra=y_extra)

@@ -25,23 +25,29 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from ..model.basis import Basis
 from ..model.dac import Dac
+from .description import STATES_OPTIONS
 from .errors import FmuSetupError
 from .fmu import FmuPlant
 from .interface import DacOutput
+from .model_checks import REFINE, finite_and_responsive, nonlinearity_causes, step_findings
 from ..model.lti import PeriodModel, StateSpace
 
 #: relative superposition/scaling residual above which the plant counts as nonlinear
 LINEARITY_TOLERANCE = 1e-6
 
 
-class NonlinearPlantWarning(UserWarning):
-    """The FMU failed the linearity checks: the loop runs on the identified linearisation."""
+class PlantModelWarning(UserWarning):
+    """A finding of the checks on the identified model (``cosim.plant.model_checks``) that does not stop the run."""
+
+
+class NonlinearPlantWarning(PlantModelWarning):
+    """The FMU failed the linearity checks (or is affine): the loop runs on the identified linearisation."""
 
 
 def _rel(a: np.ndarray, b: np.ndarray) -> float:
@@ -101,7 +107,15 @@ class IdentifiedModel:
         if "G_error" in r:
             out.append(f"vs (A,b,c,d) relative error G {r['G_error']:.2e}, H {r['H_error']:.2e}, "
                        f"A_T {r['A_T_error']:.2e}, Γ_T {r['Gamma_T_error']:.2e}")
-        out.append(f"spectrum     |eig(A_T)| max {np.max(np.abs(np.linalg.eigvals(self.A_T))):.4g}")
+        if self.A_T.size:
+            out.append(f"spectrum     |eig(A_T)| max {r['rho_A_T']:.4g}")
+        if r.get("step_dependence") is not None:
+            out.append(f"step check   a probe period at τ/{REFINE} changes the end state by {r['step_dependence']:.2g} "
+                       "(relative; the exporter's solver at the communication step)")
+        if r.get("events"):
+            out.append(f"events       {r['events']} handled during the probes (Model Exchange)")
+        for text in r.get("stop", []):
+            out.append(f"UNFIT        {text}")
         return out
 
 
@@ -119,12 +133,13 @@ def _real_dac(dac: Dac) -> Dac:
 
 def identify(plant: FmuPlant, dac: Dac, times: np.ndarray | None = None, amplitude: float = 1.0,
              known: StateSpace | None = None, seed: int = 0, state_method: str = "auto",
-             warn: bool = True) -> IdentifiedModel:
+             warn: bool = True, progress: Callable[[int, int], None] | None = None) -> IdentifiedModel:
     """Probe ``plant`` (reset between probes) and return the identified model.
 
     ``times``: the controller's sample times (relative to the period start) to identify besides
     the communication grid.  ``state_method``: 'auto' (set states if possible, else reached),
-    'set' or 'reached'.  ``known``: (A, b, c, d) to compare against.
+    'set' or 'reached'.  ``known``: (A, b, c, d) to compare against.  ``progress(done, total)``: after
+    each probe, in probe periods (the total is the plan; the step check may add n + 1 refined probes).
     """
     rdac = _real_dac(dac)
     T, L = dac.basis.period, dac.steps_per_period
@@ -132,22 +147,30 @@ def identify(plant: FmuPlant, dac: Dac, times: np.ndarray | None = None, amplitu
     all_times = grid if times is None else np.union1d(grid, np.clip(np.asarray(times, dtype=float), 0, T))
     N, n = dac.basis.n_coeffs, plant.n_states
     method = state_method
-    if method == "auto":
+    if n == 0:
+        method = "static"      # no states: y depends on this period's input only (checked below)
+    elif method == "auto":
         method = "set" if plant.state_setting else "reached"
     if method == "set" and not plant.state_setting:
         raise FmuSetupError(f"the FMU {plant.md.modelName!r} cannot be put into a chosen state (its states are "
                             "not Model Exchange states and take no start values); use state_method='reached'")
-    two = method == "reached"
+    two = method in ("reached", "static")
     count = [0]
+    events = [0]
+    planned = (1 + two) * (1 + N + (n if method == "set" else 0) + 2 + (2 if plant.interface == "cs" else 0))
 
-    def run(theta: np.ndarray, x0: np.ndarray | None = None) -> _Run:
+    def run(theta: np.ndarray, x0: np.ndarray | None = None, dac_used: Dac = rdac) -> _Run:
         plant.reset(initial_state=x0)
         count[0] += 1 + two
-        tr = plant.advance(0, DacOutput.of(rdac, theta), extra_times=all_times)
+        before = _events(plant)
+        tr = plant.advance(0, DacOutput.of(dac_used, theta), extra_times=all_times)
+        events[0] += _events(plant) - before
         r = _Run(tr.y_extra.copy(), plant.state())
         if two:
-            tr2 = plant.advance(1, DacOutput.of(rdac, np.zeros(N)), extra_times=all_times)
+            tr2 = plant.advance(1, DacOutput.of(dac_used, np.zeros(N)), extra_times=all_times)
             r.y2, r.x2 = tr2.y_extra.copy(), plant.state()
+        if progress:
+            progress(count[0], max(planned, count[0]))
         return r
 
     zero = np.zeros(N)
@@ -160,11 +183,24 @@ def identify(plant: FmuPlant, dac: Dac, times: np.ndarray | None = None, amplitu
     report: dict[str, Any] = {"state_method": "set through " + ("Model Exchange states" if plant.state_setting == "me"
                                                                 else "start values")
                               if method == "set" else "reached states (ΔX₁ = Γ_T)", "amplitude": a}
-    if method == "set":
+    if method == "static":
+        H, A_T = np.zeros((len(all_times), 0)), np.zeros((0, 0))
+        memory = max(float(np.max(np.abs(p.y2 - base.y2))) for p in probes)
+        scale = float(np.max(np.abs(G))) * a
+        if memory > 1e-6 * max(scale, 1e-300):
+            raise FmuSetupError(f"the FMU {plant.md.modelName!r} declares no continuous states, but its output "
+                                f"still moves a period after a probe input ended (|Δy| = {memory:.3g} against "
+                                f"{scale:.3g} during the probe): it has memory the sensor cannot read. "
+                                + STATES_OPTIONS)
+        offset = float(np.max(np.abs(base.y)))
+        report["state_method"] = "none (a static plant: no states, checked to have no memory)"
+    elif method == "set":
         free = [run(zero, a * np.eye(n)[i]) for i in range(n)]
         H = np.column_stack([(f.y - base.y) / a for f in free])
         A_T = np.column_stack([(f.x1 - base.x1) / a for f in free])
         offset = float(np.max(np.abs(base.y)))
+    elif not np.all(np.isfinite(Gamma_T)):     # the probes blew up: model_checks stops the run
+        H, A_T, offset = np.full((len(all_times), n), np.nan), np.full((n, n), np.nan), float("nan")
     else:
         dX1 = Gamma_T * a
         sv = np.linalg.svd(dX1, compute_uv=False)
@@ -196,30 +232,77 @@ def identify(plant: FmuPlant, dac: Dac, times: np.ndarray | None = None, amplitu
     if two:  # the reached-state identity: free response after the combo period
         superposition = max(superposition, _rel(combo.y2 - base.y2, H @ (combo.x1 - base.x1)))
     linear = max(superposition, scaling) <= LINEARITY_TOLERANCE
+    rho = float(np.max(np.abs(np.linalg.eigvals(A_T)))) if n and np.all(np.isfinite(A_T)) else 0.0
+    name = plant.md.modelName
+    findings = finite_and_responsive(name, G, H, A_T, plant.u_var.name, plant.y_var.name)
+    dependence = None
+    if not findings and plant.interface == "cs":
+        dependence, rho_refined = _step_dependence(plant, rdac, a, x_zero, method, run)
+        findings += step_findings(name, dependence, rho, rho_refined, L, plant.md.modelExchange is not None)
+    elif not findings and rho > 1.0:
+        findings += step_findings(name, 0.0, rho, None, L, False)
     report.update(superposition=superposition, scaling=scaling, offset=offset, linear=linear,
                   probes=count[0], n_states=n, n_coeffs=N, tolerance=LINEARITY_TOLERANCE,
-                  fmu=plant.md.modelName, interface=plant.interface)
+                  fmu=name, interface=plant.interface, rho_A_T=rho, step_dependence=dependence,
+                  events=events[0], stop=[f.text for f in findings if f.severity == "stop"],
+                  checks=[f.text for f in findings if f.severity == "warn"])
     if known is not None:
         ref = PeriodModel(known, rdac)
         report.update(G_error=_rel(G, ref.G(all_times)), H_error=_rel(H, ref.H(all_times)),
                       A_T_error=float(np.linalg.norm(A_T - ref.A_T) / max(1.0, np.linalg.norm(ref.A_T))), Gamma_T_error=_rel(Gamma_T, ref.Gamma_T))
     scale = float(np.max(np.abs(G))) if G.size else 1.0
-    if offset > 1e-9 * max(scale, 1e-300):
+    if offset > 1e-9 * max(scale, 1e-300) and not report["stop"]:
         report["offset_warning"] = (
             f"plant FMU {plant.md.modelName!r} is affine: from x = 0 with u = 0 its output reaches "
             f"|y| = {offset:.3g}; the controller's model y = H x + G θ has no offset term. Move the operating "
             "point to the origin with plant.parameters (e.g. rest positions or reference levels)")
         if warn:
             warnings.warn(report["offset_warning"], NonlinearPlantWarning, stacklevel=2)
-    if not linear:
-        report["warning"] = (f"plant FMU {plant.md.modelName!r} is not linear: superposition residual "
-                             f"{superposition:.2e}, scaling residual {scaling:.2e} (relative, tolerance "
-                             f"{LINEARITY_TOLERANCE:g}; probes of amplitude {a:g} around x = 0, u = 0); the "
-                             "controller runs on the linearisation identified at that amplitude")
+    if not linear and not report["stop"]:
+        causes = nonlinearity_causes(events[0], dependence, bool(plant.states_given),
+                                     [v.name for v in plant.states])
+        report["warning"] = (f"plant FMU {name!r} is not linear: superposition residual {superposition:.2e}, "
+                             f"scaling residual {scaling:.2e} (relative, tolerance {LINEARITY_TOLERANCE:g}; probes "
+                             f"of amplitude {a:g} around x = 0, u = 0). Likely cause"
+                             + ("s, most likely first: " if len(causes) > 1 else ": ")
+                             + "; ".join(f"({i + 1}) {c}" for i, c in enumerate(causes)))
         if warn:
             warnings.warn(report["warning"], NonlinearPlantWarning, stacklevel=2)
+    if warn:
+        for text in report["checks"]:
+            warnings.warn(text, PlantModelWarning, stacklevel=2)
     plant.reset()
     return IdentifiedModel(dac, all_times, G, H, A_T, Gamma_T, report)
+
+
+def _events(plant: FmuPlant) -> int:
+    """Events the Model Exchange master has handled on this instance since it was made (not the initial one)."""
+    me = getattr(plant, "me", None)
+    return 0 if me is None else sum(v for kind, v in me.events.items() if kind != "initial")
+
+
+def _step_dependence(plant: FmuPlant, rdac: Dac, a: float, x_zero, method: str, run) -> tuple[float, float | None]:
+    """How much a probe period's result changes at τ/REFINE (``model_checks``): θ = a·e₀ is a constant
+    input, the same for every DAC and step, so what changes is the FMU's solver alone.  The refined
+    |eig(A_T)| when the states can be set and the change is large enough to matter."""
+    from .model_checks import STEP_WARN
+    fine = replace(rdac, steps_per_period=REFINE * rdac.steps_per_period)
+    theta = a * np.eye(rdac.basis.n_coeffs)[0]
+    coarse, refined = run(theta, x_zero), run(theta, x_zero, dac_used=fine)
+    v, w = np.append(coarse.x1, coarse.y), np.append(refined.x1, refined.y)
+    with np.errstate(all="ignore"):
+        dependence = float(np.linalg.norm(v - w) / max(np.linalg.norm(w), 1e-300))
+    if not np.isfinite(dependence):
+        dependence = np.inf
+    rho_refined = None
+    if method == "set" and dependence > STEP_WARN:
+        n = plant.n_states
+        zero = np.zeros(rdac.basis.n_coeffs)
+        base = run(zero, np.zeros(n), dac_used=fine)
+        cols = [(run(zero, a * np.eye(n)[i], dac_used=fine).x1 - base.x1) / a for i in range(n)]
+        A_fine = np.column_stack(cols)
+        rho_refined = float(np.max(np.abs(np.linalg.eigvals(A_fine)))) if np.all(np.isfinite(A_fine)) else np.inf
+    return dependence, rho_refined
 
 
 def plant_state_after_reset(plant: FmuPlant) -> np.ndarray:

@@ -104,7 +104,10 @@ def test_fmu_error_at_period_k_keeps_the_log(fmu2, dac):
 
 def test_cs_foh_needs_input_derivatives(dac, tmp_path):
     fmu3 = build_plant_fmu("3.0", 2, tmp_path)
-    with pytest.raises(FmuSetupError, match="needs input derivatives.*plant.interface = 'me'"):
+    with pytest.raises(FmuSetupError, match="FMI 3.0 Co-Simulation has no input derivatives.*plant.interface = 'me'") as e:
+        FmuPlant(fmu3, dac, interface="cs")
+    assert "canInterpolateInputs" not in str(e.value)     # the FMI 2.0 flag is not the FMI 3.0 reason
+    with pytest.raises(FmuSetupError):
         FmuPlant(fmu3, dac, interface="cs")
 
 

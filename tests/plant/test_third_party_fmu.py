@@ -28,6 +28,8 @@ from cosim.plant.identify import identify
 from cosim.loop import run
 from cosim.model.lti import StateSpace, paper_plant
 
+from .exported_fmus import export_pythonfmu3
+
 T = 2 * np.pi
 M = 2
 TIMES = sample_times(T, 2 * M + 1, "open")
@@ -104,11 +106,7 @@ class PaperPlant3(Fmi3SlaveBase, ModelExchange, CoSimulation):
 
 @pytest.fixture(scope="module")
 def plant3(tmp_path_factory):
-    builder = pytest.importorskip("pythonfmu3").FmuBuilder
-    tmp = tmp_path_factory.mktemp("pythonfmu3")
-    script = tmp / "PaperPlant3.py"
-    script.write_text(PLANT3_SOURCE)
-    return Path(builder.build_FMU(script, dest=tmp, needsExecutionTool="false"))
+    return export_pythonfmu3(PLANT3_SOURCE, "PaperPlant3", tmp_path_factory.mktemp("pythonfmu3"))
 
 
 def test_openmodelica_fmu_interface(mass_damper):
@@ -126,11 +124,12 @@ def test_openmodelica_fmu_identified(mass_damper, interface, kind, steps):
     plant = FmuPlant(mass_damper, dac, interface=interface, input_name="f", output_name="y",
                      parameters=MASS_DAMPER, rtol=1e-9, atol=1e-11)
     try:
-        model = identify(plant, dac, TIMES, known=MASS_DAMPER_SS)
+        model = identify(plant, dac, TIMES, known=MASS_DAMPER_SS, warn=False)
     finally:
         plant.close()
     r = model.report
     assert r["linear"] and r["offset"] < 1e-9
+    assert bool(r["checks"]) == (interface == "cs")     # CS: Euler's step dependence is reported
     tol = 1e-6 if interface == "me" else 5e-2   # Euler at τ = T/400: measured G 7.6e-3, H 2.4e-2
     assert r["G_error"] < tol and r["H_error"] < tol, r
 
@@ -190,13 +189,20 @@ def test_pythonfmu3_me_identified(plant3):
     assert model.report["G_error"] < 1e-6 and model.report["H_error"] < 1e-6
 
 
-def test_fmu_without_states_says_so(tmp_path):
+def test_fmu_without_states_is_a_static_plant_checked_by_identification(tmp_path):
+    """FMU3Model (PythonFMU3 0.2.2) declares no states: it is accepted as a static plant, and the
+    identification then finds that its output does not follow its input (G = 0) and stops the run."""
     fmu = _gemseo_fmu("FMU3Model.fmu", tmp_path)
     d = describe(fmu)
     assert d.fmi_version == "3.0" and d.states == []
     assert "plant.states" in "\n".join(d.lines())
     dac = Dac(Basis(T, M, "complex"), "zoh", 20)
-    with pytest.raises(FmuSetupError, match=r"declares no continuous states.*plant.states = \[\"name\""):
-        FmuPlant(fmu, dac, interface="cs", input_name="input", output_name="output")
+    plant = FmuPlant(fmu, dac, interface="cs", input_name="input", output_name="output")
+    try:
+        assert plant.n_states == 0
+        model = identify(plant, dac, TIMES, warn=False)
+    finally:
+        plant.close()
+    assert model.report["stop"] and "does not respond to 'input'" in model.report["stop"][0]
     with pytest.raises(FmuSetupError, match=r"plant.output: 'outptu'.*closest matches: output"):
         FmuPlant(fmu, dac, interface="cs", input_name="input", output_name="outptu")

@@ -1,0 +1,146 @@
+"""CVODE (SUNDIALS 7: variable-order BDF, dense Newton solver, root finding) through the ctypes bindings
+that ship with fmpy, for the Model Exchange master loop of ``cosim.plant.fmu_me``.
+
+The caller's right-hand side and root functions read and write the solver's vectors through raw
+``double*`` pointers, so one evaluation is the FMU's own calls and nothing else.  ``advance(tout, tstop)``
+integrates towards ``tout`` without ever stepping past ``tstop`` (``CVodeSetStopTime``): the master puts
+``tstop`` at the next point where the input or the model may jump (a DAC knot, a time event), so no
+step crosses a kink.  Roots of the event indicators are located by CVODE (the Illinois
+algorithm, Hindmarsh et al. 2005, "SUNDIALS", ACM TOMS 31(3) §2.1).  ``restart(t, x)`` begins a new
+integration (after an event or a jump: the multistep history does not survive either).
+"""
+from __future__ import annotations
+
+from ctypes import byref, c_double, c_int, c_void_p
+from typing import Callable
+
+import numpy as np
+
+#: CVODE's return flags that are not failures
+_SUCCESS, _TSTOP_RETURN, _ROOT_RETURN = 0, 1, 2
+
+
+class CvodeError(RuntimeError):
+    """CVODE failed: ``flag`` is its return code, ``message`` what its error handler reported."""
+
+    def __init__(self, flag: int, t: float, message: str):
+        self.flag, self.t = flag, t
+        what = {-1: "took the maximum number of internal steps (plant.max_steps) without reaching the next "
+                    "stop: the model is very stiff, explodes, or chatters",
+                -3: "could not meet the error test: the model is discontinuous without event indicators, "
+                    "or explodes",
+                -4: "the Newton iteration did not converge (stiff or exploding model)"}.get(flag, message)
+        super().__init__(f"CVODE flag {flag} at t = {t:.6g}: {what}")
+
+
+def _bindings():
+    from fmpy.sundials import cvode, cvode_ls, nvector_serial, sunlinsol_dense, sunmatrix_dense
+    from fmpy.sundials.libraries import sundials_cvode
+    from fmpy.sundials.sundials_context import SUNContext_Create, SUNContext_PushErrHandler
+    from fmpy.sundials.sundials_types import SUNContext, SUNErrHandlerFn
+    set_stop = sundials_cvode.CVodeSetStopTime
+    set_stop.argtypes, set_stop.restype = [c_void_p, c_double], c_int
+    return dict(cv=cvode, ls=cvode_ls, nv=nvector_serial, lsd=sunlinsol_dense, md=sunmatrix_dense,
+                set_stop=set_stop, ctx_create=SUNContext_Create, push_err=SUNContext_PushErrHandler,
+                SUNContext=SUNContext, err_fn=SUNErrHandlerFn)
+
+
+class Cvode:
+    """One CVODE integrator of ``n`` states (n = 0: a dummy state, for FMUs without continuous states) with
+    ``nz`` root functions; ``method`` 'bdf' (orders 1–5, for stiff models) or 'adams' (orders 1–12,
+    fewer evaluations on non-stiff ones).
+
+    ``rhs(t, x, dx)`` and ``roots(t, x, z)`` receive ``double*`` pointers (n, n and nz long)."""
+
+    def __init__(self, n: int, nz: int, rhs: Callable, roots: Callable | None, rtol: float, atol: float,
+                 max_steps: int = 100_000, method: str = "bdf"):
+        b = _bindings()
+        cv, nv = b["cv"], b["nv"]
+        self._b = b
+        self.n, self.nz, self.discrete = max(n, 1), nz, n == 0
+        self.errors: list[str] = []
+        self.ctx = b["SUNContext"]()
+        if b["ctx_create"](0, byref(self.ctx)) != 0:   # SUN_COMM_NULL
+            raise CvodeError(-99, 0.0, "SUNContext_Create failed")
+        self._err = b["err_fn"](self._on_error)
+        b["push_err"](self.ctx, self._err, None)
+        self.y = nv.N_VNew_Serial(self.n, self.ctx)
+        self.x = np.ctypeslib.as_array(nv.NV_DATA_S(self.y), (self.n,))
+        abstol = nv.N_VNew_Serial(self.n, self.ctx)
+        np.ctypeslib.as_array(nv.NV_DATA_S(abstol), (self.n,))[:] = atol
+        data = nv.NV_DATA_S
+        if self.discrete:
+            def f(t, y, ydot, _):
+                data(ydot)[0] = 0.0
+                return 0
+        else:
+            def f(t, y, ydot, _):
+                try:
+                    rhs(t, data(y), data(ydot))
+                except Exception as e:  # noqa: BLE001 - an FMI failure in a callback stops CVODE, not Python
+                    self.callback_error = e
+                    return -1
+                return 0
+
+        def g(t, y, gout, _):
+            try:
+                roots(t, data(y), gout)
+            except Exception as e:  # noqa: BLE001
+                self.callback_error = e
+                return -1
+            return 0
+        self.callback_error: Exception | None = None
+        self._f, self._g = cv.CVRhsFn(f), cv.CVRootFn(g)
+        self.mem = cv.CVodeCreate(cv.CV_ADAMS if method == "adams" else cv.CV_BDF, self.ctx)
+        self._check(cv.CVodeInit(self.mem, self._f, 0.0, self.y), 0.0)
+        self._check(cv.CVodeSVtolerances(self.mem, rtol, abstol), 0.0)
+        if nz and roots is not None:
+            self._check(cv.CVodeRootInit(self.mem, nz, self._g), 0.0)
+            cv.CVodeSetNoInactiveRootWarn(self.mem)
+        self.A = b["md"].SUNDenseMatrix(self.n, self.n, self.ctx)
+        self.LS = b["lsd"].SUNLinSol_Dense(self.y, self.A, self.ctx)
+        self._check(b["ls"].CVodeSetLinearSolver(self.mem, self.LS, self.A), 0.0)
+        self._check(cv.CVodeSetMaxNumSteps(self.mem, max_steps), 0.0)
+        self.root_info = (c_int * max(nz, 1))()
+        self._tret = c_double()
+        self._abstol = abstol
+
+    def _on_error(self, line, func, file, msg, code, data, ctx):
+        self.errors.append((func or b"").decode() + ": " + (msg or b"").decode())
+
+    def _check(self, flag: int, t: float) -> int:
+        if flag < 0:
+            if self.callback_error is not None:
+                err, self.callback_error = self.callback_error, None
+                raise err
+            raise CvodeError(flag, t, self.errors[-1] if self.errors else "")
+        return flag
+
+    def restart(self, t: float, x: np.ndarray | None = None) -> None:
+        """A new integration from (t, x): after an event, a jump of the input, or states set from outside."""
+        if x is not None and not self.discrete:
+            self.x[:] = x
+        self._check(self._b["cv"].CVodeReInit(self.mem, t, self.y), t)
+
+    def advance(self, tout: float, tstop: float) -> tuple[float, np.ndarray | None]:
+        """Integrate to ``tout`` (≤ ``tstop``, never past it); (t reached, the indicators that crossed or None).
+        ``self.x`` holds the state at the returned t."""
+        cv = self._b["cv"]
+        self._check(self._b["set_stop"](self.mem, tstop), tout)
+        flag = self._check(cv.CVode(self.mem, tout, self.y, byref(self._tret), cv.CV_NORMAL), tout)
+        if flag == _ROOT_RETURN:
+            self._check(cv.CVodeGetRootInfo(self.mem, self.root_info), tout)
+            return self._tret.value, np.ctypeslib.as_array(self.root_info)[: self.nz].copy()
+        return self._tret.value, None
+
+    def close(self) -> None:
+        if getattr(self, "mem", None) is not None:
+            self._b["cv"].CVodeFree(byref(c_void_p(self.mem)))
+            self.mem = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+

@@ -1,0 +1,72 @@
+"""Does the loop control?  The open loop on the same plant path, and the verdict ``poor``.
+
+A run that completes is not yet a loop that works.  Two measured facts decide it:
+
+* **the open loop**: the same plant node (the same FMU, interface, DAC and steps, or the exact map),
+  from the same initial state, driven with u = 0 for the same periods; its error e = y − r has
+  RMS_open (paper eq. for the RMS, Simpson weights).  A loop whose RMS is not below RMS_open does no
+  better than sending nothing;
+* **the error's trend**: with P ≥ ``MIN_PERIODS`` periods, the mean ‖e_k‖² of the last quarter against
+  that of the second quarter (the first holds the start-up transient).  A ratio above ``GROWTH``
+  (the RMS doubled) is an error that grows.
+
+Either makes the verdict ``poor`` (after ``failed`` and ``unstable``, which end a run early).
+"""
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+
+from .model.metrics import rms, simpson_weights
+from .plant.interface import DacOutput
+
+#: the last quarter's mean ‖e‖² over the second quarter's above which the error grows (RMS × 2)
+GROWTH = 4.0
+#: fewer periods than this give no trend
+MIN_PERIODS = 8
+
+
+def open_loop(plant, dac, reference: Callable[[np.ndarray], np.ndarray], periods: int) -> list[float]:
+    """‖e_k‖² with u = 0 on ``plant`` (a fresh plant node), period by period; stops once not finite."""
+    L, T = dac.steps_per_period, dac.basis.period
+    weights = simpson_weights(L, dac.step)
+    zero = DacOutput.of(dac, np.zeros(dac.basis.n_coeffs))
+    out: list[float] = []
+    with np.errstate(all="ignore"):
+        for k in range(periods):
+            e = plant.advance(k, zero).y - reference(k * T + dac.knot_times)
+            out.append(float(weights @ (e * e)))
+            if not np.isfinite(out[-1]):
+                break
+    return out
+
+
+def growth(error_sq: list[float]) -> float | None:
+    """Mean ‖e‖² of the last quarter over the second quarter (None below ``MIN_PERIODS`` periods)."""
+    P = len(error_sq)
+    if P < MIN_PERIODS:
+        return None
+    q = P // 4
+    early, late = float(np.mean(error_sq[q:2 * q])), float(np.mean(error_sq[-q:]))
+    return late / early if early > 0 else (np.inf if late > 0 else 1.0)
+
+
+def judge(error_sq: list[float], open_error_sq: list[float] | None, period: float) -> tuple[str, str, dict[str, Any]]:
+    """(verdict 'ok' or 'poor', the reason, the numbers) of a completed run."""
+    closed = rms(np.array(error_sq), period)
+    facts: dict[str, Any] = {"rms": closed}
+    reasons = []
+    if open_error_sq is not None:
+        opened = rms(np.array(open_error_sq), period) if np.all(np.isfinite(open_error_sq)) else float("inf")
+        facts["open_loop_rms"] = opened
+        if not closed < opened:
+            reasons.append(f"RMS {closed:.4g} is not better than the open loop's {opened:.4g} (u = 0 on the same "
+                           "plant): the controller does no better than sending nothing")
+    ratio = growth(error_sq)
+    facts["error_growth"] = ratio
+    if ratio is not None and ratio > GROWTH:
+        P, q = len(error_sq), len(error_sq) // 4
+        reasons.append(f"the error grows: mean ‖e‖² of periods {P - q}–{P - 1} is {ratio:.3g}× that of periods "
+                       f"{q}–{2 * q - 1}")
+    return ("poor" if reasons else "ok"), "; ".join(reasons), facts

@@ -1,0 +1,123 @@
+"""FMUs exported at test time by a third-party exporter (PythonFMU3, PyPI ``pythonfmu3``), among them one with events.
+
+``Limited``: the paper plant (s − 5)/((s + 5)(s + 10)) with an input limiter, an output limiter and a
+step disturbance, written the way modelling tools export such models — the limiters' modes are
+discrete states that change only in the FMU's event update:
+
+    x1' = x2,  x2' = −k x1 − d x2 + sat_ulim(u) + w(t),   y = sat_ylim(−5 x1 + x2),
+    w(t) = 0 for t < t_on, w_on after (a time event announced by nextEventTime).
+
+Event indicators: u − ulim, u + ulim (input events), y_raw − ylim, y_raw + ylim (state events).
+Model Exchange therefore sees the limits only if the master handles events.  Its Co-Simulation
+``do_step`` integrates the same model with RK4 at h ≤ 1e-4 and the limits applied inside every stage —
+a reference that does not depend on any event handling.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+LIMITED_SOURCE = '''
+from pythonfmu3 import (CoSimulation, Float64, Fmi3Causality, Fmi3Initial, Fmi3SlaveBase, Fmi3Variability,
+                        ModelExchange)
+from pythonfmu3.modelexchange import Fmi3UpdateDiscreteStatesResult
+
+
+def _mode(v, lim, old=0.0, eps=1e-8):
+    """The limiter's mode after an event at v, with the hysteresis ε of Modelica relations: at a state
+    event v sits on the threshold (to the root finder's tolerance), so the relation flips there."""
+    if old == 0.0:
+        return 1.0 if v > lim - eps else -1.0 if v < -lim + eps else 0.0
+    if old == 1.0:
+        return 1.0 if v > lim + eps else -1.0 if v < -lim + eps else 0.0
+    return -1.0 if v < -lim - eps else 1.0 if v > lim - eps else 0.0
+
+
+class Limited(Fmi3SlaveBase, ModelExchange, CoSimulation):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.time, self.u, self.x1, self.x2, self.der_x1, self.der_x2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        self.k, self.d, self.ulim, self.ylim, self.t_on, self.w_on = 50.0, 15.0, 1e9, 1e9, 1e9, 0.0
+        self.umode, self.ymode, self.w = 0.0, 0.0, 0.0
+        C, V = Fmi3Causality, Fmi3Variability
+        self.register_variable(Float64("time", causality=C.independent, variability=V.continuous))
+        self.register_variable(Float64("u", causality=C.input, variability=V.continuous, start=0.0))
+        self.register_variable(Float64("y", causality=C.output, variability=V.continuous,
+                                       getter=lambda: self.output(self.x1, self.x2, self.ymode)))
+        self.register_variable(Float64("x1", causality=C.local, variability=V.continuous, start=0.0,
+                                       initial=Fmi3Initial.exact))
+        self.register_variable(Float64("der_x1", causality=C.local, variability=V.continuous, derivative=3))
+        self.register_variable(Float64("x2", causality=C.local, variability=V.continuous, start=0.0,
+                                       initial=Fmi3Initial.exact))
+        self.register_variable(Float64("der_x2", causality=C.local, variability=V.continuous, derivative=5))
+        for name in ("k", "d", "ulim", "ylim", "t_on", "w_on"):
+            self.register_variable(Float64(name, causality=C.parameter, variability=V.fixed,
+                                           start=getattr(self, name)))
+        for i, name in enumerate(("z_u_high", "z_u_low", "z_y_high", "z_y_low")):   # the event indicators
+            self.register_variable(Float64(name, causality=C.local, variability=V.continuous,
+                                           getter=lambda i=i: self.get_event_indicators()[i]),
+                                   has_event_indicator=True)
+        for name in ("umode", "ymode", "w"):
+            self.register_variable(Float64(name, causality=C.local, variability=V.discrete, start=0.0,
+                                           initial=Fmi3Initial.exact))
+
+    def applied(self, u, umode):
+        return self.ulim * umode if umode else u
+
+    def output(self, x1, x2, ymode):
+        return self.ylim * ymode if ymode else -5.0 * x1 + x2
+
+    def f(self, a, b, u, w):
+        return b, -self.k * a - self.d * b + u + w
+
+    def get_continuous_state_derivatives(self):
+        self.der_x1, self.der_x2 = self.f(self.x1, self.x2, self.applied(self.u, self.umode), self.w)
+        return [self.der_x1, self.der_x2]
+
+    def get_event_indicators(self):
+        y_raw = -5.0 * self.x1 + self.x2
+        return [self.u - self.ulim, self.u + self.ulim, y_raw - self.ylim, y_raw + self.ylim]
+
+    def update_discrete_states(self):
+        self.umode = _mode(self.u, self.ulim, self.umode)
+        self.ymode = _mode(-5.0 * self.x1 + self.x2, self.ylim, self.ymode)
+        self.w = self.w_on if self.time >= self.t_on else 0.0
+        pending = self.time < self.t_on
+        return Fmi3UpdateDiscreteStatesResult(nextEventTimeDefined=pending,
+                                              nextEventTime=self.t_on if pending else 0.0)
+
+    def do_step(self, current_time, step_size):
+        n = max(1, int(step_size / 1e-4 + 0.999999))
+        h = step_size / n
+        sat = lambda v, lim: max(-lim, min(lim, v))
+        u = sat(self.u, self.ulim)
+        for i in range(n):
+            t = current_time + i * h
+            w = lambda s: self.w_on if s >= self.t_on else 0.0
+            a, b = self.x1, self.x2
+            k1 = self.f(a, b, u, w(t))
+            k2 = self.f(a + h / 2 * k1[0], b + h / 2 * k1[1], u, w(t + h / 2))
+            k3 = self.f(a + h / 2 * k2[0], b + h / 2 * k2[1], u, w(t + h / 2))
+            k4 = self.f(a + h * k3[0], b + h * k3[1], u, w(t + h))
+            self.x1 = a + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+            self.x2 = b + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        self.time = current_time + step_size
+        self.ymode = _mode(-5.0 * self.x1 + self.x2, self.ylim, eps=0.0)
+        self.umode = 0.0
+        return True
+'''
+# CS leaves umode at 0 and applies sat() directly; y's limiter is applied at the communication points.
+
+
+def export_pythonfmu3(source: str, name: str, dest: Path) -> Path:
+    """The FMU of the PythonFMU3 class ``name`` in ``source``, exported into ``dest`` by PythonFMU3's
+    ``FmuBuilder`` (skips the test when the exporter is not installed)."""
+    import pytest
+    builder = pytest.importorskip("pythonfmu3").FmuBuilder
+    script = Path(dest) / f"{name}.py"
+    script.write_text(source)
+    return Path(builder.build_FMU(script, dest=dest, needsExecutionTool="false"))
+
+
+def build_limited(dest: Path) -> Path:
+    """The ``Limited`` FMU (FMI 3.0, ME + CS)."""
+    return export_pythonfmu3(LIMITED_SOURCE, "Limited", dest)
