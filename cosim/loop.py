@@ -32,7 +32,7 @@ from .control.controller import ControlSettings, Controller, group_sizes
 from .network.ideal import Channel
 from .results import Result, Timing
 from .plant.errors import FmuError, UnfitModelError
-from .verdict import judge, open_loop
+from .verdict import judge_run
 from .plant.actuator import Actuator
 from .model.metrics import nonzeros, simpson_weights
 
@@ -49,7 +49,8 @@ def diverged(k: int, x_next: np.ndarray, e: np.ndarray, bound: float) -> str | N
 
 @dataclass
 class Setup:
-    """Everything a run needs before its first period: made (and checked) before any file is written."""
+    """Everything a run needs before its first period: made (and checked) before any file is written.
+    It serves one run (``run`` closes the plant node)."""
     plant_ss: StateSpace
     basis: Basis
     dac: Dac
@@ -57,6 +58,7 @@ class Setup:
     reference: Callable[[np.ndarray], np.ndarray]
     model: Any
     truncation_schedule: list[int] | None
+    plant: Any                        # the plant node, opened (its FMU instantiated and initialised)
 
 
 def prepare(cfg: Config, truncation_schedule: list[int] | None = None,
@@ -71,7 +73,8 @@ def prepare(cfg: Config, truncation_schedule: list[int] | None = None,
     if settings.method == "l2-truncated" and settings.truncation == "history" and truncation_schedule is None:
         truncation_schedule = run(cfg.replace(**{"control.method": "l1"})).groups
     model = controller_model(cfg, plant_ss, dac, lambda: make_plant(cfg, plant_ss, dac), progress)
-    return Setup(plant_ss, basis, dac, settings, reference_function(cfg), model, truncation_schedule)
+    return Setup(plant_ss, basis, dac, settings, reference_function(cfg), model, truncation_schedule,
+                 make_plant(cfg, plant_ss, dac))
 
 
 def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], None] | None = None,
@@ -85,15 +88,20 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
         try:
             setup = prepare(cfg, truncation_schedule)
         except (FmuError, UnfitModelError) as err:
-            result.verdict, result.message = "failed", f"while identifying the plant model: {err}"
+            result.verdict, result.message = "failed", f"before the first period: {err}"
             result.wall_s = time.perf_counter() - t_start
             return result
-    plant_ss, basis, dac, settings = setup.plant_ss, setup.basis, setup.dac, setup.settings
+    basis, dac, settings = setup.basis, setup.dac, setup.settings
     reference, model, truncation_schedule = setup.reference, setup.model, setup.truncation_schedule
     if getattr(model, "report", None):
         result.extra["identification"] = model.report
-    controller = Controller(model, settings, reference, cfg["sim.seed"],
-                            truncation_schedule=truncation_schedule)
+    plant = setup.plant
+    try:
+        controller = Controller(model, settings, reference, cfg["sim.seed"],
+                                truncation_schedule=truncation_schedule)
+    except Exception:
+        plant.close()
+        raise
     channel = channel or make_channel(cfg)
     L, T = dac.steps_per_period, basis.period
     weights = simpson_weights(L, dac.step)
@@ -102,7 +110,6 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
     count = cfg["metrics.nonzero_count"]
     compute = cfg["control.compute_s"]
     actuator = Actuator(dac, cfg["channel.dropout"], basis.kind)
-    plant = make_plant(cfg, plant_ss, dac)
     try:
         x = plant.state()
         with np.errstate(over="ignore", invalid="ignore"):
@@ -145,26 +152,11 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
         plant.close()
     result.x_final = x
     if result.verdict == "ok" and result.periods:
-        _judge(result, cfg, lambda: make_plant(cfg, plant_ss, dac), dac, reference)
+        judge_run(result)
     result.wall_s = time.perf_counter() - t_start
     if hasattr(channel, "summary"):
         _attach_channel_report(result, channel, T)
     return result
-
-
-def _judge(result: Result, cfg: Config, open_plant, dac: Dac, reference) -> None:
-    """``cosim.verdict``: the open loop on a fresh plant node (``sim.open_loop``), the error's trend."""
-    open_sq = None
-    if cfg["sim.open_loop"]:
-        plant = open_plant()
-        try:
-            open_sq = open_loop(plant, dac, reference, result.periods)
-        except FmuError as err:
-            result.extra["open_loop_error"] = f"the open-loop run failed: {err}"
-        finally:
-            plant.close()
-    result.verdict, result.message, facts = judge(result.error_sq, open_sq, cfg["sim.period"])
-    result.extra["control"] = facts
 
 
 def _attach_channel_report(result: Result, channel, period: float) -> None:

@@ -52,6 +52,26 @@ def growth(error_sq: list[float]) -> float | None:
     return late / early if early > 0 else (np.inf if late > 0 else 1.0)
 
 
+def judge_run(result) -> None:
+    """The verdict of a completed ``Result`` with verdict 'ok' (the single-process loop and ``cosim hil``):
+    the open loop on a fresh plant node of its configuration (``sim.open_loop``), the error's trend."""
+    from .assemble import build_plant_model, make_plant, reference_function
+    from .plant.errors import FmuError
+    cfg = result.config
+    open_sq = None
+    if cfg["sim.open_loop"]:
+        plant_ss, _, dac = build_plant_model(cfg)
+        plant = make_plant(cfg, plant_ss, dac)
+        try:
+            open_sq = open_loop(plant, dac, reference_function(cfg), result.periods)
+        except FmuError as err:
+            result.extra["open_loop_error"] = f"the open-loop run failed: {err}"
+        finally:
+            plant.close()
+    result.verdict, result.message, facts = judge(result.error_sq, open_sq, cfg["sim.period"])
+    result.extra["control"] = facts
+
+
 def judge(error_sq: list[float], open_error_sq: list[float] | None, period: float) -> tuple[str, str, dict[str, Any]]:
     """(verdict 'ok' or 'poor', the reason, the numbers) of a completed run."""
     closed = rms(np.array(error_sq), period)

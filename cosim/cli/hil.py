@@ -15,6 +15,7 @@ from pathlib import Path
 from ..config import ConfigError
 from ..hil.orchestrator import HilError, hil_settings, run_hil
 from .args import add_config_args, config_from_args
+from .report import metric_lines
 
 
 def register(subparsers) -> None:
@@ -70,12 +71,13 @@ def cmd_hil(args) -> int:
     if result.message:
         print(f"  {result.message}")
     if result.periods:
-        print(f"  RMS error           {s['rms_error']:.6g}")
-        print(f"  average sparsity    {s['average_sparsity']:.3f} of {cfg.n_coeffs}")
+        for line in metric_lines(s, cfg):
+            print(f"  {line}")
     for line in result.extra["report_lines"]:
         print(f"  {line}")
     rrd = f", {out / 'run.rrd'}" if (out / 'run.rrd').exists() else ""
     print(f"  wrote {out / 'summary.json'}, {out / 'periods.csv'}{rrd} (records: plant.jsonl, controller.jsonl)")
     if result.verdict == "interrupted":
         return 130
-    return 0 if result.verdict == "ok" and h["periods"] == cfg["sim.periods"] else 1
+    # 'poor' is a finding about the controller, not about the HIL run: exit 0 as for cosim run
+    return 0 if result.verdict in ("ok", "poor") and h["periods"] == cfg["sim.periods"] else 1

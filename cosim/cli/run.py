@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from .args import add_config_args, config_from_args, period_progress, work_progress
+from .report import metric_lines
 
 
 def register(subparsers) -> None:
@@ -25,7 +26,6 @@ def register(subparsers) -> None:
 def cmd_run(args) -> int:
     from ..assemble import make_channel
     from ..loop import prepare, run
-    from ..model.metrics import nonzero_capacity
     from ..plant.errors import FmuError, UnfitModelError
     from ..record.files import write_run
     cfg = config_from_args(args)
@@ -35,8 +35,8 @@ def cmd_run(args) -> int:
     try:   # every check that can be made before the run, before any file is written
         setup = prepare(cfg, progress=probing)
     except (FmuError, UnfitModelError) as err:
-        print(f"cosim run {cfg.source}: verdict failed before the first period (nothing written)\n"
-              f"  while identifying the plant model: {err}", file=sys.stderr)
+        print(f"cosim run {cfg.source}: verdict failed before the first period (nothing written)\n  {err}",
+              file=sys.stderr)
         return 1
     finally:
         if probing:
@@ -64,15 +64,8 @@ def cmd_run(args) -> int:
     if result.message:
         print(f"  {result.message}")
     if result.periods:
-        print(f"  RMS error           {s['rms_error']:.6g}")
-        print(f"  average sparsity    {s['average_sparsity']:.3f} of {nonzero_capacity(cfg.n_coeffs, cfg['metrics.nonzero_count'], cfg['basis.kind'])} "
-              f"(‖θ‖₀ counts {cfg['metrics.nonzero_count']})")
-        control = s.get("control") or {}
-        if control.get("open_loop_rms") is not None:
-            opened = control["open_loop_rms"]
-            ratio = (f"{opened / s['rms_error']:.3g}× lower" if s["rms_error"] and s["rms_error"] < opened
-                     else "not lower")
-            print(f"  open loop (u = 0)   RMS {opened:.6g} on the same plant: the loop's is {ratio}")
+        for line in metric_lines(s, cfg):
+            print(f"  {line}")
         print(f"  controller          {s['controller_median_us']:.1f} µs median per period")
         timing = s.get("timing")
         if timing and (timing["periods_delayed"] or timing["periods_not_arrived"]):

@@ -60,6 +60,7 @@ import numpy as np
 from ..config import SCHEMA, Config, Key
 from ..plant.interface import PeriodTrace
 from ..results import Result, Timing
+from ..verdict import judge_run
 
 HOST = "127.0.0.1"
 
@@ -359,6 +360,8 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
         worst = "failed" if any(level == "failed" for level, _ in problems) else "degraded"
         if res.verdict == "ok" or worst == "failed":
             res.verdict, res.message = worst, "; ".join(msg for _, msg in problems)
+    if res.verdict == "ok" and res.periods:
+        judge_run(res)      # does the loop control: the open loop on the same plant path, the trend
     hil = {
         "time_scale": time_scale, "period_wall_s": cfg["sim.period"] / time_scale,
         "deadline_wall_s": start.get("budget_s"), "allowance_s": hs["deadline_s"],

@@ -79,3 +79,15 @@ def test_stability_command(tmp_path, capsys):
     assert set(data["crossings"]) == {"closed", "open"}
     assert (tmp_path / "stability.png").stat().st_size > 1000
     assert "crosses 1" in capsys.readouterr().out
+
+
+def test_long_setup_work_reports_progress_off_a_terminal(capsys):
+    """Off a terminal (CI, a log) the identification's probe periods come as periodic lines on stderr."""
+    from cosim.cli.args import Lines, work_progress
+    assert isinstance(work_progress("identifying", "probe period", quiet=False), Lines)   # stderr: not a tty
+    assert work_progress("identifying", "probe period", quiet=True) is None
+    lines = Lines("identifying", "probe period", every=0.0)
+    for done in (1, 2, 3):
+        lines(done, 3)
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 3 and err[-1].startswith("identifying: 3/3 probe periods (")

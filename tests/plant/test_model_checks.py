@@ -113,3 +113,34 @@ def test_checks_come_in_the_order_a_user_fixes_them(om):
         FmuPlant(ramp, dac, interface="cs", input_name="u", output_name="out")
     with pytest.raises(FmuSetupError, match="dac.kind = 'ideal' cannot drive"):
         FmuPlant(om["add"], dac, interface="cs", input_name="u1", output_name="y")
+
+
+@pytest.fixture(scope="module")
+def array_plant(tmp_path_factory):
+    from tests.cli.test_probe_messages import ARRAY_PLANT_SOURCE
+    return export_pythonfmu3(ARRAY_PLANT_SOURCE, "ArrayPlant3", tmp_path_factory.mktemp("array-checks"))
+
+
+@pytest.mark.parametrize("sets, expected", [
+    (["plant.input=w"], "plant.input = 'w' is an FMI 3.0 array of 2 values; the plant's input is one scalar"),
+    (["plant.parameters.gains=[1.0, 2.0]"], "plant.parameters.gains: 2 values for Float64[3]; give 3"),
+    (["plant.parameters.n=2", "plant.parameters.gains=[1.0, 2.0, 3.0]"], "gains: 3 values for Float64[2]; give 2"),
+])
+def test_size_problems_stop_the_run_before_any_file(array_plant, tmp_path, capsys, sets, expected):
+    """ArrayPlant3 (PythonFMU3): a structural parameter n sizes the array parameter gains[n]; w[2] is an
+    array input.  Sizes are checked against the model description (with n as set) before anything runs."""
+    out = tmp_path / "run"
+    code = main(["run", "--quiet", "--out", str(out), "--set", f"plant.fmu={array_plant}", "dac.kind=zoh",
+                 "basis.harmonics=2", "control.samples=4", "sim.steps_per_period=20", "reference.sin=[[1.0,1.0]]",
+                 "reference.cos=[[0.5,2.0]]", *sets])
+    err = capsys.readouterr().err
+    assert code == 2 and not out.exists(), err
+    assert expected in err and "Traceback" not in err
+
+
+def test_built_in_plant_setup_errors_come_before_any_file(tmp_path, capsys):
+    """The built-in FMU with the model from (A, b, c, d): its plant node is opened before the recording."""
+    out = tmp_path / "run"
+    code = main(["run", "--quiet", "--out", str(out), "--set", "plant.model=fmu", "plant.parameters.A[1,3]=1.0"])
+    err = capsys.readouterr().err
+    assert code == 2 and not out.exists() and "plant.parameters.A[1,3]" in err
