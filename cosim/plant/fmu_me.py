@@ -189,11 +189,15 @@ def advance_me(plant, k: int, u: DacOutput, extra_times) -> PeriodTrace:
         y_at[t] = plant.y_buf[0]
 
     # the intervals with their own u(t): knot intervals for a hold DAC, around the switch for the ideal one
-    if dac.kind == "ideal":
-        pre, post = dac.evaluator(u.pre_real) if u.switch else None, dac.evaluator(u.theta_real)
-        cut = u.switch_time if 0 < u.switch < L else None
-        pieces = ([(0.0, cut, dict(smooth=lambda t: pre(t - t0))), (cut, T, dict(smooth=lambda t: post(t - t0)))]
-                  if cut is not None else [(0.0, T, dict(smooth=lambda t: post(t - t0)))])
+    if dac.kind == "ideal":     # θ̂[k] from the switch on (switch = 0: all period, L: none of it)
+        post = dac.evaluator(u.theta_real)
+        pre = dac.evaluator(u.pre_real) if u.switch > 0 else post
+        if 0 < u.switch < L:
+            pieces = [(0.0, u.switch_time, dict(smooth=lambda t: pre(t - t0))),
+                      (u.switch_time, T, dict(smooth=lambda t: post(t - t0)))]
+        else:
+            whole = pre if u.switch >= L else post
+            pieces = [(0.0, T, dict(smooth=lambda t: whole(t - t0)))]
     else:
         values, slopes = u.values.tolist(), u.slopes.tolist()
         pieces = [(i * tau, (i + 1) * tau, dict(value=values[i], slope=slopes[i], start=t0 + i * tau))

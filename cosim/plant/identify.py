@@ -32,7 +32,7 @@ import numpy as np
 from ..model.basis import Basis
 from ..model.dac import Dac
 from .description import STATES_OPTIONS
-from .errors import FmuSetupError
+from .errors import FmuError, FmuSetupError
 from .fmu import FmuPlant
 from .interface import DacOutput
 from .model_checks import REFINE, finite_and_responsive, nonlinearity_causes, step_findings
@@ -235,12 +235,11 @@ def identify(plant: FmuPlant, dac: Dac, times: np.ndarray | None = None, amplitu
     rho = float(np.max(np.abs(np.linalg.eigvals(A_T)))) if n and np.all(np.isfinite(A_T)) else 0.0
     name = plant.md.modelName
     findings = finite_and_responsive(name, G, H, A_T, plant.u_var.name, plant.y_var.name)
-    dependence = None
+    dependence = rho_refined = None
     if not findings and plant.interface == "cs":
         dependence, rho_refined = _step_dependence(plant, rdac, a, x_zero, method, run)
-        findings += step_findings(name, dependence, rho, rho_refined, L, plant.md.modelExchange is not None)
-    elif not findings and rho > 1.0:
-        findings += step_findings(name, 0.0, rho, None, L, False)
+    if not findings and (dependence is not None or rho > 1.0):
+        findings += step_findings(name, dependence or 0.0, rho, rho_refined, L, plant.md.modelExchange is not None)
     report.update(superposition=superposition, scaling=scaling, offset=offset, linear=linear,
                   probes=count[0], n_states=n, n_coeffs=N, tolerance=LINEARITY_TOLERANCE,
                   fmu=name, interface=plant.interface, rho_A_T=rho, step_dependence=dependence,
@@ -281,14 +280,21 @@ def _events(plant: FmuPlant) -> int:
     return 0 if me is None else sum(v for kind, v in me.events.items() if kind != "initial")
 
 
-def _step_dependence(plant: FmuPlant, rdac: Dac, a: float, x_zero, method: str, run) -> tuple[float, float | None]:
+def _step_dependence(plant: FmuPlant, rdac: Dac, a: float, x_zero, method: str,
+                     run) -> tuple[float | None, float | None]:
     """How much a probe period's result changes at τ/REFINE (``model_checks``): θ = a·e₀ is a constant
     input, the same for every DAC and step, so what changes is the FMU's solver alone.  The refined
-    |eig(A_T)| when the states can be set and the change is large enough to matter."""
+    |eig(A_T)| when the states can be set and the change is large enough to matter.  (None, None) when
+    the FMU refuses the smaller step."""
     from .model_checks import STEP_WARN
     fine = replace(rdac, steps_per_period=REFINE * rdac.steps_per_period)
     theta = a * np.eye(rdac.basis.n_coeffs)[0]
-    coarse, refined = run(theta, x_zero), run(theta, x_zero, dac_used=fine)
+    coarse = run(theta, x_zero)
+    try:
+        refined = run(theta, x_zero, dac_used=fine)
+    except FmuError:           # an FMU that takes only its own step size: nothing to compare
+        plant.log.append(f"[cosim] the step check at τ/{REFINE} was refused by the FMU and skipped")
+        return None, None
     v, w = np.append(coarse.x1, coarse.y), np.append(refined.x1, refined.y)
     with np.errstate(all="ignore"):
         dependence = float(np.linalg.norm(v - w) / max(np.linalg.norm(w), 1e-300))

@@ -131,3 +131,23 @@ def test_saturated_plant_builds_from_sources(dac):
         assert abs(plant.state()[0] - 0.1 / 50) < 1e-6 and np.all(np.isfinite(tr.y))
     finally:
         plant.close()
+
+
+@pytest.mark.parametrize("kind", ["ideal", "zoh", "foh"])
+@pytest.mark.parametrize("switch", [0, 9, 28])
+def test_me_switch_to_the_arrived_command_matches_the_exact_map(fmu2, kind, switch):
+    """θ̂[k] takes over at knot ``switch`` (0: the whole period, L = 28: none of it, the pre-arrival command
+    plays throughout); Model Exchange against the exact map of the same DAC output."""
+    from cosim.plant.exact import ExactPlant
+    dac = Dac(Basis(T, 3, "real"), kind, 28)
+    theta = np.array([0.3, -0.2, 0.5, 0.1, 0.0, -0.4, 0.2])
+    pre = np.array([-0.5, 0.4, 0.0, 0.3, -0.1, 0.0, 0.6])
+    u = DacOutput.switched(dac, theta, switch, pre)
+    exact = ExactPlant(paper_plant(), dac, np.zeros(2))
+    plant = FmuPlant(fmu2, dac, interface="me", rtol=1e-10, atol=1e-12)
+    try:
+        y_me, y_ex = plant.advance(0, u).y, exact.advance(0, u).y
+        assert np.max(np.abs(y_me - y_ex)) < 1e-7 * max(1.0, np.max(np.abs(y_ex)))
+        assert np.allclose(plant.state(), exact.state(), rtol=1e-7, atol=1e-10)
+    finally:
+        plant.close()
