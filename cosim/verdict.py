@@ -4,8 +4,9 @@ A run that completes is not yet a loop that works.  Two measured facts decide it
 
 * **the open loop**: the same plant node (the same FMU, interface, DAC and steps, or the exact map),
   from the same initial state, driven with u = 0 for the same periods; its error e = y − r has
-  RMS_open (paper eq. for the RMS, Simpson weights).  A loop whose RMS is not below RMS_open does no
-  better than sending nothing;
+  RMS_open (paper eq. for the RMS, Simpson weights).  A loop whose RMS is not clearly below RMS_open
+  (by less than ``CLEARLY``, 10 %) does little more than sending nothing — an output limiter that
+  caps y far below r gives 0.987 against 1.0;
 * **the error's trend**: with P ≥ ``MIN_PERIODS`` periods, the mean ‖e_k‖² of the last quarter against
   that of the second quarter (the first holds the start-up transient).  A ratio above ``GROWTH``
   (the RMS doubled) is an error that grows.
@@ -21,6 +22,8 @@ import numpy as np
 from .model.metrics import rms, simpson_weights
 from .plant.interface import DacOutput
 
+#: the loop must bring the RMS below this share of the open loop's to count as controlling
+CLEARLY = 0.9
 #: the last quarter's mean ‖e‖² over the second quarter's above which the error grows (RMS × 2)
 GROWTH = 4.0
 #: fewer periods than this give no trend
@@ -52,6 +55,27 @@ def growth(error_sq: list[float]) -> float | None:
     return late / early if early > 0 else (np.inf if late > 0 else 1.0)
 
 
+#: open loops already run in this process, by what they depend on (``_open_loop_key``): a study's many runs
+#: of one plant and reference share one
+_OPEN_LOOPS: dict[str, list[float]] = {}
+_OPEN_LOOPS_KEPT = 64
+
+
+def _open_loop_key(cfg, periods: int) -> str:
+    """The open loop depends on the plant (and its FMU file), the DAC, the period grid and r; not on the
+    controller, the channel or the seed."""
+    import json
+    from pathlib import Path
+    fmu = cfg["plant.fmu"]
+    stamp = None
+    if fmu and Path(fmu).is_file():
+        st = Path(fmu).stat()
+        stamp = [str(Path(fmu).resolve()), st.st_size, st.st_mtime_ns]
+    parts = {name: cfg.section(name) for name in ("plant", "dac", "reference")}
+    parts.update(T=cfg["sim.period"], L=cfg["sim.steps_per_period"], N=cfg.n_coeffs, periods=periods, file=stamp)
+    return json.dumps(parts, sort_keys=True, default=str)
+
+
 def judge_run(result) -> None:
     """The verdict of a completed ``Result`` with verdict 'ok' (the single-process loop and ``cosim hil``):
     the open loop on a fresh plant node of its configuration (``sim.open_loop``), the error's trend."""
@@ -60,14 +84,20 @@ def judge_run(result) -> None:
     cfg = result.config
     open_sq = None
     if cfg["sim.open_loop"]:
-        plant_ss, _, dac = build_plant_model(cfg)
-        plant = make_plant(cfg, plant_ss, dac)
-        try:
-            open_sq = open_loop(plant, dac, reference_function(cfg), result.periods)
-        except FmuError as err:
-            result.extra["open_loop_error"] = f"the open-loop run failed: {err}"
-        finally:
-            plant.close()
+        key = _open_loop_key(cfg, result.periods)
+        open_sq = _OPEN_LOOPS.get(key)
+        if open_sq is None:
+            plant_ss, _, dac = build_plant_model(cfg)
+            plant = make_plant(cfg, plant_ss, dac)
+            try:
+                open_sq = open_loop(plant, dac, reference_function(cfg), result.periods)
+                if len(_OPEN_LOOPS) >= _OPEN_LOOPS_KEPT:
+                    _OPEN_LOOPS.pop(next(iter(_OPEN_LOOPS)))
+                _OPEN_LOOPS[key] = open_sq
+            except FmuError as err:
+                result.extra["open_loop_error"] = f"the open-loop run failed: {err}"
+            finally:
+                plant.close()
     result.verdict, result.message, facts = judge(result.error_sq, open_sq, cfg["sim.period"])
     result.extra["control"] = facts
 
@@ -80,9 +110,10 @@ def judge(error_sq: list[float], open_error_sq: list[float] | None, period: floa
     if open_error_sq is not None:
         opened = rms(np.array(open_error_sq), period) if np.all(np.isfinite(open_error_sq)) else float("inf")
         facts["open_loop_rms"] = opened
-        if not closed < opened:
-            reasons.append(f"RMS {closed:.4g} is not better than the open loop's {opened:.4g} (u = 0 on the same "
-                           "plant): the controller does no better than sending nothing")
+        if not closed < CLEARLY * opened:
+            reasons.append(f"RMS {closed:.4g} is not clearly better than the open loop's {opened:.4g} (u = 0 on the "
+                           f"same plant; less than {1 - CLEARLY:.0%} lower): the controller does little more than "
+                           "sending nothing")
     ratio = growth(error_sq)
     facts["error_growth"] = ratio
     if ratio is not None and ratio > GROWTH:

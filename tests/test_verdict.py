@@ -18,6 +18,15 @@ def test_growth_of_the_error_by_quarters():
     assert GROWTH < 5.0 and verdict == "poor" and "the error grows" in message and "periods 6–7" in message
 
 
+def test_not_clearly_better_than_the_open_loop():
+    """RMS is linear in the scale of ‖e‖: 0.95 of the open loop's RMS is poor, 0.85 is ok (CLEARLY = 0.9)."""
+    from cosim.verdict import CLEARLY
+    opened = [1.0] * 4
+    assert judge([0.95 ** 2] * 4, opened, 1.0)[0] == "poor" and CLEARLY == 0.9
+    verdict, message, facts = judge([0.85 ** 2] * 4, opened, 1.0)
+    assert verdict == "ok" and message == "" and facts["open_loop_rms"] == pytest.approx(1.0)
+
+
 def test_the_paper_loop_is_ok_and_far_better_than_the_open_loop():
     res = run(resolve(overrides=EXACT))
     facts = res.extra["control"]
@@ -32,7 +41,7 @@ def test_a_controller_that_sends_nothing_is_poor():
     """μ so large that FISTA's every θ[k] is 0: the closed loop is the open loop, not better than it."""
     res = run(resolve(overrides={**EXACT, "control.mu": 1e9}))
     assert res.periods == 24 and all(n == 0 for n in res.nonzeros)
-    assert res.verdict == "poor" and "not better than the open loop" in res.message
+    assert res.verdict == "poor" and "not clearly better than the open loop" in res.message
     assert res.summary()["verdict"] == "poor"
 
 
@@ -46,9 +55,30 @@ def test_an_error_that_grows_within_the_bound_is_poor():
     res = run(cfg)
     assert res.periods == 30 and np.all(np.isfinite(res.error_sq))
     assert res.verdict == "poor" and "the error grows" in res.message
-    assert "not better than the open loop" in res.message          # RMS 1197 against 1
+    assert "not clearly better than the open loop" in res.message          # RMS 1197 against 1
 
 
 def test_open_loop_check_can_be_turned_off():
     res = run(resolve(overrides={**EXACT, "control.mu": 1e9, "sim.open_loop": False}))
     assert res.verdict == "ok" and "open_loop_rms" not in res.extra["control"]
+
+
+def test_the_verdict_words_in_the_readme_are_the_code_s_thresholds():
+    from pathlib import Path
+    from cosim.verdict import CLEARLY
+    readme = " ".join((Path(__file__).resolve().parents[1] / "README.md").read_text().split())
+    assert f"its RMS is not {round((1 - CLEARLY) * 100)} % below the open loop's" in readme
+    assert f"above {GROWTH:g}× the second quarter's" in readme
+
+
+def test_runs_of_one_plant_share_one_open_loop():
+    """The open loop depends on plant, DAC, grid and r — not on the controller or seed — so a study's runs
+    compute it once; a different initial state is a different open loop."""
+    from cosim import verdict
+    verdict._OPEN_LOOPS.clear()
+    a = run(resolve(overrides={**EXACT, "control.mu": 0.002}))
+    b = run(resolve(overrides={**EXACT, "control.mu": 0.02, "sim.seed": 3}))
+    assert len(verdict._OPEN_LOOPS) == 1
+    assert a.extra["control"]["open_loop_rms"] == b.extra["control"]["open_loop_rms"]
+    c = run(resolve(overrides={**EXACT, "plant.x0": [1.0, 0.0]}))
+    assert len(verdict._OPEN_LOOPS) == 2 and c.extra["control"]["open_loop_rms"] != a.extra["control"]["open_loop_rms"]

@@ -15,12 +15,14 @@
 Each command module has ``register(subparsers)``; the arguments they share are in ``cosim.cli.args``.
 Command modules import their heavy dependencies inside the command, so ``cosim --help`` and a HIL
 node start quickly.  ``main`` turns the project's errors into one ``cosim: ...`` line (exit 2 for a
-setup that cannot run, 1 for an FMI call that failed) and Python warnings into ``warning: ...`` lines.
+setup that cannot run, 1 for an FMI call that failed, 3 for a bug: ``COSIM_TRACEBACK=1`` shows its
+traceback) and Python warnings into ``warning: ...`` lines.
 """
 from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 import warnings
 from typing import Iterator
@@ -74,6 +76,12 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # `cosim ... | head`: the reader left; the run's files are written
         sys.stderr.close()
         return 0
+    except Exception as e:  # noqa: BLE001 - the last resort: a bug, said as one line and how to see it
+        if os.environ.get("COSIM_TRACEBACK"):
+            raise
+        print(f"cosim {args.command}: internal error ({type(e).__name__}: {e}); this is a bug in cosim, not in "
+              "your settings: run again with COSIM_TRACEBACK=1 for the traceback, and report it", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":

@@ -35,13 +35,15 @@ class CvodeError(RuntimeError):
 
 def _bindings():
     from fmpy.sundials import cvode, cvode_ls, nvector_serial, sunlinsol_dense, sunmatrix_dense
-    from fmpy.sundials.libraries import sundials_cvode
+    from fmpy.sundials.libraries import sundials_core, sundials_cvode
     from fmpy.sundials.sundials_context import SUNContext_Create, SUNContext_PushErrHandler
     from fmpy.sundials.sundials_types import SUNContext, SUNErrHandlerFn
     set_stop = sundials_cvode.CVodeSetStopTime
     set_stop.argtypes, set_stop.restype = [c_void_p, c_double], c_int
+    clear = sundials_core.SUNContext_ClearErrHandlers
+    clear.argtypes, clear.restype = [c_void_p], c_int
     return dict(cv=cvode, ls=cvode_ls, nv=nvector_serial, lsd=sunlinsol_dense, md=sunmatrix_dense,
-                set_stop=set_stop, ctx_create=SUNContext_Create, push_err=SUNContext_PushErrHandler,
+                set_stop=set_stop, clear_err=clear, ctx_create=SUNContext_Create, push_err=SUNContext_PushErrHandler,
                 SUNContext=SUNContext, err_fn=SUNErrHandlerFn)
 
 
@@ -63,6 +65,7 @@ class Cvode:
         if b["ctx_create"](0, byref(self.ctx)) != 0:   # SUN_COMM_NULL
             raise CvodeError(-99, 0.0, "SUNContext_Create failed")
         self._err = b["err_fn"](self._on_error)
+        b["clear_err"](self.ctx)      # SUNDIALS' own handler prints to stderr; ours keeps the message for FmuError
         b["push_err"](self.ctx, self._err, None)
         self.y = nv.N_VNew_Serial(self.n, self.ctx)
         self.x = np.ctypeslib.as_array(nv.NV_DATA_S(self.y), (self.n,))

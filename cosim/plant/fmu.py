@@ -80,6 +80,12 @@ class FmuPlant:
             bad = [v.name for v in self.states if v.type not in REAL_TYPES]
             if bad:
                 raise FmuSetupError(f"plant.states: {bad} are not real variables")
+            fixed = [v.name for v in self.states if v.variability in ("constant", "fixed", "tunable")
+                     or v.causality in ("parameter", "calculatedParameter", "structuralParameter")]
+            if fixed:
+                raise FmuSetupError(f"plant.states: {fixed} do not change in time (parameters or constants); the "
+                                    "state is what evolves: positions, velocities, integrator outputs "
+                                    f"(the FMU's own: {', '.join(v.name for v in discovered_states(md)) or 'none'})")
         else:
             self.states = discovered_states(md)   # none: a static plant (y depends on u only), checked
         self.state_sizes = [variable_size(md, v, self.parameters) for v in self.states]   # by identify

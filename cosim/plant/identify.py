@@ -35,7 +35,7 @@ from .description import STATES_OPTIONS
 from .errors import FmuError, FmuSetupError
 from .fmu import FmuPlant
 from .interface import DacOutput
-from .model_checks import REFINE, finite_and_responsive, nonlinearity_causes, step_findings
+from .model_checks import REFINE, UNSTABLE, finite_and_responsive, nonlinearity_causes, step_findings
 from ..model.lti import PeriodModel, StateSpace
 
 #: relative superposition/scaling residual above which the plant counts as nonlinear
@@ -238,7 +238,7 @@ def identify(plant: FmuPlant, dac: Dac, times: np.ndarray | None = None, amplitu
     dependence = rho_refined = None
     if not findings and plant.interface == "cs":
         dependence, rho_refined = _step_dependence(plant, rdac, a, x_zero, method, run)
-    if not findings and (dependence is not None or rho > 1.0):
+    if not findings and (dependence is not None or rho > UNSTABLE):
         findings += step_findings(name, dependence or 0.0, rho, rho_refined, L, plant.md.modelExchange is not None)
     report.update(superposition=superposition, scaling=scaling, offset=offset, linear=linear,
                   probes=count[0], n_states=n, n_coeffs=N, tolerance=LINEARITY_TOLERANCE,

@@ -27,6 +27,8 @@ import numpy as np
 REFINE = 10
 #: relative change of the probe's end state at τ/REFINE above which the model depends on the step
 STEP_WARN, STEP_STOP = 1e-3, 0.1
+#: ρ(A_T) above which the period map is unstable: an undamped oscillator identified to 1e-9 has ρ = 1 + 1e-9
+UNSTABLE = 1.0 + 1e-6
 
 
 @dataclass(frozen=True)
@@ -58,7 +60,7 @@ def step_findings(name: str, dependence: float, rho: float, rho_refined: float |
     where = (f"one probe period's end state changes by {dependence:.3g} (relative) between τ = T/{L} and "
              f"T/{REFINE * L}; |eig(A_T)| max {rho:.4g} at T/{L}"
              + (f", {rho_refined:.4g} at T/{REFINE * L}" if rho_refined is not None else ""))
-    if dependence > STEP_STOP and (rho > 1.0 or dependence > 1e3 * STEP_STOP):
+    if dependence > STEP_STOP and (rho > UNSTABLE or dependence > 1e3 * STEP_STOP):
         return [Finding("stop", f"the Co-Simulation solver exported in {name!r} does not converge at the "
                                 f"communication step: {where}. The identified model is the solver's artefact; "
                                 f"{fix}")]
@@ -66,8 +68,8 @@ def step_findings(name: str, dependence: float, rho: float, rho_refined: float |
     if dependence > STEP_WARN:
         out.append(Finding("warn", f"the Co-Simulation result of {name!r} depends on the communication step: {where}; "
                                    f"the controller's model carries that error. For a sharper model, {fix}"))
-    if rho > 1.0:
-        out.append(Finding("warn", f"the identified period map of {name!r} is unstable (|eig(A_T)| max {rho:.4g}): "
+    if rho > UNSTABLE:
+        out.append(Finding("warn", f"the identified period map of {name!r} is unstable (|eig(A_T)| max {rho:.6g}): "
                                    "left alone the plant's state grows each period, and the loop must stabilise it"))
     return out
 

@@ -27,6 +27,8 @@ from typing import Any
 import numpy as np
 
 from ..config import Config
+from ..verdict import CLEARLY
+from .runs import COMPLETED
 
 RATES = [None, 16000.0, 8000.0, 4000.0, 2000.0, 1000.0, 500.0, 250.0, 150.0, 100.0]
 QUICK_RATES = [None, 2000.0, 250.0]
@@ -193,8 +195,10 @@ def plot(study: Study, path: Path) -> Path:
 
 def _fmt(p: Point) -> str:
     lo, hi = p.spread
-    bad = sum(v != "ok" for v in p.verdicts)
-    return f"{p.mean:.4g} [{lo:.4g}, {hi:.4g}]" + (f" ({bad} not ok)" if bad else "")
+    # seeds whose verdict is not 'ok': 'poor' (no clear gain over u = 0, cosim.verdict), 'unstable', 'failed'
+    counts = {v: p.verdicts.count(v) for v in ("poor", "unstable", "failed") if v in p.verdicts}
+    return f"{p.mean:.4g} [{lo:.4g}, {hi:.4g}]" + (" (" + ", ".join(f"{n} {v}" for v, n in counts.items()) + ")"
+                                                  if counts else "")
 
 
 def _value(sweep: str, v: float | None, T: float) -> str:
@@ -212,7 +216,8 @@ def findings(study: Study) -> list[str]:
         delayed = [i for i, p in enumerate(none) if p.value not in (None, 0.0)]
         worst = max(none, key=lambda p: p.mean)
         total = len(study.seeds) * study.periods
-        as_bad = [p for p in none if p.mean >= 0.99 * study.zero_input_rms or any(v != "ok" for v in p.verdicts)]
+        as_bad = [p for p in none if p.mean >= 0.99 * study.zero_input_rms
+                  or any(v not in COMPLETED for v in p.verdicts)]
         some = [p for p in none if sum(p.not_arrived)]
         most = [p for p in none if sum(p.not_arrived) > total / 2]
         text = (f"**{'Link rate' if sweep == 'rate' else 'Fixed delay'}, uncompensated:** the RMS error grows from "
@@ -247,7 +252,9 @@ def render(study: Study) -> str:
              "this machine's and not compared by the tests). Paper preset, exact LTI path, the paper's channel "
              "(float32 codec) with the link changed as the rows say; θ̂[k] acts from the knot at or after its "
              f"arrival, the previous command plays before (channel.dropout = hold). Each cell: mean [min, max] of "
-             f"the RMS error over the {len(study.seeds)} seed(s) {', '.join(map(str, study.seeds))}.", "",
+             f"the RMS error over the {len(study.seeds)} seed(s) {', '.join(map(str, study.seeds))}, with the seeds "
+             f"whose verdict is not ok in brackets (poor: the RMS is not {1 - CLEARLY:.0%} below the open loop's, "
+             "or the error grows; unstable).", "",
              f"Ideal channel (channel.enabled = false), seed {study.seeds[0]}: RMS {study.ideal_rms:.4g}. Doing nothing (u = 0): RMS of r = {study.zero_input_rms:.4g}.",
              "", "![RMS against link rate and delay](delays.png)", "", "## Findings", ""]
     lines += findings(study)[:-1]

@@ -34,7 +34,7 @@ import numpy as np
 from ..model.basis import real_coordinates
 from ..config import Config
 from ..control.controller import truncate_groups
-from .runs import K_COEF, Record, RunCache, progress_bar
+from .runs import COMPLETED, K_COEF, Record, RunCache, progress_bar
 
 #: μ and μ₂ sweeps: {1, 2, 3, 5, 7} × decade, 1e-4 … 1e-1 (contains the paper's 0.002 and 0.0005).
 SWEEP = np.array(sorted({round(a * 10.0 ** e, 12) for e in range(-4, -1) for a in (1, 2, 3, 5, 7)} | {0.1}))
@@ -141,7 +141,7 @@ def _plt():
 
 def _band(rows: list[dict], xkey: str, ykey: str):
     xs = sorted({r[xkey] for r in rows})
-    ys = [np.array([r[ykey] for r in rows if r[xkey] == x and r["verdict"] == "ok"]) for x in xs]
+    ys = [np.array([r[ykey] for r in rows if r[xkey] == x and r["verdict"] in COMPLETED]) for x in xs]
     keep = [i for i, y in enumerate(ys) if y.size]
     xs = np.array(xs)[keep]
     ys = [ys[i] for i in keep]
@@ -192,8 +192,8 @@ def plot_fig2(path: Path, l1_rows, l2_rows, rho: tuple, cfg: Config) -> Path:
     mus, rhos, crossings = rho
     for i, (a, b) in enumerate(unstable_intervals(mus, rhos, crossings)):
         ax.axvspan(a, b, color="r", alpha=0.15, label="ρ(F) ≥ 1 (unstable)" if i == 0 else None)
-    ok = [r for r in l2_rows if r["verdict"] == "ok"]
-    bad = [r for r in l2_rows if r["verdict"] != "ok"]
+    ok = [r for r in l2_rows if r["verdict"] in COMPLETED]
+    bad = [r for r in l2_rows if r["verdict"] not in COMPLETED]
     ax.loglog([r["mu2"] for r in ok], [r["rms"] for r in ok], "s-", color="C2", label="L2-optimal")
     if bad:
         top = max([r["rms"] for r in ok], default=1.0)

@@ -132,7 +132,7 @@ def evaluate(cache: RunCache, cfg: Config, step_cfg: Config, seeds: Sequence[int
 
     # 1. optimal μ
     table = np.array([[cache.get(c.replace(**{"control.mu": float(mu)})).rms for c in seeded] for mu in mus])
-    ok = np.array([[cache.get(c.replace(**{"control.mu": float(mu)})).verdict == "ok" for c in seeded] for mu in mus])
+    ok = np.array([[cache.get(c.replace(**{"control.mu": float(mu)})).completed for c in seeded] for mu in mus])
     mean = np.where(ok.all(axis=1), table.mean(axis=1), np.inf)
     i = int(np.argmin(mean))
     per_seed = [float(mus[j]) for j in np.argmin(np.where(ok, table, np.inf), axis=0)]
@@ -150,7 +150,7 @@ def evaluate(cache: RunCache, cfg: Config, step_cfg: Config, seeds: Sequence[int
     l2s = [cache.get(cfg.replace(**{"control.method": "l2", "control.mu2": float(m)})) for m in mus]
     from .stability import L2LoopMap
     loop = L2LoopMap(cfg)
-    stable = [r.verdict == "ok" and loop.spectral_radius(float(m)) < 1.0 for m, r in zip(mus, l2s)]
+    stable = [r.completed and loop.spectral_radius(float(m)) < 1.0 for m, r in zip(mus, l2s)]
     rms2 = np.array([r.rms if st else np.inf for r, st in zip(l2s, stable)])
     j = int(np.argmin(rms2))
     smallest_ok = min((m for m, st in zip(mus, stable) if st), default=None)
@@ -178,7 +178,7 @@ def evaluate(cache: RunCache, cfg: Config, step_cfg: Config, seeds: Sequence[int
     l2_probe = cache.get(cfg.replace(**{"control.method": "l2", "control.mu2": MU2_UNSTABLE_PROBE}))
     l2_paper = cache.get(cfg.replace(**{"control.method": "l2", "control.mu2": MU2_PAPER}))
     near = len(cross) == 1 and abs(cross[0] / MU2_PAPER - 1.0) <= CROSSING_TOL
-    runs_agree = l2_probe.verdict == "unstable" and l2_paper.verdict == "ok"
+    runs_agree = l2_probe.verdict == "unstable" and l2_paper.completed
     where_c = ", ".join(f"{m:.3g}" for m in cross) or "none"
     cells["4"] = Cell(f"ρ(F) = 1 at μ₂ = {where_c}; runs at 0.0004 / 0.0005: {l2_probe.verdict} / {l2_paper.verdict}",
                       near and runs_agree, {"crossings": cross, "rho_0.0004": rho_probe, "rho_0.0005": rho_paper,
@@ -187,9 +187,9 @@ def evaluate(cache: RunCache, cfg: Config, step_cfg: Config, seeds: Sequence[int
     # 5. L2 nonzeros for all k
     nz2 = l2_paper.nonzeros(conv)
     span = f"{nz2.min()}" if nz2.size and nz2.min() == nz2.max() else (f"{nz2.min()}–{nz2.max()}" if nz2.size else "–")
-    text = f"{span} of {S} for all k" if l2_paper.verdict == "ok" else \
+    text = f"{span} of {S} for all k" if l2_paper.completed else \
         f"{span} of {S} ({l2_paper.verdict} after {l2_paper.periods} periods)"
-    cells["5"] = Cell(text, l2_paper.verdict == "ok" and bool(nz2.size) and nz2.min() == nz2.max() == 101,
+    cells["5"] = Cell(text, l2_paper.completed and bool(nz2.size) and nz2.min() == nz2.max() == 101,
                       {"min": int(nz2.min()) if nz2.size else None, "max": int(nz2.max()) if nz2.size else None,
                        "verdict": l2_paper.verdict})
 
@@ -198,7 +198,7 @@ def evaluate(cache: RunCache, cfg: Config, step_cfg: Config, seeds: Sequence[int
         tr = [cache.get(c, variant) for c in seeded]
         l1_rms = [r.rms for r in recs]
         l1_db = [float(np.mean(r.error_db)) for r in recs]
-        stable = all(t.verdict == "ok" for t in tr)
+        stable = all(t.completed for t in tr)
         tr_rms = [t.rms for t in tr]
         tr_db = [float(np.mean(t.error_db)) for t in tr]
         return recs, tr, stable, l1_rms, l1_db, tr_rms, tr_db
@@ -206,7 +206,7 @@ def evaluate(cache: RunCache, cfg: Config, step_cfg: Config, seeds: Sequence[int
     for key, variant in (("6a", "trunc-history"), ("6c", "trunc-shadow")):
         _, tr, stable, l1_rms, l1_db, tr_rms, tr_db = compare(variant)
         if not stable:
-            bad = sum(t.verdict != "ok" for t in tr)
+            bad = sum(not t.completed for t in tr)
             cells[key] = Cell(f"ℓ1 {pm(l1_rms)}; truncated L2 unstable ({bad}/{len(tr)} seeds)", True,
                               {"l1_rms": l1_rms, "trunc_verdicts": [t.verdict for t in tr]})
             if key == "6a":
@@ -224,7 +224,7 @@ def evaluate(cache: RunCache, cfg: Config, step_cfg: Config, seeds: Sequence[int
     med = [float(np.median(r.nonzeros(conv))) for r in steps]
     avg = [float(np.mean(r.nonzeros(conv))) for r in steps]
     k50 = [int(r.nonzeros(conv)[K_COEF]) if r.periods > K_COEF else -1 for r in steps]
-    ok7 = all(r.verdict == "ok" for r in steps) and max(med) <= SPARSE_MEDIAN
+    ok7 = all(r.completed for r in steps) and max(med) <= SPARSE_MEDIAN
     cells["7"] = Cell(f"median {pm(med)}, mean {pm(avg)}, k=50: {pm(k50)} of {S}", ok7,
                       {"median": med, "mean": avg, "k50": k50, "verdicts": [r.verdict for r in steps]})
     return cells

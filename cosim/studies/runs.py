@@ -13,6 +13,10 @@ from ..model.metrics import nonzeros, to_db
 K_COEF = 50                                  # the period of Fig. 3 (its θ[k] is kept in every Record)
 
 
+#: verdicts of a run that went through every period (``cosim.verdict``); 'unstable' and 'failed' stop early
+COMPLETED = ("ok", "poor")
+
+
 @dataclass
 class Record:
     """What the figures and the report need from one run (a full ``Result`` keeps every trace)."""
@@ -28,6 +32,11 @@ class Record:
 
     def nonzeros(self, convention: str) -> np.ndarray:
         return self.nz_parts if convention == "parts" else self.nz_complex
+
+    @property
+    def completed(self) -> bool:
+        """The run went through every period: verdict 'ok', or 'poor' (it ran, but does not control well)."""
+        return self.verdict in COMPLETED
 
     @property
     def error_db(self) -> np.ndarray:

@@ -91,3 +91,25 @@ def test_long_setup_work_reports_progress_off_a_terminal(capsys):
         lines(done, 3)
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 3 and err[-1].startswith("identifying: 3/3 probe periods (")
+
+
+def test_an_internal_error_is_one_line_and_the_traceback_is_on_request(monkeypatch, capsys):
+    """A bug (here: the run command itself raising) reaches the user as one line with exit code 3."""
+    from cosim.cli import build_parser, main
+
+    def broken(args):
+        raise KeyError("boom")
+    monkeypatch.setattr("cosim.cli.build_parser", lambda: _with_func(build_parser(), broken))
+    assert main(["run"]) == 3
+    err = capsys.readouterr().err
+    assert err.startswith("cosim run: internal error (KeyError: 'boom')") and "Traceback" not in err
+    monkeypatch.setenv("COSIM_TRACEBACK", "1")
+    with pytest.raises(KeyError):
+        main(["run"])
+
+
+def _with_func(parser, func):
+    """The parser with ``cosim run`` bound to ``func``."""
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    sub.choices["run"].set_defaults(func=func)
+    return parser

@@ -114,7 +114,8 @@ def test_loop_runs_saturated_fmu_with_identified_linearisation():
     cfg = small(**{"plant.fmu": path, "plant.parameters.umax": 0.5, "control.method": "l2"})
     with pytest.warns(NonlinearPlantWarning, match="is not linear"):
         res = run(cfg)
-    assert res.verdict == "ok" and res.periods == 3
+    # |u| ≤ 0.5 cannot follow r: the loop runs all periods, and the verdict says it barely beats u = 0
+    assert res.verdict == "poor" and res.periods == 3 and 0.9 < res.rms < 1.0
 
 
 def test_config_keys():

@@ -31,9 +31,9 @@ def limited(tmp_path_factory):
     return build_limited(tmp_path_factory.mktemp("limited"))
 
 
-def _run(fmu, interface, params, periods=PERIODS, kind="zoh"):
+def _run(fmu, interface, params, periods=PERIODS, kind="zoh", solver="bdf"):
     dac = Dac(Basis(T, M, "real"), kind, L)
-    plant = FmuPlant(fmu, dac, interface=interface, parameters=params)
+    plant = FmuPlant(fmu, dac, interface=interface, parameters=params, solver=solver)
     try:
         ys = [plant.advance(k, DacOutput.of(dac, THETA)).y for k in range(periods)]
         return np.concatenate(ys), plant.state(), dict(plant.me.events) if interface == "me" else None
@@ -41,8 +41,9 @@ def _run(fmu, interface, params, periods=PERIODS, kind="zoh"):
         plant.close()
 
 
-def test_me_locates_state_input_and_time_events(limited):
-    y_me, x_me, events = _run(limited, "me", LIMITS)
+@pytest.mark.parametrize("solver", ["bdf", "adams"])
+def test_me_locates_state_input_and_time_events(limited, solver):
+    y_me, x_me, events = _run(limited, "me", LIMITS, solver=solver)
     y_cs, x_cs, _ = _run(limited, "cs", LIMITS)
     assert np.max(np.abs(y_cs)) == pytest.approx(LIMITS["ylim"])          # the output limit is reached
     assert events["state"] >= 4 and events["input"] >= 4 and events["time"] == 1, events

@@ -1,5 +1,6 @@
 """Checks before the run on FMUs nobody here wrote: exploding exported solvers, static plants, hidden
 memory, outputs that are parameters, parameter sizes (``cosim.plant.model_checks``, ``FmuPlant``)."""
+import numpy as np
 import pytest
 
 from cosim.cli import main
@@ -144,3 +145,33 @@ def test_built_in_plant_setup_errors_come_before_any_file(tmp_path, capsys):
     code = main(["run", "--quiet", "--out", str(out), "--set", "plant.model=fmu", "plant.parameters.A[1,3]=1.0"])
     err = capsys.readouterr().err
     assert code == 2 and not out.exists() and "plant.parameters.A[1,3]" in err
+
+
+def test_coupled_subsystem_is_marginally_stable_not_unstable(om):
+    """MassSpringSubSystem1 (OpenModelica, one body of a coupled mass–spring chain, no damping), driven by
+    the neighbour's position x2: its period map has |eig| = 1 to the integrator's accuracy — not unstable."""
+    fmu = _gemseo_fmu("MassSpringSubSystem1.fmu", om["add"].parent)
+    dac = Dac(Basis(T, M, "complex"), "zoh", 20)
+    plant = FmuPlant(fmu, dac, interface="me", input_name="x2", output_name="x1")
+    try:
+        model = identify(plant, dac, TIMES, warn=False)
+    finally:
+        plant.close()
+    r = model.report
+    assert r["linear"] and abs(r["rho_A_T"] - 1.0) < 1e-6 and not r["checks"] and not r["stop"]
+
+
+def test_unstable_plant_is_warned_not_stopped():
+    """The built-in FMU with a pole at +0.62 (A = [[0, 1], [1, −1]]): ρ(A_T) = e^{0.62 T} ≈ 49, confirmed by
+    the refined probe (the FMU is exact), so it is the plant's own instability — a warning, and the run goes on."""
+    cfg = resolve(overrides={"plant.model": "fmu", "plant.model_source": "identify", "plant.A": [[0.0, 1.0], [1.0, -1.0]],
+                             "basis.harmonics": M, "control.samples": 4, "sim.steps_per_period": 20,
+                             "dac.kind": "zoh", "sim.periods": 2, "reference.sin": [[1.0, 1.0]],
+                             "reference.cos": [[0.5, 2.0]]})
+    from cosim.plant.identify import PlantModelWarning
+    with pytest.warns(PlantModelWarning, match="is unstable"):
+        res = run(cfg)
+    r = res.extra["identification"]
+    assert not r["stop"] and r["step_dependence"] < 1e-12
+    assert r["rho_A_T"] == pytest.approx(np.exp((np.sqrt(5) - 1) / 2 * T), rel=1e-6)
+    assert any("is unstable" in c for c in r["checks"]) and res.verdict != "failed"
