@@ -30,8 +30,8 @@ from .cvode import Cvode, CvodeError
 from .errors import FmuError
 from .interface import DacOutput, PeriodTrace
 
-#: event iterations at one instant, and events in one period, before the model counts as chattering
-MAX_ITERATIONS, MAX_EVENTS_PER_PERIOD = 100, 10_000
+#: event iterations at one instant, and events in one knot interval, before the model counts as chattering
+MAX_ITERATIONS, MAX_EVENTS_PER_INTERVAL = 100, 10_000
 
 
 class MeMaster:
@@ -138,30 +138,32 @@ class MeMaster:
         events = 0
         tol = 1e-12 * max(1.0, abs(b))
         while t < b - tol:
-            stop = b if self.next_event is None or self.next_event >= b - tol else max(self.next_event, t)
-            tout = min(target if target is not None else b, stop)
-            t, crossed = self.cvode.advance(tout, stop)
-            self.at(t)
-            while target is not None and abs(t - target) <= tol:   # (several times may round to one t)
-                record(target)
-                target = next(out, None)
-            step_event = False
-            if self.plant.needs_completed_step:
-                step_event, terminate = self.f.completedIntegratorStep()
-                if terminate:
-                    raise FmuError("completedIntegratorStep", "terminateSimulation", self.plant.k, self.plant.log)
-            if crossed is not None:
-                self.event_update(t, "state")
-            elif self.next_event is not None and t >= self.next_event - tol:
-                self.event_update(t, "time")
-            elif step_event:
-                self.event_update(t, "step")
+            if self.next_event is not None and self.next_event <= t + tol:    # a time event due now
+                self.at(t)
+                kind = "time"
             else:
+                stop = b if self.next_event is None or self.next_event >= b - tol else self.next_event
+                t, crossed = self.cvode.advance(min(target if target is not None else b, stop), stop)
+                self.at(t)
+                while target is not None and abs(t - target) <= tol:   # (several times may round to one t)
+                    record(target)
+                    target = next(out, None)
+                step_event = False
+                if self.plant.needs_completed_step:
+                    step_event, terminate = self.f.completedIntegratorStep()
+                    if terminate:
+                        raise FmuError("completedIntegratorStep", "terminateSimulation", self.plant.k,
+                                       self.plant.log)
+                kind = ("state" if crossed is not None else
+                        "time" if self.next_event is not None and t >= self.next_event - tol else
+                        "step" if step_event else None)
+            if kind is None:
                 continue
+            self.event_update(t, kind)
             events += 1
-            if events > MAX_EVENTS_PER_PERIOD:
+            if events > MAX_EVENTS_PER_INTERVAL:
                 raise FmuError("fmi2GetEventIndicators", "chattering", self.plant.k, self.plant.log,
-                               hint=f"more than {MAX_EVENTS_PER_PERIOD} events in one interval up to "
+                               hint=f"more than {MAX_EVENTS_PER_INTERVAL} events in one knot interval up to "
                                     f"t = {t:.6g}: the model switches without end (chattering)")
         while target is not None:      # outputs within the tolerance of b, after b was reached
             record(target)

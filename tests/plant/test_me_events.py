@@ -90,3 +90,14 @@ def test_me_identification_sees_the_limits_like_cs(limited):
     # the likely cause is named: the mode switches the ME master saw (CS hides its events)
     assert verdicts["me"]["events"] > 0 and "switched modes at" in verdicts["me"]["warning"]
     assert "the model itself is nonlinear" in verdicts["cs"]["warning"]
+
+
+@pytest.mark.parametrize("t_on, time_events", [(1.0, 1), (0.25, 1), (0.0, 0)])
+def test_time_events_on_a_period_boundary_a_knot_and_at_the_start(limited, t_on, time_events):
+    """t_on at the end of period 0 (T = 1), at knot 10 (τ = 1/40), and at t = 0 (the initial event
+    iteration switches w on, no time event is left)."""
+    params = {**LIMITS, "t_on": t_on}
+    y_me, x_me, events = _run(limited, "me", params)
+    y_cs, x_cs, _ = _run(limited, "cs", params)
+    assert events["time"] == time_events, events
+    assert np.max(np.abs(y_me - y_cs)) < 2e-4 and np.max(np.abs(x_me - x_cs)) < 1e-6
