@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import re
+from collections import deque
 import shutil
 import tempfile
 from pathlib import Path
@@ -37,6 +39,8 @@ from .fmu_me import MeMaster, advance_me
 from .interface import DacOutput, PeriodTrace
 
 _LOG_KEEP = 2000
+#: log categories that trace every FMI call (OpenModelica's logFmi2Call)
+_CALL_TRACE = re.compile(r"fmi\d?call|calls?$", re.IGNORECASE)
 
 
 # -- the plant --------------------------------------------------------------------------------------
@@ -104,7 +108,7 @@ class FmuPlant:
             [v.name for v in discovered_states(md)]
         self.can_get_set_state = bool(kind.canGetAndSetFMUstate)
         self.variable_step = interface == "me" or bool(kind.canHandleVariableCommunicationStepSize)
-        self.log: list[str] = []
+        self.log: deque[str] = deque(maxlen=_LOG_KEEP)     # the FMU's last messages, for FmuError
         self.k: int | None = None
         self.fmu = None
         self._snapshot = None
@@ -186,8 +190,6 @@ class FmuPlant:
         text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
         cat = category.decode("utf-8", "replace") if isinstance(category, bytes) else str(category)
         self.log.append(f"[{status_name(status)}] {cat}: {text}")
-        if len(self.log) > _LOG_KEEP:
-            del self.log[: len(self.log) - _LOG_KEEP]
 
     # -- life cycle -----------------------------------------------------------------------------
     def _start(self, initial_state: np.ndarray | None = None):
@@ -202,6 +204,7 @@ class FmuPlant:
                 self.fmu = (FMU3Slave if self.interface == "cs" else FMU3Model)(
                     guid=md.instantiationToken, **common)
                 self.fmu.instantiate(loggingOn=True, logMessage=self._logger)
+                self._quiet_call_trace()
                 if structural:
                     self.fmu.enterConfigurationMode()
                     for name, value in structural.items():
@@ -221,6 +224,7 @@ class FmuPlant:
                 addLoggerProxy(ctypes.byref(cb))
                 self._callbacks = cb  # keep alive
                 self.fmu.instantiate(callbacks=cb, loggingOn=True)
+                self._quiet_call_trace()
                 self.fmu.setupExperiment(startTime=0.0)
                 self.fmu.enterInitializationMode()
             for name, value in self.parameters.items():
@@ -236,6 +240,21 @@ class FmuPlant:
         if self.can_get_set_state and initial_state is None:
             with self._guard("fmiGetFMUState"):
                 self._snapshot = self.fmu.getFMUState() if self.fmi3 else self.fmu.getFMUstate()
+
+    def _quiet_call_trace(self):
+        """Every log category but the FMU's call tracing: OpenModelica's ``logFmi2Call`` (and ``logAll``, which
+        includes it) sends each FMI call through the Python logger — 2.7× the cost of an ME period.  Only an
+        FMU that declares such a category is changed (an FMU may log its errors under categories it does not
+        declare, which any restriction would silence); a refusal leaves logging as it is."""
+        from fmpy.fmi1 import FMICallException
+        names = [c.name for c in self.md.logCategories]
+        if not any(_CALL_TRACE.search(n) for n in names):
+            return
+        keep = [n for n in names if not _CALL_TRACE.search(n) and n.lower() != "logall"]
+        try:
+            self.fmu.setDebugLogging(True, keep)
+        except FMICallException:
+            pass
 
     def _set_by_name(self, name: str, value):
         var = self._param_vars.get(name) or resolve_variable(self.md, name, "variable")

@@ -222,7 +222,7 @@ def advance_me(plant, k: int, u: DacOutput, extra_times) -> PeriodTrace:
             me.integrate(t0 + a, end, times[j:stop_j], record)
             j = stop_j
     except CvodeError as e:
-        raise FmuError("CVode", "error", k, plant.log + [str(e)],
+        raise FmuError("CVode", "error", k, [*plant.log, str(e)],
                        hint="the Model Exchange integration failed; try plant.rtol/plant.atol, or check the "
                             "model's free response (cosim probe --identify)") from None
     y_all = np.array([y_at[t] for t in times])

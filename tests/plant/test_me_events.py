@@ -6,7 +6,7 @@ time event; in Model Exchange all three act only through the FMU's event update.
 * the same FMU's Co-Simulation, which applies the limits inside every RK4 stage (h = 1e-4) and so
   needs no event handling at all: they agree to the CS integration error (measured 2.5e-5 at the
   time event, where RK4's stage times straddle t_on; a master that ignores events is off by 0.28);
-* fmpy's own ``simulate_fmu`` (CVODE, its event loop) with the same piecewise-constant input.
+* fmpy's own ``simulate_fmu`` (CVODE, its event loop) with the same piecewise-constant input: 5e-9.
 """
 import numpy as np
 import pytest
@@ -72,7 +72,7 @@ def test_me_matches_fmpy_simulate_fmu(limited):
     y_me, _, _ = _run(limited, "me", LIMITS)
     ours = np.concatenate([y_me[k * (L + 1): k * (L + 1) + L] for k in range(PERIODS)] + [y_me[-1:]])
     theirs = np.interp(np.arange(PERIODS * L + 1) * tau, ref["time"], ref["y"])
-    assert np.max(np.abs(ours - theirs)) < 1e-4
+    assert np.max(np.abs(ours - theirs)) < 1e-7       # measured 5e-9: both CVODE at rtol 1e-10
 
 
 def test_me_identification_sees_the_limits_like_cs(limited):

@@ -175,3 +175,18 @@ def test_unstable_plant_is_warned_not_stopped():
     assert not r["stop"] and r["step_dependence"] < 1e-12
     assert r["rho_A_T"] == pytest.approx(np.exp((np.sqrt(5) - 1) / 2 * T), rel=1e-6)
     assert any("is unstable" in c for c in r["checks"]) and res.verdict != "failed"
+
+
+def test_the_fmu_logs_its_warnings_not_its_call_trace(om):
+    """OpenModelica FMUs trace every FMI call (logFmi2Call) when logging is on; the plant asks only for the
+    status categories, so a period is not paid for in log lines — and an error still reaches FmuError."""
+    dac = Dac(Basis(T, M, "real"), "zoh", 20)
+    plant = FmuPlant(om["Mass_Damper"], dac, interface="me", input_name="f", output_name="y",
+                     parameters=MASS_DAMPER)
+    try:
+        from cosim.plant.interface import DacOutput
+        plant.advance(0, DacOutput.of(dac, np.ones(2 * M + 1)))
+        traced = [line for line in plant.log if "logFmi2Call" in line]
+        assert len(traced) == 1 and "fmi2Instantiate" in traced[0], traced[:3]   # (logged before we can ask)
+    finally:
+        plant.close()
