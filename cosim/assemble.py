@@ -88,7 +88,7 @@ def make_plant(cfg: Config, plant: StateSpace, dac: Dac):
     return FmuPlant(path, dac, interface=cfg["plant.interface"], input_name=cfg["plant.input"],
                     output_name=cfg["plant.output"], parameters=params,
                     rtol=cfg["plant.rtol"], atol=cfg["plant.atol"], states=cfg["plant.states"] or None,
-                    solver=cfg["plant.solver"], max_steps=cfg["plant.max_steps"])
+                    solver=cfg["plant.solver"], max_steps=cfg["plant.max_steps"], stepping=cfg["plant.stepping"])
 
 
 def controller_model(cfg: Config, plant_ss: StateSpace, dac: Dac, open_plant: Callable[[], Any],

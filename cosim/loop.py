@@ -96,6 +96,8 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
     if getattr(model, "report", None):
         result.extra["identification"] = model.report
     plant = setup.plant
+    if getattr(plant, "stepping", None):
+        result.extra["plant_stepping"] = plant.stepping       # C or Python, and why (FmuPlant)
     try:
         controller = Controller(model, settings, reference, cfg["sim.seed"],
                                 truncation_schedule=truncation_schedule)

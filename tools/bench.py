@@ -76,42 +76,60 @@ def bench_controller(repeats: int):
     print(f"plain numpy FISTA + SVD    {base:8.1f} µs median  → ours is {base / ours:.1f}× faster")
 
 
-def bench_loop(periods: int):
+def bench_loop(periods: int, rounds: int = 5):
+    """The closed loop per FMU step, the CS period stepped in C and from Python, against a bare fmpy loop on
+    the same FMU — interleaved A B C A B C ..., median of ``rounds``."""
     import fmpy
     from fmpy.fmi2 import FMU2Slave
     from cosim.config import resolve
     from cosim.plant.build import build_plant_fmu
     from cosim.loop import run
-    cfg = resolve("paper", overrides={"sim.periods": periods})
+    cfg = resolve("paper", overrides={"sim.periods": periods, "sim.open_loop": False})
     L, T = cfg["sim.steps_per_period"], cfg["sim.period"]
     steps = periods * L
-    t0 = time.perf_counter()
-    run(cfg)
-    ours = (time.perf_counter() - t0) / steps * 1e6
+
+    def loop(stepping):
+        c = cfg.replace(**{"plant.stepping": stepping})
+        t0 = time.perf_counter()
+        res = run(c)
+        return (time.perf_counter() - t0) / steps * 1e6, res.extra.get("plant_stepping")
 
     path = build_plant_fmu("2.0")
     md = fmpy.read_model_description(str(path))
     unzip = fmpy.extract(str(path))
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier)
-    fmu.instantiate()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    h = T / L
-    u = np.sin(np.arange(steps) * h)
-    t0 = time.perf_counter()
-    for i in range(steps):
-        fmu.setReal([vr["u"]], [u[i]])
-        fmu.doStep(i * h, h)
-        fmu.getReal([vr["y"]])
-    bare = (time.perf_counter() - t0) / steps * 1e6
-    fmu.terminate()
-    fmu.freeInstance()
-    print(f"closed loop per FMU step   {ours:8.2f} µs  ({steps} steps, FOH: setReal + setRealInputDerivatives "
-          "+ doStep + getReal, controller and metrics included)")
-    print(f"bare fmpy loop per step    {bare:8.2f} µs  (setReal, doStep, getReal) → ratio {ours / bare:.2f} "
-          "(target ≤ 1.3)")
+
+    def bare():
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier)
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        h = T / L
+        u = np.sin(np.arange(steps) * h)
+        t0 = time.perf_counter()
+        for i in range(steps):
+            fmu.setReal([vr["u"]], [u[i]])
+            fmu.doStep(i * h, h)
+            fmu.getReal([vr["y"]])
+        us = (time.perf_counter() - t0) / steps * 1e6
+        fmu.terminate()
+        fmu.freeInstance()
+        return us
+
+    c_us, py_us, bare_us, how = [], [], [], None
+    for _ in range(rounds):
+        us, how = loop("auto")
+        c_us.append(us)
+        py_us.append(loop("python")[0])
+        bare_us.append(bare())
+    c, py, b = (float(np.median(v)) for v in (c_us, py_us, bare_us))
+    print(f"closed loop per FMU step   {c:8.2f} µs  stepped {how}; {steps} steps, FOH (setReal + "
+          "setRealInputDerivatives + doStep + getReal), controller and metrics included; "
+          f"the loop {c * steps / 1e6:.3f} s")
+    print(f"  the same, from Python    {py:8.2f} µs  → C/Python {c / py:.2f}")
+    print(f"bare fmpy loop per step    {b:8.2f} µs  (setReal, doStep, getReal) → closed loop (C) / bare {c / b:.2f}"
+          f"; median of {rounds} interleaved rounds")
 
 
 def bench_codec(repeats: int):

@@ -50,13 +50,15 @@ class FmuPlant:
     ``parameters``: name → value (a list for an FMI 3.0 array; structural parameters go through
     Configuration Mode).  ``states``: names of the variables the sensor reads (default: the
     derivative-linked continuous states).  ``rtol``/``atol``/``max_steps``/``solver`` ('bdf' or 'adams'):
-    the Model Exchange integrator (CVODE, ``cosim.plant.fmu_me``).
+    the Model Exchange integrator (CVODE, ``cosim.plant.fmu_me``).  ``stepping``: 'auto' steps a
+    Co-Simulation period in C (``cosim.plant.native``) when it can, 'python' never; ``self.stepping``
+    says which and why.
     """
 
     def __init__(self, path: str | Path, dac: Dac, interface: str = "cs", input_name: str = "u",
                  output_name: str = "y", parameters: dict[str, Any] | None = None,
                  rtol: float = 1e-10, atol: float = 1e-12, states: list[str] | None = None,
-                 max_steps: int = 100_000, solver: str = "bdf"):
+                 max_steps: int = 100_000, solver: str = "bdf", stepping: str = "auto"):
         import fmpy
 
         # every check that needs only the model description, in the order a user fixes them: the file,
@@ -69,6 +71,7 @@ class FmuPlant:
         self.interface = interface
         self.fmi3 = md.fmiVersion.startswith("3")
         self.rtol, self.atol, self.max_steps, self.solver = rtol, atol, max_steps, solver
+        self._stepping_mode, self.stepper, self.stepping = stepping, None, "Model Exchange (CVODE)"
         self.kind = kind = md.coSimulation if interface == "cs" else md.modelExchange
         if kind is None:
             offered = [n for n, k in (("cs", md.coSimulation), ("me", md.modelExchange)) if k]
@@ -360,6 +363,9 @@ class FmuPlant:
                 self.du_buf = (ctypes.c_double * 1)()
                 self.set_du = lambda: f.fmi2SetRealInputDerivatives(c, vr_u, 1, order, self.du_buf)
                 self.do_step = lambda t, h: f.fmi2DoStep(c, t, h, True)
+        if self.interface == "cs":
+            from .native import stepper
+            self.stepper, self.stepping = stepper(self, self._stepping_mode)
         if self.interface == "me":
             needs = (getattr(self.kind, "needsCompletedIntegratorStep", True) if self.fmi3
                      else not getattr(self.kind, "completedIntegratorStepNotNeeded", False))

@@ -8,17 +8,26 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import FmuSetupError
+from .errors import FmuError, FmuSetupError, status_name
 from .interface import DacOutput, PeriodTrace
+from .native import StepFailure
 
 
 def advance_cs(plant, k: int, u: DacOutput, extra_times) -> PeriodTrace:
     """Co-Simulation: period k as L communication steps of τ = T/L; outputs at the L+1 points (and at
     ``extra_times`` relative to the period start, splitting steps if the FMU can vary its step)."""
     L, tau = u.dac.steps_per_period, u.dac.step
+    foh = u.dac.kind == "foh"
+    u_grid = np.append(u.values, u.values[-1] + u.slopes[-1] * tau)
+    if extra_times is None and plant.stepper is not None:     # the whole period in one C call
+        try:
+            y = plant.stepper.period(k, L, tau, u.values, u.slopes, foh)
+        except StepFailure as e:
+            raise FmuError(e.function, status_name(e.status), k, plant.log,
+                           hint=f"at communication step {e.step} of {L} (t = {(k * L + e.step) * tau:.6g})") from None
+        return PeriodTrace(y=y, u=u_grid, y_extra=None)
     y = np.empty(L + 1)
     ub, yb = plant.u_buf, plant.y_buf
-    foh = u.dac.kind == "foh"
     values, slopes = u.values.tolist(), u.slopes.tolist()
     base = k * L
     splits: dict[int, list[tuple[float, int]]] = {}
@@ -65,5 +74,4 @@ def advance_cs(plant, k: int, u: DacOutput, extra_times) -> PeriodTrace:
         y[i + 1] = yb[0]
     for j, i in on_grid:
         y_extra[j] = y[i]
-    u_grid = np.append(u.values, u.values[-1] + u.slopes[-1] * tau)
     return PeriodTrace(y=y, u=u_grid, y_extra=None if extra_times is None else y_extra)

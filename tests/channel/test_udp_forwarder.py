@@ -17,6 +17,9 @@ from channel.link import Link, LinkConfig
 from channel.udp_forwarder import (DEFAULT_MAX_HELD_BYTES, HELD_OVERHEAD_BYTES, PortInUseError, UdpForwarder,
                                    main)
 
+#: every test here times forwarder threads of this process (tests/conftest.py: frozen_heap)
+pytestmark = pytest.mark.usefixtures("frozen_heap")
+
 LO = "127.0.0.1"
 # kernel receive timestamps; the socket module names the option only from Python 3.12 (Linux: 35)
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None)

@@ -8,9 +8,7 @@ y₁ = θ₀, t₁ = 1):
     y_{k+1} = θ_k + ((t_k − 1)/t_{k+1}) (θ_k − θ_{k−1})
 
 At the paper's size the numpy version is dominated by per-ufunc overhead; the kernel does the whole
-loop in one call.  The shared library is cached in ``<repo>/build/native/`` under a name hashing the
-source, compiler and flags, so an edit or another compiler triggers a rebuild and nothing stale is
-loaded.  The compiler is ``$CC`` if set, else ``cc``, else ``gcc``.  Without a working compiler
+loop in one call.  The shared library is built and cached by ``cosim.cbuild``.  Without a working compiler
 :func:`available` is False (reason in :func:`unavailable_reason`) and :func:`fista_native` raises
 RuntimeError; importing this module never builds or fails.
 
@@ -20,26 +18,19 @@ calls are safe (ctypes releases the GIL during the kernel).
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import operator
-import os
-import shlex
-import shutil
 import subprocess
-import tempfile
 import threading
 from pathlib import Path
 
 import numpy as np
 
+from ...cbuild import BuildError, build_shared
+
 __all__ = ["available", "fista_native", "unavailable_reason"]
 
 _SOURCE = Path(__file__).with_name("fista.c")
-_CACHE_DIR = Path(__file__).resolve().parents[3] / "build" / "native"
-# -ffp-contract=off: no fused multiply-add, so rounding matches the numpy reference on CPUs with FMA.
-_FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-ffp-contract=off")
 _LIBS = ("-lm",)
-_BUILD_TIMEOUT_S = 120
 
 _GROUPS = {"real": 0, "complex": 1}
 _INT_MAX = 2**31 - 1
@@ -65,55 +56,14 @@ _reason: str | None = None  # why it cannot be loaded, once a build failed
 _local = threading.local()  # per-thread scratch buffer
 
 
-class _BuildError(Exception):
-    pass
-
-
-def _compiler() -> list[str]:
-    if os.environ.get("CC"):
-        return shlex.split(os.environ["CC"])
-    for name in ("cc", "gcc"):
-        path = shutil.which(name)
-        if path:
-            return [path]
-    raise _BuildError("no C compiler found ($CC is unset and neither cc nor gcc is on PATH)")
-
-
-def _build() -> Path:
-    """Compile fista.c into the cache unless a library for this source, compiler and flags exists."""
-    cc = _compiler()
-    source = _SOURCE.read_bytes()
-    key = hashlib.sha256(b"\0".join([source, *(s.encode() for s in (*cc, *_FLAGS, *_LIBS))])).hexdigest()
-    target = _CACHE_DIR / f"fista-{key[:16]}.so"
-    if target.exists():
-        return target
-    _CACHE_DIR.mkdir(parents=True, exist_ok=True)
-    # Build under a temporary name and rename: another process never loads a half-written file.
-    fd, tmp = tempfile.mkstemp(dir=_CACHE_DIR, prefix=".fista-", suffix=".so")
-    os.close(fd)
-    try:
-        cmd = [*cc, *_FLAGS, str(_SOURCE), "-o", tmp, *_LIBS]
-        try:
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=_BUILD_TIMEOUT_S)
-        except FileNotFoundError:
-            raise _BuildError(f"C compiler {cc[0]!r} not found") from None
-        if proc.returncode != 0:
-            raise _BuildError(f"`{shlex.join(cmd)}` failed (exit {proc.returncode}):\n{proc.stderr.strip()[-2000:]}")
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return target
-
-
 def _load():
     """Build and load the kernel once per process; remember the reason if that fails."""
     global _kernel, _reason
     with _lock:
         if _kernel is None and _reason is None:
             try:
-                fn = ctypes.CDLL(str(_build())).cosim_fista
-            except _BuildError as exc:
+                fn = ctypes.CDLL(str(build_shared(_SOURCE, _LIBS))).cosim_fista
+            except BuildError as exc:
                 _reason = str(exc)
             except (OSError, subprocess.SubprocessError) as exc:  # unwritable cache, timeout, bad .so
                 _reason = f"{type(exc).__name__}: {exc}"

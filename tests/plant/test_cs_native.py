@@ -1,0 +1,81 @@
+"""Co-Simulation periods stepped in C (``cosim.plant.native``) are the Python path's periods, to the bit."""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.model.basis import Basis
+from cosim.model.dac import Dac
+from cosim.plant.build import build_plant_fmu
+from cosim.plant.errors import FmuError
+from cosim.plant.fmu import FmuPlant
+from cosim.plant.interface import DacOutput
+
+from .exported_fmus import export_pythonfmu3
+from .test_third_party_fmu import MASS_DAMPER, PLANT3_SOURCE, _gemseo_fmu
+
+T, M, L = 2 * np.pi, 3, 28
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("native")
+    return {"2.0": build_plant_fmu("2.0", 2, tmp), "3.0": build_plant_fmu("3.0", 2, tmp),
+            "om": _gemseo_fmu("Mass_Damper.fmu", tmp), "pythonfmu3": export_pythonfmu3(PLANT3_SOURCE, "PaperPlant3", tmp)}
+
+
+def _periods(path, kind, stepping, **kw):
+    dac = Dac(Basis(T, M, "real"), kind, L)
+    rng = np.random.default_rng(1)
+    plant = FmuPlant(path, dac, interface="cs", stepping=stepping, **kw)
+    try:
+        ys = [plant.advance(k, DacOutput.of(dac, rng.standard_normal(2 * M + 1))).y for k in range(3)]
+        return np.concatenate(ys), plant.state(), plant.stepping
+    finally:
+        plant.close()
+
+
+@pytest.mark.parametrize("name, kind, kw", [
+    ("2.0", "foh", {}), ("2.0", "zoh", {}), ("3.0", "zoh", {}),
+    ("om", "foh", dict(input_name="f", output_name="y", parameters=MASS_DAMPER)),   # OpenModelica, FMI 2.0
+    ("pythonfmu3", "zoh", {}),                                                       # PythonFMU3, FMI 3.0
+])
+def test_c_periods_are_the_python_periods_to_the_bit(fmus, name, kind, kw):
+    y_c, x_c, how_c = _periods(fmus[name], kind, "auto", **kw)
+    y_py, x_py, how_py = _periods(fmus[name], kind, "python", **kw)
+    assert how_c.startswith("C (") and how_py == "Python (plant.stepping = 'python')"
+    assert np.array_equal(y_c, y_py) and np.array_equal(x_c, x_py)
+
+
+@pytest.mark.parametrize("stepping", ["auto", "python"])
+def test_a_failing_call_in_the_c_loop_names_the_function_period_and_step(fmus, stepping):
+    dac = Dac(Basis(T, M, "real"), "foh", L)
+    plant = FmuPlant(fmus["2.0"], dac, stepping=stepping)
+    try:
+        plant.advance(0, DacOutput.of(dac, np.zeros(2 * M + 1)))
+        bad = DacOutput.of(dac, np.zeros(2 * M + 1))
+        bad.values[3] = np.nan                        # the FMU rejects non-finite inputs
+        with pytest.raises(FmuError) as err:
+            plant.advance(1, bad)
+        e = err.value
+        assert (e.function, e.status, e.k) == ("fmi2SetReal", "error", 1)
+        assert "fmi2SetReal" in "".join(e.log)
+        if stepping == "auto":
+            assert f"at communication step 3 of {L}" in str(e)
+    finally:
+        plant.close()
+
+
+def test_without_a_compiler_the_python_path_steps_and_says_why(fmus):
+    code = ("import numpy as np\nfrom cosim.model.basis import Basis\nfrom cosim.model.dac import Dac\n"
+            "from cosim.plant.fmu import FmuPlant\n"
+            f"p = FmuPlant({str(fmus['2.0'])!r}, Dac(Basis(6.28, 3, 'real'), 'foh', 28))\nprint(p.stepping)\n"
+            "p.close()\n")
+    env = {**os.environ, "CC": "/nonexistent/cc", "PYTHONPATH": str(REPO)}
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("Python (the C stepping kernel is unavailable: C compiler '/nonexistent/cc'")
