@@ -2,8 +2,10 @@
 input derivative (FMI 2.0 ``fmi2SetRealInputDerivatives``), then ``doStep(t_i, τ)``, with t_i = (kL + i)τ
 from integer counters.  FMI 3.0 CS has no input derivatives, so only a ZOH DAC drives it exactly.
 
-Uses the pre-bound ctypes calls of ``FmuPlant._bind_fast_calls``; FMI failures surface through
-``FmuPlant.advance``'s guard."""
+A period whose outputs all lie on the grid runs in one C call (``cosim.plant.native``, the same calls in
+the same order); one that must stop inside a step (identification times off the grid), or an FMU
+without the C stepper, runs here with the pre-bound ctypes calls of ``FmuPlant._bind_fast_calls``.
+FMI failures surface through ``FmuPlant.advance``'s guard, or as ``FmuError`` from the C loop."""
 from __future__ import annotations
 
 import numpy as np
@@ -19,17 +21,6 @@ def advance_cs(plant, k: int, u: DacOutput, extra_times) -> PeriodTrace:
     L, tau = u.dac.steps_per_period, u.dac.step
     foh = u.dac.kind == "foh"
     u_grid = np.append(u.values, u.values[-1] + u.slopes[-1] * tau)
-    if extra_times is None and plant.stepper is not None:     # the whole period in one C call
-        try:
-            y = plant.stepper.period(k, L, tau, u.values, u.slopes, foh)
-        except StepFailure as e:
-            raise FmuError(e.function, status_name(e.status), k, plant.log,
-                           hint=f"at communication step {e.step} of {L} (t = {(k * L + e.step) * tau:.6g})") from None
-        return PeriodTrace(y=y, u=u_grid, y_extra=None)
-    y = np.empty(L + 1)
-    ub, yb = plant.u_buf, plant.y_buf
-    values, slopes = u.values.tolist(), u.slopes.tolist()
-    base = k * L
     splits: dict[int, list[tuple[float, int]]] = {}
     on_grid: list[tuple[int, int]] = []
     if extra_times is not None:
@@ -46,6 +37,19 @@ def advance_cs(plant, k: int, u: DacOutput, extra_times) -> PeriodTrace:
             else:
                 splits.setdefault(int(np.floor(t / tau)), []).append((t - np.floor(t / tau) * tau, j))
     y_extra = np.empty(0 if extra_times is None else len(extra_times))
+    if not splits and plant.stepper is not None:     # the whole period in one C call
+        try:
+            y = plant.stepper.period(k, L, tau, u.values, u.slopes, foh)
+        except StepFailure as e:
+            raise FmuError(e.function, status_name(e.status), k, plant.log,
+                           hint=f"at communication step {e.step} of {L} (t = {(k * L + e.step) * tau:.6g})") from None
+        for j, i in on_grid:
+            y_extra[j] = y[i]
+        return PeriodTrace(y=y, u=u_grid, y_extra=None if extra_times is None else y_extra)
+    y = np.empty(L + 1)
+    ub, yb = plant.u_buf, plant.y_buf
+    values, slopes = u.values.tolist(), u.slopes.tolist()
+    base = k * L
     for i in range(L):
         ub[0] = values[i]
         plant.set_u()

@@ -79,3 +79,21 @@ def test_without_a_compiler_the_python_path_steps_and_says_why(fmus):
     proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("Python (the C stepping kernel is unavailable: C compiler '/nonexistent/cc'")
+
+
+def test_identification_on_the_grid_steps_in_c_and_gives_the_same_model(fmus):
+    """The controller's samples on the communication grid (L = 28 = 4·7, N = 7, open grid): the probes run
+    in C and identify the same G, H, A_T as from Python, to the bit."""
+    from cosim.model.basis import sample_times
+    from cosim.plant.identify import identify
+    models = {}
+    for stepping in ("auto", "python"):
+        dac = Dac(Basis(T, M, "complex"), "foh", L)
+        plant = FmuPlant(fmus["2.0"], dac, stepping=stepping)
+        try:
+            models[stepping] = identify(plant, dac, sample_times(T, 2 * M + 1, "open"), warn=False)
+        finally:
+            plant.close()
+    a, b = models["auto"], models["python"]
+    assert np.array_equal(a.A_T, b.A_T) and np.array_equal(a.G(a.times), b.G(b.times))
+    assert np.array_equal(a.H(a.times), b.H(b.times))
