@@ -356,3 +356,16 @@ def test_zero_delay_reproduces_the_golden_numbers(name):
     np.testing.assert_allclose(r.x_final, g["x_final"], rtol=1e-13, atol=1e-15)
     assert r.rms == pytest.approx(g["rms"], rel=1e-13)
     assert all(t[3] == 0.0 for t in r.timing if t[3] is not None)    # every θ̂ acted from kT
+
+
+def test_exact_maps_are_built_once_per_plant_and_dac():
+    """A sweep's runs share the exact maps of one plant and DAC (read-only); another DAC gets its own."""
+    from cosim.model.basis import Basis
+    from cosim.model.dac import Dac
+    from cosim.model.lti import paper_plant
+    from cosim.plant.exact import ExactPlant
+    dac = Dac(Basis(2 * np.pi, 3, "complex"), "foh", 28)
+    a, b = ExactPlant(paper_plant(), dac, np.zeros(2)), ExactPlant(paper_plant(), dac, np.ones(2))
+    assert a.G_grid is b.G_grid and a.A_T is b.A_T and not a.G_grid.flags.writeable
+    c = ExactPlant(paper_plant(), Dac(Basis(2 * np.pi, 3, "complex"), "zoh", 28), np.zeros(2))
+    assert c.G_grid is not a.G_grid and not np.array_equal(c.G_grid, a.G_grid)

@@ -6,7 +6,7 @@ with A_T, Γ_T, H, G from ``lti.PeriodModel`` for the configured DAC (so it is e
 ZOH or FOH DAC alike).  When θ̂[k] takes over at knot j (a delayed arrival), the pre-arrival command
 θ_pre plays before it and the maps of ``cosim.model.delay`` add the switched part:
 y = H x + G θ_pre + G_j (θ̂ − θ_pre), x[k+1] = A_T x + Γ_T θ_pre + Γ_j (θ̂ − θ_pre).  Same interface as ``fmu_plant.FmuPlant``; used for verification against the
-FMU and for fast parameter sweeps.
+FMU and for fast parameter sweeps: the maps of one plant and DAC are built once per process.
 """
 from __future__ import annotations
 
@@ -19,16 +19,35 @@ from ..model.delay import DelayedPeriodModel
 from ..model.lti import PeriodModel, StateSpace
 
 
+#: the exact maps by (plant, DAC): every run of a sweep in this process shares one set (read-only arrays)
+_MAPS: dict[tuple, tuple] = {}
+_MAPS_KEPT = 32
+
+
+def _maps(plant: StateSpace, real_dac) -> tuple:
+    """(A_T, Γ_T, H on the grid, G on the grid, the delayed maps) of ``plant`` under ``real_dac``."""
+    key = (np.asarray(plant.A, float).tobytes(), np.asarray(plant.b, float).tobytes(),
+           np.asarray(plant.c, float).tobytes(), float(plant.d), real_dac)
+    hit = _MAPS.get(key)
+    if hit is None:
+        model = PeriodModel(plant, real_dac)
+        grid = real_dac.knot_times
+        arrays = [model.A_T, model.Gamma_T, model.H(grid), model.G(grid)]
+        for a in arrays:
+            a.flags.writeable = False
+        hit = (*arrays, DelayedPeriodModel(model))
+        if len(_MAPS) >= _MAPS_KEPT:
+            _MAPS.pop(next(iter(_MAPS)))
+        _MAPS[key] = hit
+    return hit
+
+
 class ExactPlant:
     def __init__(self, plant: StateSpace, dac, x0: np.ndarray):
         real_dac = replace(dac, basis=replace(dac.basis, kind="real"))
-        model = PeriodModel(plant, real_dac)
-        grid = real_dac.knot_times
-        self.A_T, self.Gamma_T = model.A_T, model.Gamma_T
-        self.H_grid, self.G_grid = model.H(grid), model.G(grid)
+        self.A_T, self.Gamma_T, self.H_grid, self.G_grid, self.delayed = _maps(plant, real_dac)
         self.x = np.array(x0, dtype=float)
         self.n_states = plant.n_states
-        self.delayed = DelayedPeriodModel(model)
 
     def state(self) -> np.ndarray:
         return self.x.copy()
