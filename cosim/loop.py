@@ -26,7 +26,6 @@ import numpy as np
 from .assemble import build_plant_model, control_settings, controller_model, make_channel, make_plant, reference_function
 from .model.basis import Basis, real_coordinates
 from .model.dac import Dac
-from .model.lti import StateSpace
 from .config import Config
 from .control.controller import ControlSettings, Controller, group_sizes
 from .network.ideal import Channel
@@ -51,7 +50,6 @@ def diverged(k: int, x_next: np.ndarray, e: np.ndarray, bound: float) -> str | N
 class Setup:
     """Everything a run needs before its first period: made (and checked) before any file is written.
     It serves one run (``run`` closes the plant node)."""
-    plant_ss: StateSpace
     basis: Basis
     dac: Dac
     settings: ControlSettings
@@ -73,7 +71,7 @@ def prepare(cfg: Config, truncation_schedule: list[int] | None = None,
     if settings.method == "l2-truncated" and settings.truncation == "history" and truncation_schedule is None:
         truncation_schedule = run(cfg.replace(**{"control.method": "l1"})).groups
     model = controller_model(cfg, plant_ss, dac, lambda: make_plant(cfg, plant_ss, dac), progress)
-    return Setup(plant_ss, basis, dac, settings, reference_function(cfg), model, truncation_schedule,
+    return Setup(basis, dac, settings, reference_function(cfg), model, truncation_schedule,
                  make_plant(cfg, plant_ss, dac))
 
 

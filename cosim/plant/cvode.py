@@ -16,8 +16,8 @@ from typing import Callable
 
 import numpy as np
 
-#: CVODE's return flags that are not failures
-_SUCCESS, _TSTOP_RETURN, _ROOT_RETURN = 0, 1, 2
+#: CVODE's return flag for a root of the event indicators
+_ROOT_RETURN = 2
 
 
 class CvodeError(RuntimeError):
@@ -42,8 +42,14 @@ def _bindings():
     set_stop.argtypes, set_stop.restype = [c_void_p, c_double], c_int
     clear = sundials_core.SUNContext_ClearErrHandlers
     clear.argtypes, clear.restype = [c_void_p], c_int
+    free = {}     # what CVodeFree does not free: the vectors, matrix, linear solver and context
+    for name, restype in (("N_VDestroy", None), ("SUNMatDestroy", None), ("SUNLinSolFree", c_int),
+                          ("SUNContext_Free", c_int)):
+        fn = getattr(sundials_core, name)
+        fn.argtypes, fn.restype = [c_void_p], restype
+        free[name] = fn
     return dict(cv=cvode, ls=cvode_ls, nv=nvector_serial, lsd=sunlinsol_dense, md=sunmatrix_dense,
-                set_stop=set_stop, clear_err=clear, ctx_create=SUNContext_Create, push_err=SUNContext_PushErrHandler,
+                set_stop=set_stop, clear_err=clear, free=free, ctx_create=SUNContext_Create, push_err=SUNContext_PushErrHandler,
                 SUNContext=SUNContext, err_fn=SUNErrHandlerFn)
 
 
@@ -138,7 +144,13 @@ class Cvode:
 
     def close(self) -> None:
         if getattr(self, "mem", None) is not None:
+            free = self._b["free"]
             self._b["cv"].CVodeFree(byref(c_void_p(self.mem)))
+            free["SUNLinSolFree"](self.LS)
+            free["SUNMatDestroy"](self.A)
+            free["N_VDestroy"](self.y)
+            free["N_VDestroy"](self._abstol)
+            free["SUNContext_Free"](byref(self.ctx))
             self.mem = None
 
     def __del__(self):

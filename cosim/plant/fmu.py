@@ -39,6 +39,8 @@ from .fmu_me import MeMaster, advance_me
 from .interface import DacOutput, PeriodTrace
 
 _LOG_KEEP = 2000
+#: variabilities of variables that do not change during a run: no state, no output to control
+_TIME_INVARIANT = ("constant", "fixed", "tunable")
 #: log categories that trace every FMI call (OpenModelica's logFmi2Call)
 _CALL_TRACE = re.compile(r"fmi\d?call|calls?$", re.IGNORECASE)
 
@@ -87,7 +89,7 @@ class FmuPlant:
             bad = [v.name for v in self.states if v.type not in REAL_TYPES]
             if bad:
                 raise FmuSetupError(f"plant.states: {bad} are not real variables")
-            fixed = [v.name for v in self.states if v.variability in ("constant", "fixed", "tunable")
+            fixed = [v.name for v in self.states if v.variability in _TIME_INVARIANT
                      or v.causality in ("parameter", "calculatedParameter", "structuralParameter")]
             if fixed:
                 raise FmuSetupError(f"plant.states: {fixed} do not change in time (parameters or constants); the "
@@ -145,8 +147,7 @@ class FmuPlant:
         if causality == "input" and var.causality != "input":
             raise FmuSetupError(f"{key} = {name!r} has causality {var.causality!r}, not 'input' "
                                 f"(inputs: {', '.join(real)})")
-        if causality == "output" and (var.causality not in ("output", "local") or var.variability in
-                                      ("constant", "fixed", "tunable")):
+        if causality == "output" and (var.causality not in ("output", "local") or var.variability in _TIME_INVARIANT):
             raise FmuSetupError(f"{key} = {name!r} is a {var.variability or ''} {var.causality} variable: it "
                                 f"does not follow the input, so there is nothing to control; choose an output "
                                 f"({', '.join(real)})")

@@ -35,7 +35,7 @@ from .description import STATES_OPTIONS
 from .errors import FmuError, FmuSetupError
 from .fmu import FmuPlant
 from .interface import DacOutput
-from .model_checks import REFINE, UNSTABLE, finite_and_responsive, nonlinearity_causes, step_findings
+from .model_checks import REFINE, STEP_WARN, UNSTABLE, finite_and_responsive, nonlinearity_causes, step_findings
 from ..model.lti import PeriodModel, StateSpace
 
 #: relative superposition/scaling residual above which the plant counts as nonlinear
@@ -157,7 +157,7 @@ def identify(plant: FmuPlant, dac: Dac, times: np.ndarray | None = None, amplitu
     two = method in ("reached", "static")
     count = [0]
     events = [0]
-    planned = (1 + two) * (1 + N + (n if method == "set" else 0) + 2 + (2 if plant.interface == "cs" else 0))
+    planned = (1 + two) * (1 + N + (n if method == "set" else 0) + 2 + (1 if plant.interface == "cs" else 0))
 
     def run(theta: np.ndarray, x0: np.ndarray | None = None, dac_used: Dac = rdac) -> _Run:
         plant.reset(initial_state=x0)
@@ -237,7 +237,7 @@ def identify(plant: FmuPlant, dac: Dac, times: np.ndarray | None = None, amplitu
     findings = finite_and_responsive(name, G, H, A_T, plant.u_var.name, plant.y_var.name)
     dependence = rho_refined = None
     if not findings and plant.interface == "cs":
-        dependence, rho_refined = _step_dependence(plant, rdac, a, x_zero, method, run)
+        dependence, rho_refined = _step_dependence(plant, rdac, a, x_zero, method, run, probes[0])
     if not findings and (dependence is not None or rho > UNSTABLE):
         findings += step_findings(name, dependence or 0.0, rho, rho_refined, L, plant.md.modelExchange is not None)
     report.update(superposition=superposition, scaling=scaling, offset=offset, linear=linear,
@@ -280,16 +280,14 @@ def _events(plant: FmuPlant) -> int:
     return 0 if me is None else sum(v for kind, v in me.events.items() if kind != "initial")
 
 
-def _step_dependence(plant: FmuPlant, rdac: Dac, a: float, x_zero, method: str,
-                     run) -> tuple[float | None, float | None]:
-    """How much a probe period's result changes at τ/REFINE (``model_checks``): θ = a·e₀ is a constant
-    input, the same for every DAC and step, so what changes is the FMU's solver alone.  The refined
-    |eig(A_T)| when the states can be set and the change is large enough to matter.  (None, None) when
-    the FMU refuses the smaller step."""
-    from .model_checks import STEP_WARN
+def _step_dependence(plant: FmuPlant, rdac: Dac, a: float, x_zero, method: str, run,
+                     coarse: _Run) -> tuple[float | None, float | None]:
+    """How much a probe period's result changes at τ/REFINE (``model_checks``): ``coarse`` is the G probe
+    θ = a·e₀ at τ, a constant input, the same for every DAC and step, so what changes is the FMU's solver
+    alone.  The refined |eig(A_T)| when the states can be set and the change is large enough to matter.
+    (None, None) when the FMU refuses the smaller step."""
     fine = replace(rdac, steps_per_period=REFINE * rdac.steps_per_period)
     theta = a * np.eye(rdac.basis.n_coeffs)[0]
-    coarse = run(theta, x_zero)
     try:
         refined = run(theta, x_zero, dac_used=fine)
     except FmuError:           # an FMU that takes only its own step size: nothing to compare

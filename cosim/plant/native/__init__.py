@@ -22,7 +22,6 @@ _SOURCE = Path(__file__).with_name("cs_period.c")
 _lock = threading.Lock()
 _lib = None
 _reason: str | None = None
-CALLS = ("set the input", "set the input derivative", "doStep", "get the output")
 
 
 def _load():
