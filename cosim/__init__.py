@@ -13,8 +13,19 @@ import os
 # machine).  This takes effect when cosim is imported before numpy, as the CLI does.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from .config import ConfigError, resolve  # noqa: E402
-from .loop import run  # noqa: E402
-from .results import Result  # noqa: E402
-
 __all__ = ["ConfigError", "Result", "resolve", "run"]
+
+
+def __getattr__(name: str):
+    """The package face, loaded on first use, so a process that needs one small module (the
+    recording's writer) does not pay for the whole loop."""
+    if name in ("ConfigError", "resolve"):
+        from . import config
+        return getattr(config, name)
+    if name == "run":
+        from .loop import run
+        return run
+    if name == "Result":
+        from .results import Result
+        return Result
+    raise AttributeError(f"module 'cosim' has no attribute {name!r}")

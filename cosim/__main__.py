@@ -1,6 +1,6 @@
 """``python -m cosim ...`` is the ``cosim`` command (``cosim hil`` starts its nodes this way)."""
 import sys
 
-from cosim.cli import main
+from cosim.entry import main
 
 sys.exit(main())

@@ -261,6 +261,8 @@ SCHEMA: dict[str, Key] = {
     "plant.max_steps": Key(100_000, integer(1), "Model Exchange: most integrator steps between two stops "
                                                 "(knots, events) before the model counts as stuck"),
     "dac.kind": Key("foh", choice("ideal", "zoh", "foh"), "DAC between knots: ideal band-limited u, ZOH or FOH"),
+    "record.points_per_period": Key(400, integer(0), "y, r, u, e points per period in run.rrd: every ⌊L/n⌋-th "
+                                                     "communication point and the period's end (0 = all L+1)"),
     "metrics.nonzero_count": Key("parts", choice("complex", "parts"),
                                  "‖θ‖₀: nonzero complex entries, or nonzero real and imaginary parts"),
     # hardware-in-the-loop runs (cosim hil / cosim node)

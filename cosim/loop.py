@@ -29,7 +29,7 @@ from .model.dac import Dac
 from .config import Config
 from .control.controller import ControlSettings, Controller, group_sizes
 from .network.ideal import Channel
-from .results import Result, Timing
+from .results import KEEP, Result, Timing
 from .plant.errors import FmuError, UnfitModelError
 from .verdict import judge_run
 from .plant.actuator import Actuator
@@ -77,11 +77,15 @@ def prepare(cfg: Config, truncation_schedule: list[int] | None = None,
 
 def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], None] | None = None,
         on_period: Callable[[int, Result], None] | None = None,
-        truncation_schedule: list[int] | None = None, setup: Setup | None = None) -> Result:
+        truncation_schedule: list[int] | None = None, setup: Setup | None = None,
+        keep: str = "vectors") -> Result:
     """One closed-loop run of ``cfg`` (from ``setup`` if it was prepared already).  ``progress(k)`` is
-    called after each period."""
+    called after each period.  ``keep``: what the result holds per period (``Result``: scalars, vectors
+    or traces)."""
     t_start = time.perf_counter()
-    result = Result(config=cfg)
+    if keep not in KEEP:
+        raise ValueError(f"keep = {keep!r}: expected one of {', '.join(KEEP)}")
+    result = Result(config=cfg, keep=keep)
     if setup is None:
         try:
             setup = prepare(cfg, truncation_schedule)
@@ -129,8 +133,7 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
                 if divergence:
                     result.verdict, result.message = "unstable", divergence
                     break
-                result.theta.append(theta)
-                result.theta_hat.append(actuator.played)
+                result.add_vectors(theta, actuator.played, trace)
                 result.timing.append(Timing(sensed.at_s, sensed.at_s + compute_s, arrival.at_s,
                                             actuator.actuation_delay_s))
                 result.x.append(x)
@@ -139,7 +142,6 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
                 result.groups.append(int(np.count_nonzero(group_sizes(real_coordinates(theta, basis.kind),
                                                                       basis.kind))))
                 result.error_sq.append(float(weights @ (e * e)))
-                result.traces.append(trace)
                 x = x_next
                 if on_period:
                     on_period(k, result)

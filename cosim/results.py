@@ -19,11 +19,29 @@ class Timing(NamedTuple):
     actuation_delay_s: float | None  # jτ: θ̂[k] took over at this knot (None: it did not arrive)
 
 
+class PeriodVectors(NamedTuple):
+    """The vectors of one period: θ[k], θ̂[k] as applied, and y, u on the communication grid."""
+    theta: np.ndarray
+    theta_hat: np.ndarray
+    trace: PeriodTrace
+
+
+KEEP = ("scalars", "vectors", "traces")
+
+
 @dataclass
 class Result:
-    """Everything one run produced; per-period arrays have one row per completed period."""
+    """Everything one run produced; per-period arrays have one row per completed period.
+
+    What a run keeps in memory is ``keep`` (``cosim.loop.run``'s argument): ``scalars`` keeps the
+    per-period scalars and x[k] only, so memory stays flat however long the run (the CLI streams the
+    vectors to the recording instead); ``vectors`` (the default) adds θ[k] and θ̂[k]; ``traces`` adds y and
+    u on the communication grid (17.6 KB per period at L = 800).  The latest period's vectors are
+    always at hand (``vectors(k)``) for an ``on_period`` hook.
+    """
 
     config: Config
+    keep: str = "vectors"
     verdict: str = "ok"                    # ok | unstable | failed
     message: str = ""
     theta: list[np.ndarray] = field(default_factory=list)      # θ[k] (basis coordinates)
@@ -38,6 +56,25 @@ class Result:
     timing: list[Timing] = field(default_factory=list)
     wall_s: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
+    latest: PeriodVectors | None = None    # the last completed period's vectors, whatever ``keep`` is
+
+    def add_vectors(self, theta: np.ndarray, theta_hat: np.ndarray, trace: PeriodTrace) -> None:
+        """Period k's vectors (called once per completed period, before its scalars are appended)."""
+        self.latest = PeriodVectors(theta, theta_hat, trace)
+        if self.keep != "scalars":
+            self.theta.append(theta)
+            self.theta_hat.append(theta_hat)
+        if self.keep == "traces":
+            self.traces.append(trace)
+
+    def vectors(self, k: int) -> PeriodVectors:
+        """θ[k], θ̂[k] and the trace of period k: kept ones, or the latest period's."""
+        if self.keep == "traces" or len(self.traces) > k:
+            return PeriodVectors(self.theta[k], self.theta_hat[k], self.traces[k])
+        if self.latest is not None and k == self.periods - 1:
+            return self.latest
+        raise KeyError(f"period {k}'s vectors were not kept (Result.keep = {self.keep!r}; "
+                       "run(..., keep='traces') keeps them all)")
 
     @property
     def periods(self) -> int:

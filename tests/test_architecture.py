@@ -27,6 +27,7 @@ LAYERS: dict[str, int] = {
     "cosim.studies": 4, "cosim.hil": 4,
     "cosim.cli": 5,
     "cosim": 6, "cosim.__main__": 6,        # the package face (resolve, run) and ``python -m cosim``
+    "cosim.entry": 6,                       # the ``cosim`` command's entry point
 }
 #: layers whose packages are siblings: a module there imports only its own package (and lower layers)
 SIBLING_LAYERS = {2, 4}
@@ -163,7 +164,7 @@ def test_the_walker_sees_lazy_and_relative_imports():
     g = import_graph()
     assert "cosim.plant.fmu" in g["cosim.assemble"]
     assert "cosim.control.native" in g["cosim.control.controller"]
-    assert "cosim.cli" in g["cosim.__main__"]
+    assert "cosim.entry" in g["cosim.__main__"] and "cosim.cli" in g["cosim.entry"]
     assert {"cosim.channel", "channel"} & set(g) == {"channel"}   # channel/ is one package at the bottom
     assert "channel.codec" in g["cosim.network.channel"]
 

@@ -89,8 +89,8 @@ def test_fmu_cs_matches_exact_under_delay():
 def test_fmu_me_ideal_dac_matches_exact_under_delay(rule):
     ov = {"sim.periods": 3, "sim.steps_per_period": 100, "dac.kind": "ideal", "channel.delay_s": 1.3,
           "channel.dropout": rule, "channel.value_coding": "float32"}
-    me = run(resolve(overrides={"plant.model": "fmu", "plant.interface": "me", **ov}))
-    ex = run(resolve(overrides={"plant.model": "exact", **ov}))
+    me = run(resolve(overrides={"plant.model": "fmu", "plant.interface": "me", **ov}), keep="traces")
+    ex = run(resolve(overrides={"plant.model": "exact", **ov}), keep="traces")
     assert me.verdict == ex.verdict == "ok"
     tol = 10 * 3 * 100 * 1e-10 + 1e-12             # as test_fmu_model_exchange_matches_exact
     assert rel(me.x_final, ex.x_final) < tol

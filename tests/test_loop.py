@@ -38,7 +38,7 @@ def rel(a, b):
 
 @pytest.fixture(scope="module")
 def exact_default():
-    return run(cfg_of(**{"plant.model": "exact"}))
+    return run(cfg_of(**{"plant.model": "exact"}), keep="traces")
 
 
 # -- FMU paths against the exact path -----------------------------------------------------------
@@ -52,7 +52,7 @@ FMU_RTOL = 1e-8
 
 
 def test_fmu_cs_fmi2_foh_matches_exact(exact_default):
-    fmu = run(cfg_of(**{"plant.model": "fmu"}))
+    fmu = run(cfg_of(**{"plant.model": "fmu"}), keep="traces")
     ex = exact_default
     assert fmu.verdict == ex.verdict == "ok" and fmu.periods == ex.periods == 101
     assert rel(fmu.x_final, ex.x_final) < FMU_RTOL
@@ -81,8 +81,8 @@ def test_fmu_model_exchange_matches_exact():
     periods, L = 2, 100
     ov = {"sim.periods": periods, "sim.steps_per_period": L, **IDEAL}
     cfg = cfg_of(**{"plant.model": "fmu", "plant.interface": "me", **ov})
-    me = run(cfg)
-    ex = run(cfg_of(**{"plant.model": "exact", **ov}))
+    me = run(cfg, keep="traces")
+    ex = run(cfg_of(**{"plant.model": "exact", **ov}), keep="traces")
     assert me.verdict == ex.verdict == "ok" and me.periods == periods
     # solve_ivp (DOP853) keeps each step's local error near rtol·|x| + atol and takes ≥ periods·L
     # steps (max_step = τ); the plant is stable, so local errors add up at most: ≲ periods·L·rtol
@@ -102,7 +102,7 @@ def test_l2_small_mu2_diverges_cleanly(channel):
                     "channel.enabled": channel})
     with warnings.catch_warnings():
         warnings.simplefilter("error")           # any RuntimeWarning (overflow, invalid) fails the test
-        res = run(cfg)
+        res = run(cfg, keep="traces")
         summary = res.summary()
         rms_value, db = res.rms, res.error_db
     assert res.verdict == "unstable"

@@ -28,7 +28,11 @@ def cmd_run(args) -> int:
     from ..loop import prepare, run
     from ..plant.errors import FmuError, UnfitModelError
     from ..record.files import write_run
+    from ..record.writer import RecordingError
     cfg = config_from_args(args)
+    if not args.no_rerun:
+        from ..record.writer import prestart
+        prestart()              # the recording's writer imports rerun while the run is prepared
     out = Path(args.out) if args.out else Path("out") / Path(cfg.source).stem
     channel = make_channel(cfg)
     probing = work_progress("identifying the plant", "probe period", args.quiet)
@@ -47,14 +51,20 @@ def cmd_run(args) -> int:
         from ..record.recorder import Recorder
         out.mkdir(parents=True, exist_ok=True)
         recorder = Recorder(out / "run.rrd", cfg, channel=channel)
+    recording_failed = None
     try:
         result = run(cfg, channel=channel, progress=progress.update_to if progress else None,
-                     on_period=recorder.period if recorder else None, setup=setup)
+                     on_period=recorder.period if recorder else None, setup=setup, keep="scalars")
         if recorder:
             recorder.finish(result, channel)
+    except RecordingError as err:      # the run completed; only its recording could not be written
+        recording_failed = err
     finally:
         if recorder:
-            recorder.close()
+            try:
+                recorder.close()
+            except RecordingError as err:
+                recording_failed = err
         if progress:
             progress.close()
     s = result.summary()
@@ -82,7 +92,9 @@ def cmd_run(args) -> int:
         print(f"  identified model    G, H probed from the FMU ({ident['probes']} probe periods): superposition "
               f"residual {ident['superposition']:.2g}, scaling residual {ident['scaling']:.2g}{known}")
     paths = write_run(result, out)
-    if recorder:
+    if recording_failed:
+        print(f"  warning: {recording_failed}", file=sys.stderr)
+    elif recorder:
         paths["recording"] = out / "run.rrd"
     print("  wrote " + ", ".join(str(p) for p in paths.values()))
     if args.view and recorder:

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 FATES = ("delivered", "late", "lost", "rejected")
 
 
-@dataclass
+@dataclass(slots=True)           # one per frame and period: no per-object __dict__ (memory flat over long runs)
 class FrameRecord:
     """One datagram the controller sent; ``fate`` is "pending" until it settles."""
     id: int                       # Link datagram id
@@ -19,7 +19,7 @@ class FrameRecord:
     t_arrival: float | None = None
 
 
-@dataclass
+@dataclass(slots=True)           # one per frame and period: no per-object __dict__ (memory flat over long runs)
 class PeriodRecord:
     """What period k sent and what the DAC applied."""
     k: int

@@ -9,10 +9,13 @@ from typing import Any
 
 import numpy as np
 
-from ..config import Config
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:                  # a writer process reads these texts without loading the configuration code
+    from ..config import Config
 
 
-def config_toml(cfg: Config) -> str:
+def config_toml(cfg: "Config") -> str:
     """The resolved config as TOML (keys whose value is none are written as comments)."""
     def value(v: Any) -> str:
         if isinstance(v, bool):
@@ -31,6 +34,21 @@ def config_toml(cfg: Config) -> str:
         for k, v in keys.items():
             lines.append(f"# {k} = none" if v is None else f"{k} = {value(v)}")
     return "\n".join(lines) + "\n"
+
+
+def recording_head(cfg: Any, recording_id: str) -> dict[str, Any]:
+    """What the file's static content needs from the run's configuration, as plain values."""
+    M, kind = int(cfg["basis.harmonics"]), cfg["basis.kind"]
+    T, L = float(cfg["sim.period"]), int(cfg["sim.steps_per_period"])
+    meta = {"recording_id": recording_id, "config_source": cfg.source, "seed": cfg["sim.seed"],
+            "plant_model": cfg["plant.model"], "control_method": cfg["control.method"],
+            "periods_requested": cfg["sim.periods"], "period_s": T, "steps_per_period": L,
+            "basis": f"{kind}, M = {M}, N = {cfg.n_coeffs}", "channel_enabled": cfg["channel.enabled"]}
+    return {"T": T, "meta": meta, "config_toml": config_toml(cfg),
+            # bar chart x axis: m = −M..M (complex) or the real-basis position 0..N−1
+            "abscissa": (np.arange(-M, M + 1) if kind == "complex" else np.arange(cfg.n_coeffs)).astype(np.float64),
+            "nonzeros_label": f"‖θ‖₀ ({cfg['metrics.nonzero_count']})",
+            "name": f"{cfg.source or 'run'} · {cfg['plant.model']} · {cfg['control.method']} · seed {cfg['sim.seed']}"}
 
 
 def versions() -> dict[str, str]:

@@ -7,20 +7,28 @@ Usage (the loop's ``on_period`` hook)::
     result = cosim.loop.run(cfg, channel=channel, on_period=rec.period)
     rec.finish(result, channel)
 
-The file is opened with ``RecordingStream.save(path, default_blueprint=...)`` at construction, so the
-layout of ``cosim.record.blueprint.blueprint`` is stored in the file and ``rerun run.rrd`` opens on it.  Periods are
-buffered and handed to the SDK (which streams them into the file) every ``flush_every`` periods and
-on finish/close, so a run that stops half-way — verdict ``unstable``/``failed``, or an exception (use
-the recorder as a context manager) — leaves a readable file with every completed period; a process
-killed outright loses at most the last ``flush_every`` periods (the file then has no footer, which
-``cosim.record.readback.read_back`` reports).
+The recorder is the run's side: it takes each period from the result, keeps the link events whose frames
+are still in flight, and hands batches of plain arrays to a sink every ``flush_every`` periods and on
+finish/close.  The sink holds the file: by default a writer process (``cosim.record.writer``: rerun is
+imported and the chunks are encoded there, on another core, and the run's process never imports rerun),
+or ``process=False``: ``cosim.record.sink.RerunSink`` in this process.  The file is opened at
+construction with the layout of ``cosim.record.blueprint.blueprint`` stored in it, so ``rerun run.rrd``
+opens on it.  A run that stops half-way — verdict ``unstable``/``failed``, or an exception (use the
+recorder as a context manager) — leaves a readable file with every completed period; a run process
+killed outright loses at most the last ``flush_every`` periods, and the writer process still closes the
+file (in-process, the file then has no footer, which ``cosim.record.readback.read_back`` reports).
+
+Resolution (``record.points_per_period``, default 400): the signals are logged at every s-th
+communication point, s = ⌊L / points⌋ (and at i = L), i.e. 401 of the 801 points at the paper's L = 800;
+``0`` logs all L + 1.  ``decimation_error`` measures what a stride loses: the largest distance between a
+signal and the straight lines through its logged points, relative to the signal's range.
 
 Content (entity paths; timelines ``sim_time`` = simulated seconds, ``period`` = k):
 
 =============================  =====================  ===============================================
-``signals/y``, ``/r``,         sim_time               y, r, u, e = y − r on the L+1 communication points
-``/u``, ``/e``                                        t = (kL + i)·T/L, i = 0..L of every period (one
-                                                      ``send_columns`` per entity per batch of periods;
+``signals/y``, ``/r``,         sim_time               y, r, u, e = y − r on the communication points
+``/u``, ``/e``                                        t = (kL + i)·T/L, i = 0, s, 2s, .., L of every period
+                                                      (one ``send_columns`` per entity per batch of periods;
                                                       i = L of period k and i = 0 of k+1 share a time)
 ``signals/events``             sim_time               marker at (kT, y(kT)) for every link event
 ``signals/switch``             sim_time               marker at (kT + d_k, u) where a delayed θ̂[k] took over
@@ -43,7 +51,8 @@ Content (entity paths; timelines ``sim_time`` = simulated seconds, ``period`` = 
 Cost: every batch is one ``send_columns`` per entity (signals, per-period scalars, and the bar charts,
 whose TensorData column is built by hand because the SDK's ``BarChart`` converter refuses batches;
 per-period ``rr.log`` is the fallback).  Only link events and the run log use ``rr.log``.
-``flush_every=1`` gives one call per entity per period, at several times the cost.
+``flush_every=1`` gives one call per entity per period, at several times the cost.  ``overhead_s`` is
+the time the run's process spent in the recorder.
 """
 from __future__ import annotations
 
@@ -55,157 +64,116 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rerun as rr
 
 from ..config import Config
-from .blueprint import COLORS, blueprint
-from .columns import tensor_column
-from .metadata import config_toml, jsonable, versions
+from .metadata import jsonable, recording_head
 from ..model.metrics import to_db
 
-SIGNALS = ("y", "r", "u", "e")
-PERIOD_SCALARS = ("metrics/nonzeros", "metrics/groups", "metrics/error_db", "metrics/controller_us")
-LINK_SCALARS = ("link/frame_bytes", "link/wire_bits", "link/payload_bits")
 BAD_FATES = ("late", "lost", "rejected")
 
-# ------------------------------------------------------------------------------------------- recorder
+
+def signal_indices(L: int, points: int) -> np.ndarray:
+    """The communication points i of a period that are logged: every s-th, s = ⌊L / points⌋, and i = L."""
+    stride = 1 if points <= 0 else max(1, L // points)
+    return np.unique(np.r_[np.arange(0, L + 1, stride), L])
+
+
+def decimation_error(signal: np.ndarray, t: np.ndarray, idx: np.ndarray) -> float:
+    """max |signal − the polyline through (t[idx], signal[idx])| / range(signal): what the viewer loses."""
+    span = float(np.ptp(signal))
+    return float(np.max(np.abs(np.interp(t, t[idx], signal[idx]) - signal))) / span if span > 0 else 0.0
+
+
 class Recorder:
     """Streams one run into ``path`` (see the module docstring for the content).
 
-    ``strict=True`` turns rerun's strict mode on for the recorder's lifetime (bad calls raise instead
-    of warning and dropping data; restored on close).  ``channel`` (or the ``channel`` argument of
-    :meth:`period`) is the run's channel; with a ``NetworkChannel`` the link metrics and events are
-    logged as the periods complete, otherwise :meth:`finish` logs them from the result.
-    ``overhead_s`` accumulates the wall time spent in the recorder.
+    ``strict=True`` turns rerun's strict mode on for the writer (bad calls raise instead of warning and
+    dropping data).  ``channel`` (or the ``channel`` argument of :meth:`period`) is the run's channel; with
+    a ``NetworkChannel`` the link metrics and events are logged as the periods complete, otherwise
+    :meth:`finish` logs them from the result.  ``process``: write through a writer process (default) or
+    in this one.
     """
 
     def __init__(self, path: str | Path, cfg: Config, application_id: str = "cosim-ncs", strict: bool = False,
-                 channel: Any = None, flush_every: int = 10, recording_id: str | None = None) -> None:
+                 channel: Any = None, flush_every: int = 10, recording_id: str | None = None,
+                 process: bool = True) -> None:
         t0 = time.perf_counter()
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.cfg = cfg
         self.channel = channel
-        self.strict = bool(strict)
         self.flush_every = max(1, int(flush_every))
-        self._strict_before: bool | None = None
-        if self.strict:
-            self._strict_before = rr.strict_mode()
-            rr.set_strict_mode(True)
-        from ..assemble import reference_function
-        self.reference = reference_function(cfg)
         self.T = float(cfg["sim.period"])
         self.L = int(cfg["sim.steps_per_period"])
-        self.M = int(cfg["basis.harmonics"])
         self.kind = cfg["basis.kind"]
-        # bar chart x axis: m = −M..M (complex) or the real-basis position 0..N−1
-        self._abscissa = (np.arange(-self.M, self.M + 1) if self.kind == "complex"
-                          else np.arange(cfg.n_coeffs)).astype(np.float64)
+        self.signal_idx = signal_indices(self.L, int(cfg["record.points_per_period"]))
+        self._t_offsets = self.signal_idx * (self.T / self.L)
         self.recording_id = recording_id or uuid.uuid4().hex
-        self.rec = rr.RecordingStream(application_id, recording_id=self.recording_id)
-        self.rec.save(self.path, default_blueprint=blueprint(self.T))
+        from ..assemble import reference_function
+        self.reference = reference_function(cfg)
+        head = recording_head(cfg, self.recording_id)
+        if process:
+            from .writer import ProcessSink
+            self.sink = ProcessSink(self.path, head, self.recording_id, strict=strict, application_id=application_id)
+        else:
+            from .sink import RerunSink
+            self.sink = RerunSink(self.path, head, self.recording_id, strict=strict, application_id=application_id)
         self._closed = False
         self._finished = False
         self._buf: dict[str, list[tuple[int, float]]] = {}
-        self._sig: list[tuple[np.ndarray, ...]] = []          # (t, y, r, u) per buffered period
+        self._sig: list[tuple[np.ndarray, ...]] = []          # (t, y, u) per buffered period
         self._bars_k: list[int] = []
         self._bars_rows: dict[str, list[np.ndarray]] = {"theta": [], "theta_hat": []}
-        self.bulk_bars = True
+        self._y0: list[float] = []        # y(kT) per period: where a link event's marker sits
         self._buffered_periods = 0
         self._last_k = -1
         self._link_seen = 0               # channel.periods already logged
         self._watch: list[Any] = []       # FrameRecords whose fate is still pending
         self.n_events = 0
-        self._log_static()
+        self._start_texts()
         self.overhead_s = time.perf_counter() - t0
 
-    # -- static content
-    def _log_static(self) -> None:
-        log = self._log
-        for s in SIGNALS:
-            log(f"signals/{s}", rr.SeriesLines(colors=COLORS[s], names=s), static=True)
-        # bar chart x axis (m = −M..M, or real-basis positions) and colour, static; values per period
-        for name in ("theta", "theta_hat"):
-            proto = rr.BarChart(np.zeros(self._abscissa.size), abscissa=self._abscissa, color=COLORS[name])
-            log(f"coefficients/{name}", [b for b in proto.as_component_batches()
-                                         if not str(b.component_descriptor()).endswith(":values")], static=True)
-        log("signals/switch", rr.SeriesPoints(colors=COLORS["switch"], names="θ̂[k] takes over",
-                                              markers="diamond", marker_sizes=8.0), static=True)
-        log("signals/events", rr.SeriesPoints(colors=COLORS["events"], names="link event",
-                                              markers="cross", marker_sizes=12.0), static=True)
-        for path, name in (("metrics/nonzeros", f"‖θ‖₀ ({self.cfg['metrics.nonzero_count']})"),
-                           ("metrics/groups", "nonzero groups"), ("metrics/error_db", "‖e_k‖₂ [dB]"),
-                           ("metrics/controller_us", "controller [µs]"),
-                           ("metrics/actuation_delay_s", "actuation delay d_k [s]"), ("link/frame_bytes", "MAVLink bytes"),
-                           ("link/wire_bits", "wire bits (with IP/UDP)"), ("link/payload_bits", "θ payload bits")):
-            log(path, rr.SeriesLines(names=name), static=True)
-        log("run/config", rr.TextDocument(config_toml(self.cfg), media_type="text/plain"), static=True)
-        meta = {"recording_id": self.recording_id, "config_source": self.cfg.source, "seed": self.cfg["sim.seed"],
-                "plant_model": self.cfg["plant.model"], "control_method": self.cfg["control.method"],
-                "periods_requested": self.cfg["sim.periods"], "period_s": self.T, "steps_per_period": self.L,
-                "basis": f"{self.kind}, M = {self.M}, N = {self.cfg.n_coeffs}",
-                "channel_enabled": self.cfg["channel.enabled"], "versions": versions()}
-        md = ["# cosim-ncs run", "", "| key | value |", "| --- | --- |"]
-        md += [f"| {k} | {v} |" for k, v in meta.items() if k != "versions"]
-        md += ["", "## versions", "", "| package | version |", "| --- | --- |"]
-        md += [f"| {k} | {v} |" for k, v in meta["versions"].items()]
-        md += ["", "```json", json.dumps(jsonable(meta), indent=2), "```"]
-        log("run/metadata", rr.TextDocument("\n".join(md), media_type=rr.MediaType.MARKDOWN), static=True)
-        rr.send_recording_name(f"{self.cfg.source or 'run'} · {self.cfg['plant.model']} · "
-                               f"{self.cfg['control.method']} · seed {self.cfg['sim.seed']}", recording=self.rec)
-        self._at(0)
+    @property
+    def bulk_bars(self) -> bool:
+        """The bar charts went in as bulk columns (known once the file is closed, for a writer process)."""
+        return bool(self.sink.status().get("bulk_bars", False))
+
+    def _start_texts(self) -> None:
         ch = self.cfg.section("channel")
         link = ("ideal channel (θ̂ = θ, no frames)" if not ch.get("enabled") else
                 "network channel: " + ", ".join(f"{k}={ch[k]}" for k in ("rate_bps", "delay_s", "loss", "deadline_s",
                                                                         "dropout", "index_coding", "value_coding")
                                                 if k in ch))
-        log("link/events", rr.TextLog(f"link: {link}", level="INFO"))
-        log("run/log", rr.TextLog(f"run started: {self.cfg['sim.periods']} periods of T = {self.T:g} s, "
-                                  f"plant {self.cfg['plant.model']}, method {self.cfg['control.method']}",
-                                  level="INFO"))
+        self.sink.text("link/events", 0, f"link: {link}", "INFO")
+        self.sink.text("run/log", 0, f"run started: {self.cfg['sim.periods']} periods of T = {self.T:g} s, plant "
+                                     f"{self.cfg['plant.model']}, method {self.cfg['control.method']}", "INFO")
 
     # -- helpers
-    def _log(self, path: str, *args: Any, static: bool = False) -> None:
-        self.rec.log(path, *args, static=static, strict=self.strict or None)
-
-    def _at(self, k: int) -> None:
-        self.rec.set_time("period", sequence=int(k))
-        self.rec.set_time("sim_time", duration=k * self.T)
-
     def _push(self, path: str, k: int, value: float) -> None:
         self._buf.setdefault(path, []).append((int(k), float(value)))
 
     def _send_buffer(self) -> None:
-        strict = self.strict or None
         if self._sig:
-            t = np.concatenate([p[0] for p in self._sig])
-            y, r, u = (np.concatenate([p[j] for p in self._sig]) for j in (1, 2, 3))
-            idx = [rr.TimeColumn("sim_time", duration=t)]
-            for name, v in (("y", y), ("r", r), ("u", u), ("e", y - r)):
-                self.rec.send_columns(f"signals/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=v),
-                                      strict=strict)
+            t, y, u = (np.concatenate([p[j] for p in self._sig]) for j in range(3))
+            self.sink.signals(t, y, self.reference(t), u)
             self._sig = []
         if self._bars_k:
             ks = np.array(self._bars_k, dtype=np.int64)
             for name, rows in self._bars_rows.items():
-                self._send_bars(f"coefficients/{name}", ks, np.vstack(rows))
+                self.sink.bars(f"coefficients/{name}", ks, np.vstack(rows))
             self._bars_k = []
             self._bars_rows = {"theta": [], "theta_hat": []}
         for path, rows in self._buf.items():
-            if not rows:
-                continue
-            ks = np.array([r[0] for r in rows], dtype=np.int64)
-            self.rec.send_columns(path, indexes=[rr.TimeColumn("period", sequence=ks),
-                                                 rr.TimeColumn("sim_time", duration=ks * self.T)],
-                                  columns=rr.Scalars.columns(scalars=np.array([r[1] for r in rows])),
-                                  strict=strict)
+            if rows:
+                self.sink.scalars(path, np.array([r[0] for r in rows], dtype=np.int64),
+                                  np.array([r[1] for r in rows], dtype=np.float64))
         self._buf = {}
         self._buffered_periods = 0
 
     def flush(self, blocking: bool = False) -> None:
-        """Send buffered per-period scalars and push the SDK's batches towards the file."""
+        """Send buffered periods towards the file."""
         self._send_buffer()
-        self.rec.flush(timeout_sec=1e38 if blocking else 0.0)
+        self.sink.flush(blocking)
 
     # -- one period
     def period(self, k: int, result: Any, channel: Any = None) -> None:
@@ -215,15 +183,16 @@ class Recorder:
         t0 = time.perf_counter()
         if channel is not None:
             self.channel = channel
-        trace = result.traces[k]
-        i = np.arange(self.L + 1)
-        t = (k * self.L + i) * (self.T / self.L)
+        theta, theta_hat, trace = result.vectors(k)
         y = np.asarray(trace.y, dtype=float)
-        r = self.reference(t)
-        self._sig.append((t, y, r, np.asarray(trace.u, dtype=float)))
+        self._sig.append((k * self.T + self._t_offsets, y[self.signal_idx],
+                          np.asarray(trace.u, dtype=float)[self.signal_idx]))
+        while len(self._y0) <= k:
+            self._y0.append(0.0)
+        self._y0[k] = float(y[0])
         self._bars_k.append(k)
-        self._bars_rows["theta"].append(self._bars(result.theta[k]))
-        self._bars_rows["theta_hat"].append(self._bars(result.theta_hat[k]))
+        self._bars_rows["theta"].append(self._bars(theta))
+        self._bars_rows["theta_hat"].append(self._bars(theta_hat))
         self._push("metrics/nonzeros", k, result.nonzeros[k])
         self._push("metrics/groups", k, result.groups[k])
         self._push("metrics/error_db", k, float(to_db(math.sqrt(result.error_sq[k]))))
@@ -240,24 +209,6 @@ class Recorder:
         if self._buffered_periods >= self.flush_every:
             self._send_buffer()
         self.overhead_s += time.perf_counter() - t0
-
-    def _send_bars(self, path: str, ks: np.ndarray, rows: np.ndarray) -> None:
-        """Bar charts of several periods: one ``send_columns`` with a hand-built TensorData column
-        (the SDK's ``BarChart`` converter refuses batches); per-period ``log`` if that is refused."""
-        if self.bulk_bars:
-            try:
-                col = tensor_column(rows)
-                self.rec.send_columns(path, indexes=[rr.TimeColumn("period", sequence=ks),
-                                                     rr.TimeColumn("sim_time", duration=ks * self.T)],
-                                      columns=[col], strict=True)
-                return
-            except Exception:            # SDK internals changed: fall back to the documented path
-                if self.strict:
-                    raise
-                self.bulk_bars = False
-        for k, row in zip(ks, rows):
-            self._at(int(k))
-            self._log(path, rr.BarChart(row))
 
     def _bars(self, theta: np.ndarray) -> np.ndarray:
         theta = np.asarray(theta)
@@ -299,17 +250,13 @@ class Recorder:
     def _switch(self, k: int, delay: float, trace: Any) -> None:
         """A marker on u(t) where θ̂[k] took over, and a line in the link events."""
         j = int(round(delay / (self.T / self.L)))
-        self._at(k)
-        self._log("link/events", rr.TextLog(f"period k={k}: θ̂[{k}] took over at kT + {delay:.6g} s (knot {j} of "
-                                            f"{self.L}); the previous command played before", level="DEBUG"))
-        self.rec.set_time("sim_time", duration=k * self.T + delay)
-        self._log("signals/switch", rr.Scalars(float(trace.u[min(j + 1, self.L)])))
+        self.sink.text("link/events", k, f"period k={k}: θ̂[{k}] took over at kT + {delay:.6g} s (knot {j} of "
+                                         f"{self.L}); the previous command played before", "DEBUG")
+        self.sink.point("signals/switch", k, float(trace.u[min(j + 1, self.L)]), t_s=k * self.T + delay)
 
     def _event(self, result: Any, k: int, text: str, level: str) -> None:
-        self._at(k)
-        self._log("link/events", rr.TextLog(text, level=level))
-        y0 = float(result.traces[k].y[0]) if k < len(result.traces) else 0.0
-        self._log("signals/events", rr.Scalars(y0))
+        self.sink.text("link/events", k, text, level)
+        self.sink.point("signals/events", k, self._y0[k] if k < len(self._y0) else 0.0)
         self.n_events += 1
 
     def _link_from_columns(self, result: Any) -> None:
@@ -338,14 +285,11 @@ class Recorder:
             else:
                 self._link_from_columns(result)
             self._send_buffer()
-            k_end = max(result.periods, 0)
-            self._at(k_end)
-            level = "INFO" if result.verdict == "ok" else ("WARN" if result.verdict == "unstable" else "ERROR")
-            self._log("run/log", rr.TextLog(f"verdict {result.verdict}: {result.periods}/{self.cfg['sim.periods']} "
-                                            f"periods" + (f" — {result.message}" if result.message else ""),
-                                            level=level))
-            self._log("run/summary", rr.TextDocument(self._summary_markdown(result),
-                                                     media_type=rr.MediaType.MARKDOWN), static=True)
+            level = {"ok": "INFO", "poor": "WARN", "unstable": "WARN"}.get(result.verdict, "ERROR")
+            self.sink.text("run/log", max(result.periods, 0),
+                           f"verdict {result.verdict}: {result.periods}/{self.cfg['sim.periods']} periods"
+                           + (f" — {result.message}" if result.message else ""), level)
+            self.sink.document("run/summary", self._summary_markdown(result))
             self._finished = True
         finally:
             self.overhead_s += time.perf_counter() - t0
@@ -370,17 +314,15 @@ class Recorder:
         return "\n".join(lines)
 
     def close(self) -> None:
-        """Flush and close the file (writes the footer). Safe to call twice."""
+        """Send what is buffered and close the file (writes the footer). Safe to call twice.  Raises
+        ``cosim.record.writer.RecordingError`` if the writer process could not write the file."""
         if self._closed:
             return
         self._closed = True
         try:
             self._send_buffer()
-            self.rec.flush()
-            self.rec.disconnect()
         finally:
-            if self._strict_before is not None:
-                rr.set_strict_mode(self._strict_before)
+            self.sink.close()
 
     def __enter__(self) -> "Recorder":
         return self
@@ -388,8 +330,8 @@ class Recorder:
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc is not None and not self._closed:
             try:
-                self._at(max(self._last_k + 1, 0))
-                self._log("run/log", rr.TextLog(f"run aborted: {exc_type.__name__}: {exc}", level="ERROR"))
+                self.sink.text("run/log", max(self._last_k + 1, 0), f"run aborted: {exc_type.__name__}: {exc}",
+                               "ERROR")
             except Exception:
                 pass
         self.close()

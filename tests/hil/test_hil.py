@@ -98,7 +98,7 @@ def test_agrees_with_single_process_run(tmp_path):
     tau = T / L
     n = 12
     cfg = cfg_of(**{"sim.periods": n, "sim.steps_per_period": L, "channel.delay_s": 2.05 * tau})
-    ref = run(cfg)
+    ref = run(cfg, keep="traces")
     assert [t[3] for t in ref.timing] == [3 * tau] * n        # the knot at or after the arrival 2.05τ
     res = run_hil(cfg, tmp_path, settings(cfg, time_scale=8, deadline_s=T / 8), quiet=True,
                   stderr=subprocess.DEVNULL)
@@ -122,7 +122,9 @@ def test_agrees_with_single_process_run(tmp_path):
     # the same kind of recording as cosim run: every signal sample of every period, bars per period
     rb = read_back(tmp_path / "run.rrd")
     assert rb["blueprint"]
-    assert rb["entities"]["signals/y"]["rows"] == n * (cfg["sim.steps_per_period"] + 1)
+    from cosim.record.recorder import signal_indices
+    assert rb["entities"]["signals/y"]["rows"] == n * len(signal_indices(cfg["sim.steps_per_period"],
+                                                                         cfg["record.points_per_period"]))
     assert rb["entities"]["coefficients/theta"]["rows"] == n
     for k in (0, n - 1):  # the replayed traces are the single-process ones
         np.testing.assert_array_equal(res.traces[k].y, ref.traces[k].y)

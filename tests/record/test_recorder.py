@@ -34,7 +34,7 @@ def record(tmp_path, name="run.rrd", with_channel=True, **overrides):
     cfg = resolve("paper", overrides={"plant.model": "exact", "sim.periods": PERIODS, **overrides})
     channel = make_channel(cfg) if with_channel else None
     rec = Recorder(tmp_path / name, cfg, strict=True, channel=channel)
-    result = run(cfg, channel=channel, on_period=rec.period)
+    result = run(cfg, channel=channel, on_period=rec.period, keep="traces")
     rec.finish(result, channel)
     return cfg, rec, result, read_back(tmp_path / name)
 
@@ -73,8 +73,9 @@ def test_entities_timelines_and_blueprint(paper_run):
 def test_row_counts(paper_run):
     cfg, rec, result, rb = paper_run
     L = cfg["sim.steps_per_period"]
+    assert len(rec.signal_idx) == 401 and L == 800       # the default resolution: every 2nd point
     for e in SIGNALS:
-        assert rb["entities"][e]["rows"] == PERIODS * (L + 1), e
+        assert rb["entities"][e]["rows"] == PERIODS * len(rec.signal_idx), e
         assert rb["entities"][e]["timelines"] == ["sim_time"]
     for e in PER_PERIOD:                      # one row per period, on both timelines
         assert rb["entities"][e]["rows"] == PERIODS, e
@@ -89,9 +90,12 @@ def test_signal_and_bar_values_round_trip(paper_run, tmp_path):
     y = column(path, "signals/y", "Scalars:scalars")
     k = 5
     t_s = np.array([r[0] for r in y]) / 1e9
-    np.testing.assert_allclose(t_s, result.time_grid(), atol=1e-9)
+    L = cfg["sim.steps_per_period"]
+    logged = np.concatenate([k * (L + 1) + rec.signal_idx for k in range(PERIODS)])
+    np.testing.assert_allclose(t_s, result.time_grid()[logged], atol=1e-9)
     got = np.array([r[1][0] for r in y])       # y is continuous: equal times (period ends) hold equal values
-    np.testing.assert_allclose(got, np.concatenate([tr.y for tr in result.traces]), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got, np.concatenate([tr.y[rec.signal_idx] for tr in result.traces]),
+                               rtol=1e-12, atol=1e-12)
     bars = column(path, "coefficients/theta", "BarChart:values")
     assert [b[0] for b in bars] == list(range(PERIODS))
     vals = np.array(bars[k][1][0]["buffer"])
@@ -128,9 +132,8 @@ def test_unstable_run_keeps_completed_periods(tmp_path):
     cfg, rec, result, rb = record(tmp_path, with_channel=False, **{
         "control.method": "l2", "control.mu2": 1e-5, "sim.periods": 101})
     assert result.verdict == "unstable" and 0 < result.periods < 101
-    L = cfg["sim.steps_per_period"]
     assert rb["blueprint"] and rb["footer"]
-    assert rb["entities"]["signals/y"]["rows"] == result.periods * (L + 1)
+    assert rb["entities"]["signals/y"]["rows"] == result.periods * len(rec.signal_idx)
     assert rb["entities"]["coefficients/theta"]["rows"] == result.periods
     # link metrics come from result.extra when the recorder never saw the channel
     assert rb["entities"]["link/frame_bytes"]["rows"] == result.periods
@@ -148,7 +151,7 @@ def test_exception_mid_run_leaves_a_readable_file(tmp_path):
                     raise RuntimeError("simulated crash")
             run(cfg, on_period=hook)
     rb = read_back(tmp_path / "crash.rrd")
-    assert rb["entities"]["signals/y"]["rows"] == 14 * (cfg["sim.steps_per_period"] + 1)
+    assert rb["entities"]["signals/y"]["rows"] == 14 * len(rec.signal_idx)
     assert rb["entities"]["coefficients/theta_hat"]["rows"] == 14
     assert "aborted" in rb["texts"]["run/log"]
 
@@ -166,3 +169,90 @@ def test_link_events_on_a_lossy_link(tmp_path):
     # + the link description at k = 0, + a line per delayed switch
     assert rb["entities"]["link/events"]["rows"] == rec.n_events + 1 + switches
     assert rb["entities"]["signals/events"]["rows"] == rec.n_events
+
+
+def test_signal_indices_stride_and_end():
+    from cosim.record.recorder import signal_indices
+    assert list(signal_indices(800, 400)) == list(range(0, 801, 2))
+    assert list(signal_indices(800, 0)) == list(range(801))          # 0: every point
+    assert list(signal_indices(9, 4)) == [0, 2, 4, 6, 8, 9]           # the period's end is always logged
+    assert list(signal_indices(10, 1000)) == list(range(11))          # more points than L: all of them
+
+
+def test_default_resolution_keeps_what_the_viewer_shows():
+    """At the default (every 2nd point at L = 800), the polyline through the logged points stays within
+    0.5 % of each signal's range in every period of the paper run (about 2 px on a 400 px plot); every
+    4th point would not (the dense first periods carry harmonics up to m = 50)."""
+    from cosim.assemble import reference_function
+    from cosim.record.recorder import decimation_error, signal_indices
+    cfg = resolve("paper", overrides={"plant.model": "exact", "sim.periods": 20})
+    res = run(cfg, keep="traces")
+    L, T = cfg["sim.steps_per_period"], cfg["sim.period"]
+    t = np.arange(L + 1) * T / L
+    ref = reference_function(cfg)
+
+    def worst(idx):
+        return max(decimation_error(sig, t, idx) for k, tr in enumerate(res.traces)
+                   for sig in (tr.y, tr.u, tr.y - ref(k * T + t)))
+    assert worst(signal_indices(L, cfg["record.points_per_period"])) < 5e-3
+    assert worst(signal_indices(L, 200)) > 5e-3
+
+
+def test_in_process_sink_writes_the_same_entities(tmp_path, paper_run):
+    cfg, _, result, rb = paper_run
+    channel = make_channel(cfg)
+    rec = Recorder(tmp_path / "inproc.rrd", cfg, strict=True, channel=channel, process=False)
+    rec.finish(run(cfg, channel=channel, on_period=rec.period), channel)
+    mine = read_back(tmp_path / "inproc.rrd")
+    assert mine["footer"] and rec.bulk_bars
+    assert {e: v["rows"] for e, v in mine["entities"].items()} == {e: v["rows"] for e, v in rb["entities"].items()}
+
+
+def test_killed_run_process_leaves_a_closed_file(tmp_path):
+    """The writer process closes the file when the run's process dies outright (SIGKILL): footer and
+    every batch that was sent."""
+    import subprocess
+    import sys
+    script = f"""
+import os, signal
+from cosim.config import resolve
+from cosim.loop import run
+from cosim.record.recorder import Recorder
+cfg = resolve("paper", overrides={{"plant.model": "exact", "sim.periods": 40}})
+rec = Recorder({str(tmp_path / "killed.rrd")!r}, cfg)
+print(rec.sink.proc.pid, flush=True)
+def hook(k, result):
+    rec.period(k, result)
+    if k == 24:
+        import time; time.sleep(0.5)          # let the pipe thread hand the batches over
+        os.kill(os.getpid(), signal.SIGKILL)
+run(cfg, on_period=hook)
+"""
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == -9, proc.stderr
+    import os
+    import time
+    writer = int(proc.stdout.split()[0])
+    for _ in range(600):                       # the writer finishes on its own after the pipe ends
+        try:
+            os.kill(writer, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        os.kill(writer, 9)
+        pytest.fail("the writer process did not end after its run process was killed")
+    rb = read_back(tmp_path / "killed.rrd")
+    assert rb["footer"]
+    assert rb["entities"]["coefficients/theta"]["rows"] == 20     # two batches of flush_every = 10 were sent
+
+
+def test_writer_failure_is_reported_and_the_run_goes_on(tmp_path):
+    from cosim.record.writer import RecordingError
+    cfg = resolve("paper", overrides={"plant.model": "exact", "sim.periods": 12})
+    (tmp_path / "is_a_dir.rrd").mkdir()
+    rec = Recorder(tmp_path / "is_a_dir.rrd", cfg)
+    res = run(cfg, on_period=rec.period)
+    assert res.verdict == "ok" and res.periods == 12
+    with pytest.raises(RecordingError, match="is_a_dir.rrd"):
+        rec.finish(res)

@@ -1,0 +1,167 @@
+"""The rerun side of a recording: ``RerunSink`` turns batches of plain arrays into ``send_columns`` and
+``log`` calls on one ``RecordingStream`` saved to a file.  It is the only module that calls the rerun SDK
+while a run records, and it runs either in the run's process or in a writer process of its own
+(``cosim.record.writer``), so what it takes — the run's ``head`` (``cosim.record.metadata.recording_head``) and the batches —
+are plain picklable values, and it imports none of the configuration or model code.
+
+The file is opened with ``RecordingStream.save(path, default_blueprint=...)``, so the layout of
+``cosim.record.blueprint.blueprint`` is stored in it and ``rerun run.rrd`` opens on it.  The entities and
+timelines are listed in ``cosim.record.recorder``.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from .blueprint import COLORS, blueprint
+from .columns import tensor_column
+from .metadata import jsonable, versions
+
+SIGNALS = ("y", "r", "u", "e")
+LEVELS = ("DEBUG", "INFO", "WARN", "ERROR")
+
+
+def warm_up() -> None:
+    """Build each archetype and column kind once, writing nothing: the SDK loads parts of itself on first
+    use (≈ 0.1 s), which a writer waiting for its run can pay before the run needs it."""
+    rr.SeriesLines(colors=COLORS["y"], names="y")
+    rr.SeriesPoints(colors=COLORS["events"], names="e", markers="cross", marker_sizes=1.0)
+    rr.BarChart(np.zeros(2), abscissa=np.zeros(2), color=COLORS["theta"])
+    rr.TextDocument("", media_type=rr.MediaType.MARKDOWN)
+    rr.TextLog("", level="INFO")
+    rr.Scalars(0.0)
+    rr.Scalars.columns(scalars=np.zeros(2))
+    rr.TimeColumn("sim_time", duration=np.zeros(2))
+    tensor_column(np.zeros((1, 2)))
+    blueprint(1.0)
+
+
+class RerunSink:
+    """One rerun recording file, written from batches (see the module docstring).
+
+    ``strict=True`` turns rerun's strict mode on for the sink's lifetime (bad calls raise instead of
+    warning and dropping data; restored on close)."""
+
+    def __init__(self, path: str | Path, head: dict[str, Any], recording_id: str, strict: bool = False,
+                 application_id: str = "cosim-ncs") -> None:
+        self.path, self.head, self.strict = Path(path), head, bool(strict)
+        self._strict_before: bool | None = None
+        if self.strict:
+            self._strict_before = rr.strict_mode()
+            rr.set_strict_mode(True)
+        self.T = float(head["T"])
+        self.recording_id = recording_id
+        self.bulk_bars = True
+        self._closed = False
+        self.rec = rr.RecordingStream(application_id, recording_id=recording_id)
+        self.rec.save(self.path, default_blueprint=blueprint(self.T))
+        self._log_static()
+
+    # -- static content
+    def _log_static(self) -> None:
+        log, head = self._log, self.head
+        for s in SIGNALS:
+            log(f"signals/{s}", rr.SeriesLines(colors=COLORS[s], names=s), static=True)
+        # bar chart x axis (m = −M..M, or real-basis positions) and colour, static; values per period
+        abscissa = np.asarray(head["abscissa"], dtype=np.float64)
+        for name in ("theta", "theta_hat"):
+            proto = rr.BarChart(np.zeros(abscissa.size), abscissa=abscissa, color=COLORS[name])
+            log(f"coefficients/{name}", [b for b in proto.as_component_batches()
+                                         if not str(b.component_descriptor()).endswith(":values")], static=True)
+        log("signals/switch", rr.SeriesPoints(colors=COLORS["switch"], names="θ̂[k] takes over",
+                                              markers="diamond", marker_sizes=8.0), static=True)
+        log("signals/events", rr.SeriesPoints(colors=COLORS["events"], names="link event",
+                                              markers="cross", marker_sizes=12.0), static=True)
+        for path, name in (("metrics/nonzeros", head["nonzeros_label"]),
+                           ("metrics/groups", "nonzero groups"), ("metrics/error_db", "‖e_k‖₂ [dB]"),
+                           ("metrics/controller_us", "controller [µs]"),
+                           ("metrics/actuation_delay_s", "actuation delay d_k [s]"), ("link/frame_bytes", "MAVLink bytes"),
+                           ("link/wire_bits", "wire bits (with IP/UDP)"), ("link/payload_bits", "θ payload bits")):
+            log(path, rr.SeriesLines(names=name), static=True)
+        log("run/config", rr.TextDocument(head["config_toml"], media_type="text/plain"), static=True)
+        meta = {**head["meta"], "versions": versions()}
+        md = ["# cosim-ncs run", "", "| key | value |", "| --- | --- |"]
+        md += [f"| {k} | {v} |" for k, v in meta.items() if k != "versions"]
+        md += ["", "## versions", "", "| package | version |", "| --- | --- |"]
+        md += [f"| {k} | {v} |" for k, v in meta["versions"].items()]
+        md += ["", "```json", json.dumps(jsonable(meta), indent=2), "```"]
+        log("run/metadata", rr.TextDocument("\n".join(md), media_type=rr.MediaType.MARKDOWN), static=True)
+        rr.send_recording_name(head["name"], recording=self.rec)
+
+    # -- helpers
+    def _log(self, path: str, *args: Any, static: bool = False) -> None:
+        self.rec.log(path, *args, static=static, strict=self.strict or None)
+
+    def _at(self, k: int, t_s: float | None = None) -> None:
+        self.rec.set_time("period", sequence=int(k))
+        self.rec.set_time("sim_time", duration=k * self.T if t_s is None else t_s)
+
+    def _period_index(self, ks: np.ndarray) -> list:
+        return [rr.TimeColumn("period", sequence=ks), rr.TimeColumn("sim_time", duration=ks * self.T)]
+
+    # -- batches
+    def signals(self, t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray) -> None:
+        """y, r and u at the absolute times t (s), and e = y − r."""
+        idx = [rr.TimeColumn("sim_time", duration=t)]
+        for name, v in (("y", y), ("r", r), ("u", u), ("e", y - r)):
+            self.rec.send_columns(f"signals/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=v),
+                                  strict=self.strict or None)
+
+    def scalars(self, path: str, ks: np.ndarray, values: np.ndarray) -> None:
+        """One value per period k on ``path`` (timelines period and sim_time = kT)."""
+        self.rec.send_columns(path, indexes=self._period_index(np.asarray(ks, dtype=np.int64)),
+                              columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)),
+                              strict=self.strict or None)
+
+    def bars(self, path: str, ks: np.ndarray, rows: np.ndarray) -> None:
+        """Bar charts of several periods: one ``send_columns`` with a hand-built TensorData column
+        (the SDK's ``BarChart`` converter refuses batches); per-period ``log`` if that is refused."""
+        ks = np.asarray(ks, dtype=np.int64)
+        if self.bulk_bars:
+            try:
+                self.rec.send_columns(path, indexes=self._period_index(ks), columns=[tensor_column(rows)],
+                                      strict=True)
+                return
+            except Exception:            # SDK internals changed: fall back to the documented path
+                if self.strict:
+                    raise
+                self.bulk_bars = False
+        for k, row in zip(ks, rows):
+            self._at(int(k))
+            self._log(path, rr.BarChart(row))
+
+    def text(self, path: str, k: int, text: str, level: str, t_s: float | None = None) -> None:
+        """A TextLog line at period k (sim_time kT, or ``t_s``)."""
+        self._at(k, t_s)
+        self._log(path, rr.TextLog(text, level=level if level in LEVELS else "INFO"))
+
+    def point(self, path: str, k: int, value: float, t_s: float | None = None) -> None:
+        """A series point (link event or switch marker) at period k."""
+        self._at(k, t_s)
+        self._log(path, rr.Scalars(float(value)))
+
+    def document(self, path: str, text: str, markdown: bool = True) -> None:
+        self._log(path, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN if markdown else "text/plain"),
+                  static=True)
+
+    def flush(self, blocking: bool = False) -> None:
+        self.rec.flush(timeout_sec=1e38 if blocking else 0.0)
+
+    def status(self) -> dict[str, Any]:
+        return {"bulk_bars": self.bulk_bars}
+
+    def close(self) -> None:
+        """Flush and close the file (writes the footer). Safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.rec.flush()
+            self.rec.disconnect()
+        finally:
+            if self._strict_before is not None:
+                rr.set_strict_mode(self._strict_before)

@@ -1,0 +1,217 @@
+"""A recording written by a process of its own: ``ProcessSink`` has ``RerunSink``'s methods and ships each
+call, pickled, down a pipe to ``python -m cosim.record.writer``, which imports rerun and applies them.
+
+Why a process: the run's loop is one thread, and importing rerun (≈ 0.3 s) and encoding the batches into
+arrow chunks cost about as much as the paper run itself; in a second process they overlap the loop on
+another core instead of adding to it.  The run side never imports rerun.
+
+Robustness: the writer closes the file (footer included) when the pipe ends for any reason — the run
+finished, raised, or its process was killed — so the file holds every batch that was sent.  The pipe is
+fed by a thread from a bounded queue: the loop never waits on the pipe unless the writer falls 64
+batches behind (then it waits, rather than holding the run's whole history in memory).  A writer that
+fails (disk full, bad path) is reported by ``close`` with its message; the run itself goes on.
+"""
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import queue
+import subprocess
+import sys
+import tempfile
+import threading
+from pathlib import Path
+from typing import Any
+
+_QUEUE_BYTES = 32 << 20      # pickled batches waiting for the pipe (≈ 1600 paper periods) before the run waits
+_START = "cosim-ncs recording writer"
+_CALLS = frozenset({"signals", "scalars", "bars", "text", "point", "document", "flush"})
+
+
+class RecordingError(RuntimeError):
+    """The writer process could not write the recording."""
+
+
+_spare: list[subprocess.Popen] = []
+
+
+def _spawn() -> subprocess.Popen:
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parents[2])      # the directory that holds the cosim package
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    err = tempfile.TemporaryFile()          # not a pipe: a chatty writer must never block on it
+    proc = subprocess.Popen([sys.executable, "-m", "cosim.record.writer"], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=err, env=env)
+    proc.stderr_file = err                  # type: ignore[attr-defined]
+    return proc
+
+
+def prestart() -> None:
+    """Start a writer process now (it imports rerun while the caller prepares its run); the next
+    ``ProcessSink`` takes it.  Unused, it ends with the caller's process, writing nothing."""
+    if not _spare:
+        _spare.append(_spawn())
+
+
+class ProcessSink:
+    """``RerunSink``'s interface, executed in a writer process (see the module docstring)."""
+
+    def __init__(self, path: str | Path, head: dict[str, Any], recording_id: str, strict: bool = False,
+                 application_id: str = "cosim-ncs") -> None:
+        self.path = Path(path)
+        self.proc = _spare.pop() if _spare and _spare[-1].poll() is None else _spawn()
+        self._queue: queue.Queue = queue.Queue()
+        self._queued = 0                                     # bytes in the queue
+        self._room = threading.Condition()
+        self._broken: str | None = None
+        self._thread = threading.Thread(target=self._pump, name="recording-pipe", daemon=True)
+        self._thread.start()
+        self._status: dict[str, Any] = {}
+        self._closed = False
+        self._put((_START, str(self.path), head, recording_id, bool(strict), application_id))
+
+    # -- the pipe
+    def _put(self, item: Any) -> None:
+        if self._broken is not None:
+            return
+        data = pickle.dumps(item, protocol=pickle.HIGHEST_PROTOCOL)
+        with self._room:
+            self._room.wait_for(lambda: self._queued <= _QUEUE_BYTES or self._broken is not None)
+            self._queued += len(data)
+        self._queue.put(data)
+
+    def _pump(self) -> None:
+        pipe = self.proc.stdin
+        while True:
+            data = self._queue.get()
+            if data is None:
+                break
+            if self._broken is None:
+                try:
+                    pipe.write(data)
+                except (BrokenPipeError, OSError) as err:
+                    self._broken = f"the writer process stopped reading ({err})"
+            with self._room:
+                self._queued -= len(data)
+                self._room.notify_all()
+        try:
+            pipe.close()
+        except OSError:
+            pass
+
+    def _call(self, name: str, *args: Any) -> None:
+        self._put((name, *args))
+
+    # -- RerunSink's interface
+    def signals(self, *args: Any) -> None:
+        self._call("signals", *args)
+
+    def scalars(self, *args: Any) -> None:
+        self._call("scalars", *args)
+
+    def bars(self, *args: Any) -> None:
+        self._call("bars", *args)
+
+    def text(self, *args: Any, **kw: Any) -> None:
+        self._call("text", *args, kw.get("t_s"))
+
+    def point(self, *args: Any, **kw: Any) -> None:
+        self._call("point", *args, kw.get("t_s"))
+
+    def document(self, *args: Any) -> None:
+        self._call("document", *args)
+
+    def flush(self, blocking: bool = False) -> None:
+        self._call("flush", False)        # the writer streams on its own; waiting here would stall the loop
+
+    def status(self) -> dict[str, Any]:
+        return self._status
+
+    def close(self, timeout_s: float = 120.0) -> None:
+        """End the pipe, wait for the writer to close the file; raises ``RecordingError`` if it failed."""
+        if self._closed:
+            return
+        self._closed = True
+        self._queue.put(None)
+        self._thread.join()
+        try:
+            self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        out = self.proc.stdout.read().decode(errors="replace") if self.proc.stdout else ""
+        self.proc.stdout and self.proc.stdout.close()
+        err_file = self.proc.stderr_file
+        err_file.seek(0)
+        err = err_file.read().decode(errors="replace").strip()
+        err_file.close()
+        try:
+            self._status = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
+        except (json.JSONDecodeError, IndexError):
+            self._status = {}
+        if self.proc.returncode != 0 or self._status.get("error") or self._broken:
+            why = self._status.get("error") or (err.splitlines()[-1] if err else None) or self._broken \
+                or f"exit code {self.proc.returncode}"
+            raise RecordingError(f"recording {self.path}: the writer process failed: {why}")
+
+
+def _read_pipe(stream, inbox: queue.Queue) -> None:
+    """Unpickle the messages as they come (from the start, while rerun is still importing), so what the
+    run sent is out of its process at once: a run killed right after sending loses nothing."""
+    while True:
+        try:
+            inbox.put(pickle.load(stream))
+        except EOFError:
+            break
+        except Exception as err:                 # a torn message: the run died mid-write
+            inbox.put(err)
+            break
+    inbox.put(None)
+
+
+def main() -> int:
+    """The writer process: build a ``RerunSink`` from the first message, apply every later one, close the
+    file at the end of the pipe, print a JSON status line."""
+    import numpy  # noqa: F401  (what the messages unpickle into: imported before the reader thread, as two
+    #                           threads importing it at once deadlock on the module lock)
+    inbox: queue.Queue = queue.Queue()
+    threading.Thread(target=_read_pipe, args=(sys.stdin.buffer, inbox), daemon=True).start()
+    sink, error, n = None, None, 0
+    from .sink import RerunSink, warm_up    # rerun's import, before the start message: see ``prestart``
+    warm_up()
+    try:
+        head = inbox.get()
+        if head is None:                    # a spare writer that was never used
+            return 0
+        if not (isinstance(head, tuple) and head and head[0] == _START):
+            raise RecordingError("the first message is not a writer start")
+        _, path, run_head, recording_id, strict, application_id = head
+        sink = RerunSink(path, run_head, recording_id, strict=strict, application_id=application_id)
+        while (msg := inbox.get()) is not None:
+            if isinstance(msg, Exception):
+                raise RecordingError(f"the pipe broke mid-message ({type(msg).__name__}); the file keeps what "
+                                     "came before")
+            name, *args = msg
+            if name not in _CALLS:
+                raise RecordingError(f"unknown call {name!r} on the pipe")
+            getattr(sink, name)(*args)
+            n += 1
+    except Exception as err:          # report it, keep what was written
+        error = f"{type(err).__name__}: {err}"
+    finally:
+        if sink is not None:
+            try:
+                sink.close()
+            except Exception as err:
+                error = error or f"closing the file: {type(err).__name__}: {err}"
+    import resource
+    use = resource.getrusage(resource.RUSAGE_SELF)
+    status = {"calls": n, "cpu_s": use.ru_utime + use.ru_stime, "max_rss_kb": use.ru_maxrss,
+              **(sink.status() if sink else {}), **({"error": error} if error else {})}
+    print(json.dumps(status), flush=True)
+    return 1 if error else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
