@@ -369,3 +369,24 @@ def test_exact_maps_are_built_once_per_plant_and_dac():
     assert a.G_grid is b.G_grid and a.A_T is b.A_T and not a.G_grid.flags.writeable
     c = ExactPlant(paper_plant(), Dac(Basis(2 * np.pi, 3, "complex"), "zoh", 28), np.zeros(2))
     assert c.G_grid is not a.G_grid and not np.array_equal(c.G_grid, a.G_grid)
+
+
+def test_keep_decides_what_the_result_holds():
+    """``keep='scalars'`` holds no per-period vectors (memory flat over long runs), yet a hook sees each
+    period's vectors as it completes, the same as a run that keeps them all."""
+    cfg = cfg_of(**{"plant.model": "exact", "sim.periods": 6})
+    seen = []
+    lean = run(cfg, keep="scalars", on_period=lambda k, r: seen.append(r.vectors(k)))
+    full = run(cfg, keep="traces")
+    assert lean.theta == [] and lean.theta_hat == [] and lean.traces == []
+    assert lean.error_sq == full.error_sq and lean.nonzeros == full.nonzeros
+    for k, v in enumerate(seen):
+        np.testing.assert_array_equal(v.theta, full.theta[k])
+        np.testing.assert_array_equal(v.theta_hat, full.theta_hat[k])
+        np.testing.assert_array_equal(v.trace.y, full.traces[k].y)
+    with pytest.raises(KeyError, match="keep"):
+        lean.vectors(0)
+    default = run(cfg)
+    assert len(default.theta) == 6 and default.traces == []      # vectors by default, traces on request
+    with pytest.raises(ValueError, match="keep"):
+        run(cfg, keep="everything")

@@ -13,8 +13,9 @@
 4. Receive path (``channel.receive.Receiver``): µs per datagram for the genuine θ[50] frame, signed
    and unsigned, and for hostile datagrams (the attacker's kinds), against ``FrameCodec.parse`` of the
    same bytes alone — what the checks beyond parsing cost, and what a forged datagram costs a node.
-5. Recording: the paper-default run (FMU plant) with the rerun recorder against the same run
-   without it.  Target: logging ≤ 20 % of the run time.
+5. Recording and memory: ``cosim run paper`` as a whole process with its rerun recording against the
+   same with ``--no-rerun``, at 101 and 10 000 periods; the peak RSS of the run at both lengths.
+   Targets: recording ≤ 15 % of the run; RSS at 10 000 periods within 20 % of the 101-period run's.
 """
 from __future__ import annotations
 
@@ -226,32 +227,54 @@ def bench_receive(repeats: int):
           f"kind (parse alone {base / len(hostile):.1f} µs → ratio {ours / base:.2f})")
 
 
-def bench_recorder(repeats: int):
+_CLI = ("import resource, sys; from cosim.entry import main; rc = main(sys.argv[1:]); "
+        "print('maxrss_kb', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); sys.exit(rc)")
+
+
+def _cli_run(periods: int, out: str, record: bool) -> tuple[float, int, dict]:
+    """``cosim run paper`` as a whole process: wall s, the run process's peak RSS (KB), summary.json."""
+    import json
+    import subprocess
+    import sys
+    argv = [sys.executable, "-c", _CLI, "run", "paper", "--quiet", "--out", out, "--set", f"sim.periods={periods}"]
+    t0 = time.perf_counter()
+    proc = subprocess.run(argv + ([] if record else ["--no-rerun"]), capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(proc.stderr)
+    rss = int(proc.stderr.rsplit("maxrss_kb", 1)[1].split()[0])
+    with open(f"{out}/summary.json") as f:
+        return wall, rss, json.load(f)
+
+
+def bench_recording(rounds: int, long_periods: int):
+    """The CLI run with its rerun recording against the same run with --no-rerun, whole processes,
+    interleaved A B A B …, at the paper's 101 periods and at ``long_periods``; the run process's peak
+    RSS (and the writer's) at both lengths.  Targets: recording ≤ 15 % of the run at both lengths;
+    peak RSS at ``long_periods`` within 20 % of the 101-period run's."""
     import tempfile
-    from pathlib import Path
-    from cosim.config import resolve
-    from cosim.assemble import make_channel
-    from cosim.loop import run
-    from cosim.record.recorder import Recorder
-    cfg = resolve("paper")
-    run(cfg)  # warm-up: FMU build cache, imports
-    bare, logged, own = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
-        for i in range(repeats):
-            t0 = time.perf_counter()
-            run(cfg)
-            bare.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            channel = make_channel(cfg)
-            rec = Recorder(Path(tmp) / f"run{i}.rrd", cfg, channel=channel)
-            rec.finish(run(cfg, channel=channel, on_period=rec.period), channel)
-            rec.close()
-            logged.append(time.perf_counter() - t0)
-            own.append(rec.overhead_s)
-    b, w = float(np.median(bare)), float(np.median(logged))
-    print(f"paper run (FMU) without recorder {b * 1e3:8.1f} ms median of {repeats}")
-    print(f"paper run (FMU) with run.rrd     {w * 1e3:8.1f} ms median → logging costs {100 * (w - b) / b:.1f} % "
-          f"(recorder's own time {100 * float(np.median(own)) / b:.1f} %; target ≤ 20 %)")
+        _cli_run(101, f"{tmp}/warm", True)                 # build caches, page cache
+        rss = {}
+        for periods, n in ((101, rounds), (long_periods, max(2, rounds // 2))):
+            on, off = [], []
+            for i in range(n):
+                w, r, s = _cli_run(periods, f"{tmp}/on", True)
+                on.append(w)
+                rec = s["recording"]
+                w0, r0, _ = _cli_run(periods, f"{tmp}/off", False)
+                off.append(w0)
+            a, b = float(np.median(on)), float(np.median(off))
+            rss[periods] = (r, r0, rec["writer"].get("max_rss_kb"))
+            print(f"cosim run, {periods:5d} periods  {a:7.2f} s with run.rrd, {b:7.2f} s without → recording "
+                  f"costs {100 * (a - b) / b:5.1f} % (target ≤ 15 %); {rec['bytes'] / periods / 1e3:.1f} KB per "
+                  f"period ({rec['signal_points_per_period']} signal points); writer process {rec['writer']['cpu_s']:.2f}"
+                  f" s CPU on the other core; median of {n} interleaved rounds")
+        (r1, r01, w1), (r2, r02, w2) = rss[101], rss[long_periods]
+        print(f"peak RSS of the run process  {r1 / 1024:.0f} MB at 101 periods → {r2 / 1024:.0f} MB at {long_periods} "
+              f"({100 * (r2 - r1) / r1:+.0f} %; without recording {r01 / 1024:.0f} → {r02 / 1024:.0f} MB, "
+              f"{100 * (r02 - r01) / r01:+.0f} %; target within 20 %); writer process {w1 / 1024:.0f} → {w2 / 1024:.0f} MB "
+              f"({100 * (w2 - w1) / w1:+.0f} %)")
 
 
 def _extra_values(theta) -> int:
@@ -269,7 +292,7 @@ def main():
     bench_loop(10 if args.quick else 101)
     bench_codec(50 if args.quick else 500)
     bench_receive(50 if args.quick else 500)
-    bench_recorder(2 if args.quick else 7)
+    bench_recording(2 if args.quick else 5, 1000 if args.quick else 10_000)
 
 
 if __name__ == "__main__":

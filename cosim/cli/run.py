@@ -91,6 +91,11 @@ def cmd_run(args) -> int:
         known = f", G error vs (A, b, c, d) {ident['G_error']:.2g}" if ident.get("G_error") is not None else ""
         print(f"  identified model    G, H probed from the FMU ({ident['probes']} probe periods): superposition "
               f"residual {ident['superposition']:.2g}, scaling residual {ident['scaling']:.2g}{known}")
+    if recorder and not recording_failed:
+        result.extra["recording"] = {"path": str(out / "run.rrd"), "bytes": (out / "run.rrd").stat().st_size,
+                                     "signal_points_per_period": len(recorder.signal_idx),
+                                     "run_process_s": recorder.overhead_s,
+                                     "writer": recorder.sink.status()}
     paths = write_run(result, out)
     if recording_failed:
         print(f"  warning: {recording_failed}", file=sys.stderr)

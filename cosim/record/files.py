@@ -6,10 +6,10 @@ half-written file; a run that failed half-way still writes what it completed, wi
 from __future__ import annotations
 
 import csv
-import io
 import json
 import os
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -24,22 +24,26 @@ def atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def period_rows(result: Result) -> list[dict]:
+def period_columns(result: Result) -> list[str]:
+    """The header of ``periods.csv``: the loop's columns, the timing and the channel's (when present)."""
+    columns = list(PERIOD_COLUMNS)
+    if result.timing:
+        columns += list(result.timing[0]._fields)
+    return columns + list(result.extra.get("period_columns", {}))
+
+
+def period_rows(result: Result) -> Iterator[list]:
+    """One row per completed period, in ``period_columns`` order, made as it is written (a long run's
+    table is never held in memory twice)."""
     err = np.sqrt(np.array(result.error_sq))
     db = result.error_db
-    rows = []
+    extra = list(result.extra.get("period_columns", {}).values())
     for k in range(result.periods):
-        rows.append({"k": k, "error_l2": float(err[k]), "error_db": float(db[k]),
-                     "nonzeros": result.nonzeros[k], "groups": result.groups[k],
-                     "state_norm": float(np.linalg.norm(result.x[k])),
-                     "controller_us": result.controller_us[k]})
-        if k < len(result.timing):
-            rows[-1].update(result.timing[k]._asdict())
-    for extra in result.extra.get("period_columns", {}).items():
-        name, values = extra
-        for row, v in zip(rows, values):
-            row[name] = v
-    return rows
+        row = [k, float(err[k]), float(db[k]), result.nonzeros[k], result.groups[k],
+               float(np.linalg.norm(result.x[k])), result.controller_us[k]]
+        if result.timing:
+            row += list(result.timing[k]) if k < len(result.timing) else [None] * len(result.timing[0])
+        yield row + [col[k] if k < len(col) else None for col in extra]
 
 
 def write_run(result: Result, out_dir: Path) -> dict[str, Path]:
@@ -49,13 +53,12 @@ def write_run(result: Result, out_dir: Path) -> dict[str, Path]:
     summary.pop("period_columns", None)
     paths = {"summary": out_dir / "summary.json", "periods": out_dir / "periods.csv"}
     atomic_write(paths["summary"], json.dumps(summary, indent=2, default=_jsonable) + "\n")
-    rows = period_rows(result)
-    buf = io.StringIO()
-    columns = list(rows[0]) if rows else PERIOD_COLUMNS
-    writer = csv.DictWriter(buf, fieldnames=columns)
-    writer.writeheader()
-    writer.writerows(rows)
-    atomic_write(paths["periods"], buf.getvalue())
+    tmp = paths["periods"].with_name(f".{paths['periods'].name}.tmp")
+    with tmp.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(period_columns(result))
+        writer.writerows(period_rows(result))
+    os.replace(tmp, paths["periods"])
     return paths
 
 

@@ -95,7 +95,7 @@ class Recorder:
     """
 
     def __init__(self, path: str | Path, cfg: Config, application_id: str = "cosim-ncs", strict: bool = False,
-                 channel: Any = None, flush_every: int = 10, recording_id: str | None = None,
+                 channel: Any = None, flush_every: int = 50, recording_id: str | None = None,
                  process: bool = True) -> None:
         t0 = time.perf_counter()
         self.path = Path(path)

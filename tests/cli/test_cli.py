@@ -24,6 +24,26 @@ def test_run_writes_summary_and_table(tmp_path, capsys):
     assert summary["channel"]["frames"]["balanced"] is True
 
 
+def test_a_recording_that_cannot_be_written_is_a_warning_and_the_run_keeps_its_files(tmp_path, capsys):
+    out = tmp_path / "run"
+    (out / "run.rrd").mkdir(parents=True)            # the recording's path is taken by a directory
+    rc = main(["run", "--quiet", "--set", "plant.model=exact", "sim.periods=12", "--out", str(out)])
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "warning: recording" in err and "run.rrd" in err and "writer process failed" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["verdict"] == "ok" and "recording" not in summary
+    assert len((out / "periods.csv").read_text().splitlines()) == 13
+
+
+def test_run_reports_its_recording(tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", "--quiet", "--set", "plant.model=exact", "sim.periods=12", "--out", str(out)]) == 0
+    rec = json.loads((out / "summary.json").read_text())["recording"]
+    assert rec["bytes"] == (out / "run.rrd").stat().st_size and rec["signal_points_per_period"] == 401
+    assert rec["writer"]["bulk_bars"] and rec["writer"]["cpu_s"] > 0
+
+
 @pytest.mark.parametrize("setting, words", [
     ("control.mu=0", ["control.mu", "must be > 0"]),
     ("control.samples=102", ["control.samples", "K must be ≤ N"]),

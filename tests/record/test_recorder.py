@@ -219,7 +219,7 @@ from cosim.config import resolve
 from cosim.loop import run
 from cosim.record.recorder import Recorder
 cfg = resolve("paper", overrides={{"plant.model": "exact", "sim.periods": 40}})
-rec = Recorder({str(tmp_path / "killed.rrd")!r}, cfg)
+rec = Recorder({str(tmp_path / "killed.rrd")!r}, cfg, flush_every=10)
 print(rec.sink.proc.pid, flush=True)
 def hook(k, result):
     rec.period(k, result)
