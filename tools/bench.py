@@ -118,19 +118,86 @@ def bench_loop(periods: int, rounds: int = 5):
         fmu.freeInstance()
         return us
 
-    c_us, py_us, bare_us, how = [], [], [], None
+    def c_alone():
+        """The C period stepper by itself (setReal, setRealInputDerivatives, doStep, getReal per step),
+        fed the DAC program of a fixed θ: the floor of the FMU's own work."""
+        from cosim.assemble import build_plant_model, make_plant
+        from cosim.plant.interface import DacOutput
+        plant_ss, basis, dac = build_plant_model(cfg)
+        node = make_plant(cfg, plant_ss, dac)
+        node.state()
+        if node.stepper is None:
+            node.close()
+            return float("nan")
+        u = DacOutput.of(dac, np.sin(np.arange(basis.n_coeffs, dtype=float)) * 0.1)
+        t0 = time.perf_counter()
+        for k in range(periods):
+            node.stepper.period(k, L, T / L, u.values, u.slopes, True)
+        us = (time.perf_counter() - t0) / steps * 1e6
+        node.close()
+        return us
+
+    c_us, py_us, bare_us, alone_us, how = [], [], [], [], None
     for _ in range(rounds):
         us, how = loop("auto")
         c_us.append(us)
         py_us.append(loop("python")[0])
         bare_us.append(bare())
-    c, py, b = (float(np.median(v)) for v in (c_us, py_us, bare_us))
+        alone_us.append(c_alone())
+    c, py, b, a = (float(np.median(v)) for v in (c_us, py_us, bare_us, alone_us))
     print(f"closed loop per FMU step   {c:8.2f} µs  stepped {how}; {steps} steps, FOH (setReal + "
           "setRealInputDerivatives + doStep + getReal), controller and metrics included; "
           f"the loop {c * steps / 1e6:.3f} s")
     print(f"  the same, from Python    {py:8.2f} µs  → C/Python {c / py:.2f}")
-    print(f"bare fmpy loop per step    {b:8.2f} µs  (setReal, doStep, getReal) → closed loop (C) / bare {c / b:.2f}"
-          f"; median of {rounds} interleaved rounds")
+    print(f"bare fmpy loop per step    {b:8.2f} µs  (setReal, doStep, getReal) → closed loop (C) / bare {c / b:.2f}")
+    print(f"C stepping alone per step  {a:8.2f} µs  (the same FMU calls, no loop around them) → closed loop / C alone "
+          f"{c / a:.1f}; median of {rounds} interleaved rounds")
+
+
+def bench_me(periods: int = 10, rounds: int = 3):
+    """Model Exchange on the built-in plant, FOH, the paper's L = 800: our master (CVODE stopped and
+    restarted at every knot, events handled) against fmpy's ``simulate_fmu`` with CVode on the same FMU
+    and the same input u(t) given as a table at the knots, its default tolerance (it neither stops at the
+    knots nor follows u between its output points), interleaved; both against the exact solution."""
+    import fmpy
+    from cosim.config import resolve
+    from cosim.loop import run
+    from cosim.plant.build import build_plant_fmu
+    base = {"sim.periods": periods, "sim.open_loop": False}
+    cfg = resolve("paper", overrides={**base, "plant.model": "fmu", "plant.interface": "me"})
+    exact = run(resolve("paper", overrides={**base, "plant.model": "exact"}), keep="traces")
+    L, T = cfg["sim.steps_per_period"], cfg["sim.period"]
+    t = np.concatenate([k * T + np.arange(L + 1) * T / L for k in range(periods)])
+    u = np.concatenate([tr.u for tr in exact.traces])
+    y_exact = np.concatenate([tr.y for tr in exact.traces])
+    signals = np.array(list(zip(t, u)), dtype=[("time", np.float64), ("u", np.float64)])
+    path = str(build_plant_fmu("2.0"))
+
+    def ours():
+        t0 = time.perf_counter()
+        res = run(cfg, keep="traces")
+        ms = (time.perf_counter() - t0) / periods * 1e3
+        return ms, float(np.max(np.abs(np.concatenate([tr.y for tr in res.traces]) - y_exact))), res
+
+    def theirs():
+        t0 = time.perf_counter()
+        out = fmpy.simulate_fmu(path, fmi_type="ModelExchange", solver="CVode",
+                                stop_time=periods * T, output_interval=T / L, input=signals, output=["y"])
+        ms = (time.perf_counter() - t0) / periods * 1e3
+        y = np.interp(t, out["time"], out["y"])
+        return ms, float(np.max(np.abs(y - y_exact)))
+
+    a, b, how = [], [], None
+    for _ in range(rounds):
+        ms, err_a, res = ours()
+        a.append(ms)
+        how = res.extra.get("plant_stepping")
+        ms_b, err_b = theirs()
+        b.append(ms_b)
+    ma, mb = float(np.median(a)), float(np.median(b))
+    print(f"Model Exchange per period  {ma:8.1f} ms  ({how}; FOH, L = {L}, {periods} periods, max |y − y_exact| "
+          f"{err_a:.1e}) → fmpy's CVode without knot stops {mb:.1f} ms, max error {err_b:.1e}: ours/fmpy "
+          f"{ma / mb:.2f}; median of {rounds} interleaved rounds")
 
 
 def bench_codec(repeats: int):
@@ -290,6 +357,7 @@ def main():
     repeats = 200 if args.quick else 2000
     bench_controller(repeats)
     bench_loop(10 if args.quick else 101)
+    bench_me(2 if args.quick else 10)
     bench_codec(50 if args.quick else 500)
     bench_receive(50 if args.quick else 500)
     bench_recording(2 if args.quick else 5, 1000 if args.quick else 10_000)
