@@ -256,8 +256,9 @@ SCHEMA: dict[str, Key] = {
     "plant.atol": Key(1e-12, positive, "Model Exchange: absolute tolerance of the integrator"),
     "plant.solver": Key("bdf", choice("bdf", "adams"), "Model Exchange: CVODE's BDF (stiff models) or Adams "
                                                        "(non-stiff; fewer evaluations)"),
-    "plant.stepping": Key("auto", choice("auto", "python"), "Co-Simulation: a period's steps in one C call when "
-                                                            "possible (auto), or each FMI call from Python"),
+    "plant.stepping": Key("auto", choice("auto", "python"), "FMU calls from C when possible (auto: a Co-Simulation "
+                                                            "period in one call, Model Exchange's right-hand side "
+                                                            "and event indicators), or each FMI call from Python"),
     "plant.max_steps": Key(100_000, integer(1), "Model Exchange: most integrator steps between two stops "
                                                 "(knots, events) before the model counts as stuck"),
     "dac.kind": Key("foh", choice("ideal", "zoh", "foh"), "DAC between knots: ideal band-limited u, ZOH or FOH"),

@@ -7,7 +7,13 @@ integrates towards ``tout`` without ever stepping past ``tstop`` (``CVodeSetStop
 ``tstop`` at the next point where the input or the model may jump (a DAC knot, a time event), so no
 step crosses a kink.  Roots of the event indicators are located by CVODE (the Illinois
 algorithm, Hindmarsh et al. 2005, "SUNDIALS", ACM TOMS 31(3) §2.1).  ``restart(t, x)`` begins a new
-integration (after an event or a jump: the multistep history does not survive either).
+integration (after an event or a jump: the multistep history does not survive either) with
+``CVodeReInit``, which keeps the memory, vectors and linear solver.
+
+The right-hand side and root functions are either Python callables (through ctypes callbacks, ≈ 10 µs an
+evaluation) or, given ``native`` (``cosim.plant.native.me.MeKernel``), C functions handed to
+``CVodeInit`` / ``CVodeRootInit`` as addresses with their ``user_data``: then no evaluation enters
+Python, and an FMI failure they record is raised as fmpy's ``FMICallException`` when CVODE gives up.
 """
 from __future__ import annotations
 
@@ -18,6 +24,8 @@ import numpy as np
 
 #: CVODE's return flag for a root of the event indicators
 _ROOT_RETURN = 2
+#: fmi2Discard = fmi3Discard: the FMU cannot evaluate here, the solver should try a smaller step
+_DISCARD = 2
 
 
 class CvodeError(RuntimeError):
@@ -40,6 +48,12 @@ def _bindings():
     from fmpy.sundials.sundials_types import SUNContext, SUNErrHandlerFn
     set_stop = sundials_cvode.CVodeSetStopTime
     set_stop.argtypes, set_stop.restype = [c_void_p, c_double], c_int
+    extra = {}    # what fmpy does not bind
+    for name, argtypes in (("CVodeSetUserData", [c_void_p, c_void_p]), ("CVodeSetInitStep", [c_void_p, c_double]),
+                           ("CVodeGetActualInitStep", [c_void_p, c_void_p])):
+        fn = getattr(sundials_cvode, name)
+        fn.argtypes, fn.restype = argtypes, c_int
+        extra[name] = fn
     clear = sundials_core.SUNContext_ClearErrHandlers
     clear.argtypes, clear.restype = [c_void_p], c_int
     free = {}     # what CVodeFree does not free: the vectors, matrix, linear solver and context
@@ -49,7 +63,7 @@ def _bindings():
         fn.argtypes, fn.restype = [c_void_p], restype
         free[name] = fn
     return dict(cv=cvode, ls=cvode_ls, nv=nvector_serial, lsd=sunlinsol_dense, md=sunmatrix_dense,
-                set_stop=set_stop, clear_err=clear, free=free, ctx_create=SUNContext_Create, push_err=SUNContext_PushErrHandler,
+                set_stop=set_stop, extra=extra, clear_err=clear, free=free, ctx_create=SUNContext_Create, push_err=SUNContext_PushErrHandler,
                 SUNContext=SUNContext, err_fn=SUNErrHandlerFn)
 
 
@@ -58,10 +72,11 @@ class Cvode:
     ``nz`` root functions; ``method`` 'bdf' (orders 1–5, for stiff models) or 'adams' (orders 1–12,
     fewer evaluations on non-stiff ones).
 
-    ``rhs(t, x, dx)`` and ``roots(t, x, z)`` receive ``double*`` pointers (n, n and nz long)."""
+    ``rhs(t, x, dx)`` and ``roots(t, x, z)`` receive ``double*`` pointers (n, n and nz long); with
+    ``native`` (addresses ``rhs``, ``roots``, ``user_data``, the record ``d`` and ``failure()``) they are unused."""
 
-    def __init__(self, n: int, nz: int, rhs: Callable, roots: Callable | None, rtol: float, atol: float,
-                 max_steps: int = 100_000, method: str = "bdf"):
+    def __init__(self, n: int, nz: int, rhs: Callable | None, roots: Callable | None, rtol: float, atol: float,
+                 max_steps: int = 100_000, method: str = "bdf", native=None):
         b = _bindings()
         cv, nv = b["cv"], b["nv"]
         self._b = b
@@ -88,7 +103,7 @@ class Cvode:
                     rhs(t, data(y), data(ydot))
                 except Exception as e:  # noqa: BLE001 - an FMI failure in a callback stops CVODE, not Python
                     self.callback_error = e
-                    return -1
+                    return 1 if getattr(e, "status", None) == _DISCARD else -1    # discard: a smaller step
                 return 0
 
         def g(t, y, gout, _):
@@ -99,11 +114,17 @@ class Cvode:
                 return -1
             return 0
         self.callback_error: Exception | None = None
-        self._f, self._g = cv.CVRhsFn(f), cv.CVRootFn(g)
+        self.native = native
+        if native is None:
+            self._f, self._g = cv.CVRhsFn(f), cv.CVRootFn(g)
+        else:        # C functions: their addresses as the CFUNCTYPE types CVodeInit / CVodeRootInit take
+            self._f, self._g = cv.CVRhsFn(native.rhs), cv.CVRootFn(native.roots)
         self.mem = cv.CVodeCreate(cv.CV_ADAMS if method == "adams" else cv.CV_BDF, self.ctx)
         self._check(cv.CVodeInit(self.mem, self._f, 0.0, self.y), 0.0)
+        if native is not None:
+            self._check(b["extra"]["CVodeSetUserData"](self.mem, native.user_data), 0.0)
         self._check(cv.CVodeSVtolerances(self.mem, rtol, abstol), 0.0)
-        if nz and roots is not None:
+        if nz and (roots is not None or native is not None):
             self._check(cv.CVodeRootInit(self.mem, nz, self._g), 0.0)
             cv.CVodeSetNoInactiveRootWarn(self.mem)
         self.A = b["md"].SUNDenseMatrix(self.n, self.n, self.ctx)
@@ -113,32 +134,61 @@ class Cvode:
         self.root_info = (c_int * max(nz, 1))()
         self._tret = c_double()
         self._abstol = abstol
+        # the per-knot calls, bound once
+        self._cvode, self._reinit, self._set_stop = cv.CVode, cv.CVodeReInit, b["set_stop"]
+        self._set_h0, self._get_h0 = b["extra"]["CVodeSetInitStep"], b["extra"]["CVodeGetActualInitStep"]
+        self._normal, self._tret_ref = cv.CV_NORMAL, byref(self._tret)
+        self._h0 = c_double()
+        self._h0_ref = byref(self._h0)
 
     def _on_error(self, line, func, file, msg, code, data, ctx):
         self.errors.append((func or b"").decode() + ": " + (msg or b"").decode())
 
     def _check(self, flag: int, t: float) -> int:
+        """``flag``, or raise: an FMI failure of the callbacks in this CVODE call (also a discard CVODE
+        could not step around: it shrinks the step to nothing, then runs out of steps), else ``CvodeError``."""
         if flag < 0:
-            if self.callback_error is not None:
-                err, self.callback_error = self.callback_error, None
+            err, self.callback_error = self.callback_error, None
+            if self.native is not None and self.native.d.status > 1:    # an FMI failure in the C callbacks
+                err = self.native.failure()
+            if err is not None:
                 raise err
             raise CvodeError(flag, t, self.errors[-1] if self.errors else "")
         return flag
 
-    def restart(self, t: float, x: np.ndarray | None = None) -> None:
-        """A new integration from (t, x): after an event, a jump of the input, or states set from outside."""
+    def restart(self, t: float, x: np.ndarray | None = None, keep_step: bool = False) -> None:
+        """A new integration from (t, x): after an event, a jump of the input, or states set from outside.
+
+        ``keep_step``: try first the step the last integration tried first (``CVodeGetActualInitStep``;
+        at a knot of the input the dynamics go on alike) instead of CVODE's estimate, which costs up to
+        five evaluations of the right-hand side.  The error test still governs every step: a first step
+        too large is rejected and shrunk, one too small grows by up to 10⁴ at the next step.  (The last
+        integration's *last* step does not serve: taken at order up to 5, it fails order 1's error test.)"""
         if x is not None and not self.discrete:
             self.x[:] = x
-        self._check(self._b["cv"].CVodeReInit(self.mem, t, self.y), t)
+        h0 = 0.0      # 0: CVODE estimates
+        if keep_step:
+            self._get_h0(self.mem, self._h0_ref)
+            h0 = self._h0.value
+        self._set_h0(self.mem, h0)
+        flag = self._reinit(self.mem, t, self.y)
+        if flag < 0:
+            self._check(flag, t)
 
     def advance(self, tout: float, tstop: float) -> tuple[float, np.ndarray | None]:
         """Integrate to ``tout`` (≤ ``tstop``, never past it); (t reached, the indicators that crossed or None).
         ``self.x`` holds the state at the returned t."""
-        cv = self._b["cv"]
-        self._check(self._b["set_stop"](self.mem, tstop), tout)
-        flag = self._check(cv.CVode(self.mem, tout, self.y, byref(self._tret), cv.CV_NORMAL), tout)
+        flag = self._set_stop(self.mem, tstop)
+        if flag < 0:
+            self._check(flag, tout)
+        self.callback_error = None        # a discard CVODE recovered from in an earlier call is no failure
+        if self.native is not None:
+            self.native.d.status = 0
+        flag = self._cvode(self.mem, tout, self.y, self._tret_ref, self._normal)
+        if flag < 0:
+            self._check(flag, tout)
         if flag == _ROOT_RETURN:
-            self._check(cv.CVodeGetRootInfo(self.mem, self.root_info), tout)
+            self._check(self._b["cv"].CVodeGetRootInfo(self.mem, self.root_info), tout)
             return self._tret.value, np.ctypeslib.as_array(self.root_info)[: self.nz].copy()
         return self._tret.value, None
 

@@ -53,8 +53,8 @@ class FmuPlant:
     Configuration Mode).  ``states``: names of the variables the sensor reads (default: the
     derivative-linked continuous states).  ``rtol``/``atol``/``max_steps``/``solver`` ('bdf' or 'adams'):
     the Model Exchange integrator (CVODE, ``cosim.plant.fmu_me``).  ``stepping``: 'auto' steps a
-    Co-Simulation period in C (``cosim.plant.native``) when it can, 'python' never; ``self.stepping``
-    says which and why.
+    Co-Simulation period, or evaluates the Model Exchange right-hand side, in C (``cosim.plant.native``)
+    when it can, 'python' never; ``self.stepping`` says which and why.
     """
 
     def __init__(self, path: str | Path, dac: Dac, interface: str = "cs", input_name: str = "u",
@@ -371,7 +371,8 @@ class FmuPlant:
             needs = (getattr(self.kind, "needsCompletedIntegratorStep", True) if self.fmi3
                      else not getattr(self.kind, "completedIntegratorStepNotNeeded", False))
             self.needs_completed_step = bool(needs)
-            self.me = MeMaster(self)
+            self.me = MeMaster(self, self._stepping_mode)
+            self.stepping = self.me.stepping
 
     # -- the plant node ---------------------------------------------------------------------------
     def state(self) -> np.ndarray:

@@ -19,6 +19,13 @@ The master loop is the standard one of the FMI standard (FMI 2.0 §3.2.3, FMI 3.
 
 Outputs are read at the communication points iτ (left limits: the input of the interval that ends
 there) and at ``extra_times``.  Each event is counted in ``MeMaster.events``.
+
+CVODE evaluates the right-hand side and the indicators in C (``cosim.plant.native.me``: the FMU's own
+functions, the interval's u(t) in a struct) — the same FMI calls in the same order as the Python
+callbacks ``_rhs`` / ``_roots``, which remain the fallback (no compiler, a missing export,
+``plant.stepping = 'python'``); ``MeMaster.stepping`` says which ran and why.  With a hold DAC the two
+give the same periods to the bit.  A knot restart tries first the step the previous interval tried
+first (``Cvode.restart``: no initial-step estimate); a period start or an event lets CVODE estimate.
 """
 from __future__ import annotations
 
@@ -29,15 +36,18 @@ import numpy as np
 from .cvode import Cvode, CvodeError
 from .errors import FmuError
 from .interface import DacOutput, PeriodTrace
+from .native.me import fourier_of, me_kernel
 
 #: event iterations at one instant, and events in one knot interval, before the model counts as chattering
 MAX_ITERATIONS, MAX_EVENTS_PER_INTERVAL = 100, 10_000
 
 
 class MeMaster:
-    """The Model Exchange master of one FMU instance: integrator, event indicators, the next time event."""
+    """The Model Exchange master of one FMU instance: integrator, event indicators, the next time event.
+    ``stepping``: 'auto' evaluates CVODE's callbacks in C when it can, 'python' never (``self.stepping``
+    says which and why, as ``FmuPlant.stepping``)."""
 
-    def __init__(self, plant):
+    def __init__(self, plant, stepping: str = "auto"):
         f, c = plant.fmu, plant.fmu.component
         self.plant, self.f, self.c = plant, f, c
         self.fmi3 = plant.fmi3
@@ -53,8 +63,10 @@ class MeMaster:
         self.next_event: float | None = None
         self.z_signs: np.ndarray | None = None     # signs at the last stop; None: unknown (reset, states set)
         self.events = {"initial": 0, "state": 0, "time": 0, "input": 0, "step": 0}
+        # the right-hand side and indicators in C (cosim.plant.native.me) or, as the fallback, Python callbacks
+        self.kernel, self.stepping = me_kernel(plant, n, nz, stepping)
         self.cvode = Cvode(n, nz, self._rhs, self._roots if nz else None, plant.rtol, plant.atol,
-                           plant.max_steps, plant.solver)
+                           plant.max_steps, plant.solver, native=self.kernel)
         # the input of the interval being integrated: u(t) = value + slope (t − start), or a smooth function
         self.value, self.slope, self.start, self.smooth = 0.0, 0.0, 0.0, None
 
@@ -80,7 +92,10 @@ class MeMaster:
     # -- the master's own steps -------------------------------------------------------------------
     def at(self, t: float) -> None:
         """Put the FMU at (t, x(t), u(t)) of the integration."""
-        self._point(t, self.cvode.x.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
+        if self.kernel is not None:
+            self.kernel.at(t, self.cvode.y)
+        else:
+            self._point(t, self.cvode.x.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
 
     def signs(self) -> np.ndarray:
         self.get_z(self.c, self.z, self.nz)
@@ -111,25 +126,39 @@ class MeMaster:
         self.events[kind] += 1
         self.restart(t)
 
-    def restart(self, t: float) -> None:
-        """A new integration from the FMU's current states at t."""
+    def restart(self, t: float, keep_step: bool = False) -> None:
+        """A new integration from the FMU's current states at t (``keep_step``: see ``Cvode.restart``)."""
         if self.n:
             self.get_x(self.c, self.x_buf, self.n)
-        self.cvode.restart(t, np.frombuffer(self.x_buf, dtype=float, count=self.n) if self.n else None)
+        self.cvode.restart(t, np.frombuffer(self.x_buf, dtype=float, count=self.n) if self.n else None,
+                           keep_step)
         if self.nz:
             self.z_signs = self.signs()
 
-    def set_input(self, value: float = 0.0, slope: float = 0.0, start: float = 0.0, smooth=None) -> None:
+    def set_input(self, value: float = 0.0, slope: float = 0.0, start: float = 0.0, smooth=None,
+                  fourier=None) -> None:
+        """The interval's u(t): value + slope (t − start), or the ideal DAC's ``smooth(t)`` (Python) with its
+        ``fourier`` terms (C, ``native.me.fourier_of``) about ``start``."""
         self.value, self.slope, self.start, self.smooth = value, slope, start, smooth
+        if self.kernel is not None:
+            if smooth is None:
+                self.kernel.hold(value, slope, start)
+            else:
+                self.kernel.fourier(fourier, start)
 
     def jump(self, t: float, restart: bool) -> None:
         """The input was just changed at t: an input event if an indicator changed sign, else (for a jump of
-        u or its slope) a new integration; ``z_signs`` None (after a reset) always iterates."""
+        u or its slope) a new integration; ``z_signs`` None (after a reset) always iterates.  Without
+        indicators there is nothing to compare, and the FMU's states are the integrator's (set at the last
+        stop, or read after an event), so a restart needs no FMI call."""
+        if restart and not self.nz:
+            self.cvode.restart(t, keep_step=True)
+            return
         self.at(t)
         if self.nz and (self.z_signs is None or np.any(self.signs() != self.z_signs)):
             self.event_update(t, "input")
         elif restart:
-            self.restart(t)
+            self.restart(t, keep_step=True)
 
     def integrate(self, t: float, b: float, outputs: list[float], record) -> float:
         """From t to the interval end b, reading y at ``outputs`` (absolute times in (t, b]); returns b."""
@@ -144,16 +173,21 @@ class MeMaster:
             else:
                 stop = b if self.next_event is None or self.next_event >= b - tol else self.next_event
                 t, crossed = self.cvode.advance(min(target if target is not None else b, stop), stop)
-                self.at(t)
+                step_event = terminate = False
+                if self.kernel is not None:      # the same calls in C: at(t), y, completedIntegratorStep
+                    y, step_event, terminate = self.kernel.stop(t, self.cvode.y,
+                                                                target is not None and abs(t - target) <= tol)
+                else:
+                    self.at(t)
+                    y = None
                 while target is not None and abs(t - target) <= tol:   # (several times may round to one t)
-                    record(target)
+                    record(target, y)
                     target = next(out, None)
-                step_event = False
-                if self.plant.needs_completed_step:
+                if self.kernel is None and self.plant.needs_completed_step:
                     step_event, terminate = self.f.completedIntegratorStep()
-                    if terminate:
-                        raise FmuError("completedIntegratorStep", "terminateSimulation", self.plant.k,
-                                       self.plant.log)
+                if terminate:
+                    raise FmuError("completedIntegratorStep", "terminateSimulation", self.plant.k,
+                                   self.plant.log)
                 kind = ("state" if crossed is not None else
                         "time" if self.next_event is not None and t >= self.next_event - tol else
                         "step" if step_event else None)
@@ -186,20 +220,22 @@ def advance_me(plant, k: int, u: DacOutput, extra_times) -> PeriodTrace:
     times = (t0 + rel).tolist()       # distinct relative times can round to one absolute time
     y_at: dict[float, float] = {}
 
-    def record(t: float) -> None:
-        plant.get_y()
-        y_at[t] = plant.y_buf[0]
+    def record(t: float, y: float | None = None) -> None:      # y: read at t already (MeKernel.stop)
+        if y is None:
+            plant.get_y()
+            y = plant.y_buf[0]
+        y_at[t] = y
 
     # the intervals with their own u(t): knot intervals for a hold DAC, around the switch for the ideal one
     if dac.kind == "ideal":     # θ̂[k] from the switch on (switch = 0: all period, L: none of it)
-        post = dac.evaluator(u.theta_real)
-        pre = dac.evaluator(u.pre_real) if u.switch > 0 else post
+        post = dac.evaluator(u.theta_real), fourier_of(dac, u.theta_real)
+        pre = (dac.evaluator(u.pre_real), fourier_of(dac, u.pre_real)) if u.switch > 0 else post
         if 0 < u.switch < L:
-            pieces = [(0.0, u.switch_time, dict(smooth=lambda t: pre(t - t0))),
-                      (u.switch_time, T, dict(smooth=lambda t: post(t - t0)))]
+            pieces = [(0.0, u.switch_time, dict(smooth=lambda t: pre[0](t - t0), fourier=pre[1], start=t0)),
+                      (u.switch_time, T, dict(smooth=lambda t: post[0](t - t0), fourier=post[1], start=t0))]
         else:
             whole = pre if u.switch >= L else post
-            pieces = [(0.0, T, dict(smooth=lambda t: whole(t - t0)))]
+            pieces = [(0.0, T, dict(smooth=lambda t: whole[0](t - t0), fourier=whole[1], start=t0))]
     else:
         values, slopes = u.values.tolist(), u.slopes.tolist()
         pieces = [(i * tau, (i + 1) * tau, dict(value=values[i], slope=slopes[i], start=t0 + i * tau))

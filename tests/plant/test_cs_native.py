@@ -51,10 +51,12 @@ def test_c_periods_are_the_python_periods_to_the_bit(fmus, name, kind, kw):
     assert np.array_equal(y_c, y_py) and np.array_equal(x_c, x_py)
 
 
+@pytest.mark.parametrize("interface", ["cs", "me"])
 @pytest.mark.parametrize("stepping", ["auto", "python"])
-def test_a_failing_call_in_the_c_loop_names_the_function_period_and_step(fmus, stepping):
+def test_a_failing_call_in_the_c_loop_names_the_function_period_and_step(fmus, stepping, interface):
+    """Also inside CVODE's right-hand side in C (Model Exchange): the same FmuError as from Python."""
     dac = Dac(Basis(T, M, "real"), "foh", L)
-    plant = FmuPlant(fmus["2.0"], dac, stepping=stepping)
+    plant = FmuPlant(fmus["2.0"], dac, interface=interface, stepping=stepping)
     try:
         plant.advance(0, DacOutput.of(dac, np.zeros(2 * M + 1)))
         bad = DacOutput.of(dac, np.zeros(2 * M + 1))
@@ -64,21 +66,22 @@ def test_a_failing_call_in_the_c_loop_names_the_function_period_and_step(fmus, s
         e = err.value
         assert (e.function, e.status, e.k) == ("fmi2SetReal", "error", 1)
         assert "fmi2SetReal" in "".join(e.log)
-        if stepping == "auto":
+        if stepping == "auto" and interface == "cs":
             assert f"at communication step 3 of {L}" in str(e)
     finally:
         plant.close()
 
 
-def test_without_a_compiler_the_python_path_steps_and_says_why(fmus):
+@pytest.mark.parametrize("interface, kernel", [("cs", "the C stepping kernel"), ("me", "the C right-hand side")])
+def test_without_a_compiler_the_python_path_steps_and_says_why(fmus, interface, kernel):
     code = ("import numpy as np\nfrom cosim.model.basis import Basis\nfrom cosim.model.dac import Dac\n"
             "from cosim.plant.fmu import FmuPlant\n"
-            f"p = FmuPlant({str(fmus['2.0'])!r}, Dac(Basis(6.28, 3, 'real'), 'foh', 28))\nprint(p.stepping)\n"
-            "p.close()\n")
+            f"p = FmuPlant({str(fmus['2.0'])!r}, Dac(Basis(6.28, 3, 'real'), 'foh', 28), interface={interface!r})\n"
+            "print(p.stepping)\np.close()\n")
     env = {**os.environ, "CC": "/nonexistent/cc", "PYTHONPATH": str(REPO)}
     proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.startswith("Python (the C stepping kernel is unavailable: C compiler '/nonexistent/cc'")
+    assert proc.stdout.startswith(f"Python ({kernel} is unavailable: C compiler '/nonexistent/cc'")
 
 
 def test_identification_on_the_grid_steps_in_c_and_gives_the_same_model(fmus):

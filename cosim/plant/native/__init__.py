@@ -5,7 +5,8 @@ step.  The calls, their order and their arguments are those of the Python path (
 so the outputs are the same to the bit.
 
 ``stepper(plant)`` returns a ``CsStepper`` bound to the plant's FMU instance, or None with the reason
-(no compiler, a function the library does not export, ``plant.stepping = "python"``).
+(no compiler, a function the library does not export, ``plant.stepping = "python"``).  The Model Exchange
+right-hand side in C is ``cosim.plant.native.me``; both kernels are built and loaded by ``load_kernel``.
 """
 from __future__ import annotations
 
@@ -20,27 +21,40 @@ from ...cbuild import BuildError, build_shared
 
 _SOURCE = Path(__file__).with_name("cs_period.c")
 _lock = threading.Lock()
-_lib = None
+_kernels: dict[Path, tuple[ctypes.CDLL | None, str | None]] = {}
+
+
+def load_kernel(source: Path, declare) -> tuple[ctypes.CDLL | None, str | None]:
+    """(the library built from ``source`` with ``declare(lib)`` applied, None) or (None, why not), cached
+    per process: a kernel is compiled and loaded once, and a failure is not retried."""
+    with _lock:
+        if source not in _kernels:
+            try:
+                lib = ctypes.CDLL(str(build_shared(source)))
+                declare(lib)
+            except BuildError as exc:
+                _kernels[source] = None, str(exc)
+            except (OSError, AttributeError, subprocess.SubprocessError) as exc:
+                _kernels[source] = None, f"{type(exc).__name__}: {exc}"
+            else:
+                _kernels[source] = lib, None
+        return _kernels[source]
+
+
+def _declare_cs(lib) -> None:
+    p, i, u, d, ll = ctypes.c_void_p, ctypes.c_int, ctypes.c_uint, ctypes.c_double, ctypes.c_longlong
+    lib.cosim_cs2_period.argtypes = [p, p, p, p, p, u, u, i, ll, d, p, p, i, p, p, p]
+    lib.cosim_cs3_period.argtypes = [p, p, p, p, u, u, i, ll, d, p, p, p, p]
+    lib.cosim_cs2_period.restype = lib.cosim_cs3_period.restype = i
+
+
 _reason: str | None = None
 
 
 def _load():
-    global _lib, _reason
-    with _lock:
-        if _lib is None and _reason is None:
-            try:
-                lib = ctypes.CDLL(str(build_shared(_SOURCE)))
-            except BuildError as exc:
-                _reason = str(exc)
-            except (OSError, subprocess.SubprocessError) as exc:
-                _reason = f"{type(exc).__name__}: {exc}"
-            else:
-                p, i, u, d, ll = ctypes.c_void_p, ctypes.c_int, ctypes.c_uint, ctypes.c_double, ctypes.c_longlong
-                lib.cosim_cs2_period.argtypes = [p, p, p, p, p, u, u, i, ll, d, p, p, i, p, p, p]
-                lib.cosim_cs3_period.argtypes = [p, p, p, p, u, u, i, ll, d, p, p, p, p]
-                lib.cosim_cs2_period.restype = lib.cosim_cs3_period.restype = i
-                _lib = lib
-    return _lib
+    global _reason
+    lib, _reason = load_kernel(_SOURCE, _declare_cs)
+    return lib
 
 
 def unavailable_reason() -> str | None:
