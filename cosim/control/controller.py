@@ -26,6 +26,14 @@ claims do not hold together (docs/reproduction.md).
 All computation is in the real cos/sin coordinates (``basis``), where the complex basis's
 conjugate symmetry is built in; θ is handed out in the configured basis.
 
+The ℓ1 law without delay compensation runs each period in one C call when the kernel is built
+(``native.L1Period``: the same sample draws from the same generator, Φ, α, L, FISTA iterations and
+basis conversion, in preallocated buffers): the per-period Python and numpy calls around the kernel cost
+more than the kernel itself.  It gives the same bits as the general path below (``Controller.l1``),
+which remains for the L2 laws, delay compensation and the numpy fallback (tests/control check both).
+Only H x[k] (a numpy product, so its rounding stays numpy's) and, with ``step = "sampled"``, L =
+``lipschitz(Φ)`` (LAPACK) are left to Python.
+
 Delay compensation (``control.delay_compensation``, ``DelayCompensation``): when θ[k] takes over only at
 an actuation delay d̂ after kT and the previous command plays before it, the rows of the fitted problem
 are the exact delayed maps of ``cosim.model.delay`` instead of G, and the pre-arrival command's share is
@@ -117,6 +125,8 @@ class Controller:
                  reference: Callable[[np.ndarray], np.ndarray], seed: int,
                  truncation_schedule: Sequence[int] | None = None):
         basis = model.basis
+        self._fast: native.L1Period | None = None     # the one-call ℓ1 period (set at the end)
+        self._fast_drawn = False
         self.settings = settings
         self.kind = basis.kind
         self.period = basis.period
@@ -144,14 +154,80 @@ class Controller:
             self.H_l2 = H
         # The C kernel runs the same iteration ~5x faster; numpy is the reference and the fallback.
         self.solve = native.fista_native if native.available() else fista
-        self.last_samples: np.ndarray | None = None
+        self.last_samples = None
         self._reference_block = -1
         self._reference_cache = np.empty((0, basis.n_coeffs))
         self.last_l1_groups: int | None = None
         self.delay = DelayCompensation(real_model, settings, self.times, G, H) \
             if settings.delay_compensation != "none" else None
-        self.theta_sent = np.zeros(n)     # θ[k−1], real coordinates: what the actuator plays until θ[k] arrives
+        self.theta_sent = np.zeros(n)
         self.last_delay_knot = 0
+        self._out_dtype = complex if self.kind == "complex" else float
+        if settings.method == "l1" and self.delay is None:
+            self._fast = self._native_period()
+            if self._fast is not None:
+                self._fast.theta[:] = self._theta_prev
+
+    def _native_period(self) -> "native.L1Period | None":
+        """The one-call ℓ1 period, if the kernel is built and draws what this numpy draws (else None)."""
+        s, n = self.settings, self.G.shape[0]
+        if not native.available() or not native.draws_match_numpy(n, s.samples, s.sampler):
+            return None
+        try:
+            return native.L1Period(self.G, samples=s.samples, sampler=s.sampler, mu=s.mu, iterations=s.iterations,
+                                   groups=self.kind, warm=s.start == "warm", weight=self.w_l1, L=self.L_bound,
+                                   rng=self.rng, out_complex=self.kind == "complex", gather_phi=s.step == "sampled")
+        except (TypeError, ValueError):    # settings the general path handles (or rejects) itself
+            return None
+
+    # -- state shared by both paths (the one-call period keeps it in its C buffers) ------------------
+    @property
+    def rng(self) -> np.random.Generator:
+        """The generator of the sample draws."""
+        return self._rng
+
+    @rng.setter
+    def rng(self, rng: np.random.Generator) -> None:
+        self._rng = rng
+        if self._fast is not None:
+            self._fast.set_generator(rng)
+
+    @property
+    def theta_prev(self) -> np.ndarray:
+        """θ[k−1] of the ℓ1 law, real coordinates: the warm start."""
+        return self._fast.theta.copy() if self._fast is not None else self._theta_prev
+
+    @theta_prev.setter
+    def theta_prev(self, theta: np.ndarray) -> None:
+        if self._fast is not None:
+            self._fast.theta[:] = theta
+        else:
+            self._theta_prev = theta
+
+    @property
+    def theta_sent(self) -> np.ndarray:
+        """θ[k−1], real coordinates: what the actuator plays until θ[k] arrives (delay compensation)."""
+        return self._fast.theta.copy() if self._fast is not None else self._theta_sent
+
+    @theta_sent.setter
+    def theta_sent(self, theta: np.ndarray) -> None:
+        self._theta_sent = theta
+
+    @property
+    def last_samples(self) -> np.ndarray | None:
+        """i(1) < … < i(K) of the last ℓ1 period (None before the first)."""
+        if self._fast is not None and self._fast_drawn:
+            return self._fast.idx.copy()
+        return self._last_samples
+
+    @last_samples.setter
+    def last_samples(self, idx: np.ndarray | None) -> None:
+        if self._fast is not None and idx is not None and len(idx) == len(self._fast.idx):
+            self._fast.idx[:] = idx
+            self._fast_drawn = True
+        else:
+            self._fast_drawn = False
+            self._last_samples = idx
 
     # -- one period ------------------------------------------------------------------------------
     def reference_samples(self, k: int) -> np.ndarray:
@@ -164,6 +240,8 @@ class Controller:
             ks = block * _REFERENCE_BLOCK + np.arange(_REFERENCE_BLOCK)
             self._reference_cache = self.reference(ks[:, None] * self.period + self.times[None, :])
             self._reference_block = block
+            if self._fast is not None:
+                self._fast.set_reference(self._reference_cache)
         return self._reference_cache[row]
 
     def draw_samples(self) -> np.ndarray:
@@ -217,6 +295,25 @@ class Controller:
         return truncate_groups(theta2, self.kind, keep)
 
     def step(self, k: int, x: np.ndarray) -> np.ndarray:
+        fast = self._fast
+        if fast is not None:    # = self.l1(k, x) in the configured basis, in one C call (module docstring)
+            block, row = divmod(k, _REFERENCE_BLOCK)
+            if block != self._reference_block:
+                self.reference_samples(k)
+            np.matmul(self.H, x, out=fast.hx)          # H x[k] on all n points; the kernel takes U(·)
+            theta = np.empty(fast.theta.size, self._out_dtype)
+            L = None
+            if fast.phi is None:                      # step = "bound": the constant L
+                code = fast.raw_period(fast.address, row, native.address(theta))
+            else:                                     # step = "sampled": L = 2λmax(ΦᵀΦ) by LAPACK, as l1()
+                code = fast.raw_sample(fast.address, row)
+                if not code:
+                    L = lipschitz(fast.phi)
+                    code = fast.raw_solve(fast.address, L, native.address(theta))
+            if code:
+                fast.fail(code, L)
+            self._fast_drawn = True
+            return theta
         if self.delay is not None:
             self.last_delay_knot = self.delay.knot()
         theta = self.step_real(k, x)

@@ -204,7 +204,7 @@ def test_bad_arguments_raise_value_error(change, match):
 
 def test_kernel_returns_negative_codes():
     kernel = native._load()
-    Phi, alpha, out, work = np.ones((3, 5)), np.ones(3), np.empty(5), np.empty(3 * 5 + 3)
+    Phi, alpha, out, work = np.ones((3, 5)), np.ones(3), np.empty(5), np.empty(native.work_size(3, 5))
     args = [Phi.ctypes.data, 3, 5, alpha.ctypes.data, 0.1, 100.0, 5, None, 0, out.ctypes.data, work.ctypes.data]
     assert kernel(*args) == 0
     assert kernel(*args[:-1], None) == -1
@@ -220,3 +220,32 @@ def test_missing_compiler_is_reported_not_raised_at_import():
     proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert "/nonexistent/cc" in proc.stdout and "gcc" in proc.stdout
+
+
+@pytest.mark.parametrize("groups", ["real", "complex"])
+@pytest.mark.parametrize("bad", [np.inf, np.nan])
+def test_non_finite_phi_is_not_skipped_over(groups, bad):
+    """The kernel skips the columns of Φ where y_j = 0 (a·0 adds nothing) only for finite Φ: with an inf
+    or NaN in such a column the product is NaN, as numpy computes it, not a skipped term."""
+    Phi, alpha, mu, L = problem(5, 9)
+    Phi[1, 4] = bad
+    theta0 = np.zeros(9)
+    theta0[2] = 1.0                        # y_4 = 0 in the first iteration
+    with np.errstate(invalid="ignore", over="ignore"):
+        ref = fista(Phi, alpha, mu, 1, L, theta0, groups)
+    assert np.isnan(ref).all()
+    np.testing.assert_array_equal(fista_native(Phi, alpha, mu, 1, L, theta0, groups), ref)
+
+
+@pytest.mark.parametrize("groups", ["real", "complex"])
+def test_sparse_iterates_as_in_a_controller_period(groups):
+    """θ₀ and the iterates mostly zero (the skipped columns, the pairs thresholded without hypot)."""
+    rng = np.random.default_rng(4)
+    Phi, alpha = rng.standard_normal((33, 101)), rng.standard_normal(33)
+    L = lipschitz(Phi)
+    theta0 = np.zeros(101)
+    theta0[[0, 7, 8, 40]] = [0.5, -1.0, 2.0, 0.25]
+    for mu in (8.0, 12.0, 18.0):
+        ref = fista(Phi, alpha, mu, 10, L, theta0, groups)
+        assert 0 < np.count_nonzero(ref) < 40
+        assert rel_err(fista_native(Phi, alpha, mu, 10, L, theta0, groups), ref) <= RTOL
