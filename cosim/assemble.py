@@ -101,7 +101,7 @@ def controller_model(cfg: Config, plant_ss: StateSpace, dac: Dac, open_plant: Ca
     if source == "auto":
         source = "identify" if (cfg["plant.model"] == "fmu" and cfg["plant.fmu"]) else "config"
     if source == "config":
-        return PeriodModel(plant_ss, dac)
+        return PeriodModel.shared(plant_ss, dac)
     if cfg["plant.model"] != "fmu":
         raise FmuSetupError("plant.model_source = 'identify' needs plant.model = 'fmu'")
     from .model.basis import sample_times

@@ -134,7 +134,7 @@ class Controller:
         self.times = sample_times(basis.period, basis.n_coeffs, settings.grid)
         # PeriodModel (closed form from (A, b, c, d)) or identify.IdentifiedModel (plant is None)
         real_model = (model.real_coordinates() if model.plant is None else
-                      PeriodModel(model.plant, replace(model.dac, basis=replace(basis, kind="real"))))
+                      PeriodModel.shared(model.plant, replace(model.dac, basis=replace(basis, kind="real"))))
         G, H = real_model.G(self.times), real_model.H(self.times)
         n = basis.n_coeffs
         # Data-term weights √w: ℓ1 uses K samples (w = T/K), L2 all N grid points (w = T/N).

@@ -77,22 +77,56 @@ def paper_plant(alpha: float = 5.0, beta: float = 10.0) -> StateSpace:
     return StateSpace(A=[[0.0, 1.0], [-alpha * beta, -alpha - beta]], b=[0.0, 1.0], c=[-alpha, 1.0])
 
 
+_SHARED: dict[tuple, "PeriodModel"] = {}
+_KEPT = 32          # models kept per process (a sweep over plants or DACs evicts the oldest)
+_MEMO_KEPT = 8      # G and H matrices kept per model (by their times)
+
+
 class PeriodModel:
-    """Exact maps of plant + DAC over one period, in the coordinates of ``dac.basis``."""
+    """Exact maps of plant + DAC over one period, in the coordinates of ``dac.basis``.
+
+    ``G(times)`` and ``H(times)`` are computed once per set of times and returned read-only;
+    ``PeriodModel.shared`` gives every run of a process the same model of one (plant, DAC), so the
+    runs of a sweep build the maps once (a paper-size G costs ≈ 15 ms, a third of a 101-period run).
+    """
 
     def __init__(self, plant: StateSpace, dac: Dac):
         self.plant = plant
         self.dac = dac
         self.basis: Basis = dac.basis
+        self._memo: dict[tuple, np.ndarray] = {}
+
+    @classmethod
+    def shared(cls, plant: StateSpace, dac: Dac) -> "PeriodModel":
+        """The process's model of (plant, DAC), made on first use."""
+        key = (plant.A.tobytes(), plant.b.tobytes(), plant.c.tobytes(), plant.d, plant.A.shape, dac)
+        model = _SHARED.get(key)
+        if model is None:
+            if len(_SHARED) >= _KEPT:
+                _SHARED.pop(next(iter(_SHARED)))
+            model = _SHARED[key] = cls(plant, dac)
+        return model
+
+    def _memoised(self, name: str, times: np.ndarray, make) -> np.ndarray:
+        times = np.asarray(times, dtype=float)
+        key = (name, times.shape, times.tobytes())
+        hit = self._memo.get(key)
+        if hit is None:
+            hit = np.asarray(make(times))
+            hit.flags.writeable = False
+            if len(self._memo) >= _MEMO_KEPT:
+                self._memo.pop(next(iter(self._memo)))
+            self._memo[key] = hit
+        return hit
 
     # -- the maps ---------------------------------------------------------------------------------
     def H(self, times: np.ndarray) -> np.ndarray:
-        """len(times) × ν free-response matrix."""
-        return self.plant.free_response(times)
+        """len(times) × ν free-response matrix (read-only)."""
+        return self._memoised("H", times, self.plant.free_response)
 
     def G(self, times: np.ndarray) -> np.ndarray:
-        """len(times) × N forced-response matrix (response at each time to each basis function)."""
-        return self.basis.columns_from_half(self._forced_half(np.asarray(times, dtype=float)))
+        """len(times) × N forced-response matrix (response at each time to each basis function; read-only)."""
+        return self._memoised("G", times, lambda t: self.basis.columns_from_half(self._forced_half(t)))
 
     @cached_property
     def A_T(self) -> np.ndarray:

@@ -30,7 +30,7 @@ def _maps(plant: StateSpace, real_dac) -> tuple:
            np.asarray(plant.c, float).tobytes(), float(plant.d), real_dac)
     hit = _MAPS.get(key)
     if hit is None:
-        model = PeriodModel(plant, real_dac)
+        model = PeriodModel.shared(plant, real_dac)
         grid = real_dac.knot_times
         arrays = [model.A_T, model.Gamma_T, model.H(grid), model.G(grid)]
         for a in arrays:

@@ -267,3 +267,18 @@ def test_G_and_Gamma_T_near_resonance(name):
     # same references and tolerance as the tests above
     assert rel(m.G(TIMES), reference_G(plant, "complex", "ideal", TIMES)) < 1e-8
     assert rel(m.Gamma_T, ode_end_state(plant, "complex", "ideal")) < 1e-8
+
+
+def test_shared_model_is_one_per_plant_and_dac_and_its_maps_are_read_only():
+    basis = Basis(2 * np.pi, 5, "real")
+    dac = Dac(basis, "foh", 40)
+    a = PeriodModel.shared(paper_plant(), dac)
+    assert PeriodModel.shared(paper_plant(), Dac(Basis(2 * np.pi, 5, "real"), "foh", 40)) is a   # equal, not same
+    assert PeriodModel.shared(paper_plant(5.0, 11.0), dac) is not a
+    assert PeriodModel.shared(paper_plant(), Dac(basis, "zoh", 40)) is not a
+    times = np.linspace(0, 2 * np.pi, 7)
+    G = a.G(times)
+    assert a.G(times) is G and not G.flags.writeable              # computed once, shared read-only
+    np.testing.assert_array_equal(G, PeriodModel(paper_plant(), dac).G(times))
+    with pytest.raises(ValueError):
+        G[0, 0] = 1.0
