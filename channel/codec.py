@@ -8,7 +8,8 @@ Index space
     vector. Support = {j : theta_j != 0}, s = |support|; V = number of values (real: s; complex: 2s - [0 in
     support]).
 
-Payload (``EncodedPacket.data``, MSB first, zero-padded to whole bytes) = index code, then V values:
+Payload (``EncodedPacket.data``, MSB first, zero-padded to whole bytes) = index code (channel/index_code.py),
+then V values:
     fixed        s increasing indices of w = ceil(log2 n) bits             -> s*w bits
     bitmap       bit j set iff j in support                               -> n bits
     enumerative  rank = sum_i C(c_i, i), c_1 < ... < c_s (combinatorial number system)
@@ -41,17 +42,22 @@ Decoding treats the packet as untrusted: any inconsistency raises CodecError nam
 """
 from __future__ import annotations
 
+import cmath
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
 
-from channel.bitpack import BitReader, BitWriter
+from channel.bitpack import BitWriter
+from channel.index_code import (INDEX_CODINGS, best_index_coding, entropy_bound_bits, index_bits, index_code, index_plan,
+                                read_indices)
+
+__all__ = ["BASES", "INDEX_CODINGS", "VALUE_CODINGS", "CodecConfig", "CodecError", "EncodedPacket", "decode",
+           "encode", "entropy_bound_bits", "header_error", "index_bits", "index_space"]
 
 BASES = ("real", "complex")                            # wire ids = positions (COSIM_BASIS)
-INDEX_CODINGS = ("fixed", "bitmap", "enumerative")     # wire ids = positions (COSIM_INDEX_CODING)
 VALUE_CODINGS = ("float32", "float16", "uniform")      # wire ids = positions (COSIM_VALUE_CODING)
-_AUTO_ORDER = ("bitmap", "fixed", "enumerative")       # tie-break for "auto": simplest first
 _FLOAT_BITS = {"float32": 32, "float16": 16}
 MAX_COEFFS = 65535                                     # uint16 n_coeffs on the wire
 SYMMETRY_RTOL = 1e-9
@@ -85,7 +91,7 @@ class CodecConfig:
             raise ValueError(f"budget_bits={self.budget_bits!r}: expected None or an int >= 0")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class EncodedPacket:
     n_coeffs: int
     basis: str
@@ -98,28 +104,17 @@ class EncodedPacket:
     data_bits: int           # meaningful bits in data = index bits + values bits
     dropped: tuple[int, ...] = ()  # array positions dropped by the budget (nothing else is ever dropped)
 
+    def __init__(self, n_coeffs, basis, index_coding, value_coding, value_bits, scale, n_support, data, data_bits,
+                 dropped=()) -> None:
+        # the fields at once (the generated __init__ of a frozen dataclass sets them one by one, twice as slow)
+        self.__dict__.update(n_coeffs=n_coeffs, basis=basis, index_coding=index_coding, value_coding=value_coding,
+                             value_bits=value_bits, scale=scale, n_support=n_support, data=data,
+                             data_bits=data_bits, dropped=dropped)
+
 
 def index_space(n_coeffs: int, basis: str) -> int:
     """Size n of the index space: N (real) or M+1 (complex, N = 2M+1)."""
     return n_coeffs if basis == "real" else n_coeffs // 2 + 1
-
-
-def index_bits(coding: str, n: int, s: int) -> int:
-    """Bits of the index code: fixed s*ceil(log2 n), bitmap n, enumerative ceil(log2 C(n, s))."""
-    if coding == "fixed":
-        return s * (n - 1).bit_length()
-    if coding == "bitmap":
-        return n
-    return (math.comb(n, s) - 1).bit_length()
-
-
-def entropy_bound_bits(n: int, s: int, value_bits: int) -> int:
-    """ceil(log2 C(n, s)) + s*b: bits to name an s-subset of n indices plus s values of b bits."""
-    return (math.comb(n, s) - 1).bit_length() + s * value_bits
-
-
-def _best_index_coding(n: int, s: int) -> str:
-    return min(_AUTO_ORDER, key=lambda c: index_bits(c, n, s))  # min() keeps the first of equal keys
 
 
 # ----------------------------------------------------------------------------------------------- encode
@@ -183,7 +178,15 @@ def _check_representable(vals: np.ndarray, value_coding: str) -> None:
 
 
 def encode(theta: np.ndarray, basis: str, cfg: CodecConfig) -> EncodedPacket:
-    """Pack theta (see the module docstring for the layout, bounds and budget rule)."""
+    """Pack theta (see the module docstring for the layout, bounds and budget rule).
+
+    A float64 (real) or complex128 (complex) 1-D array -- what the controller produces -- takes the fast
+    path (``_encode_fast``: Python ints, one numpy gather); anything else, and every case the fast path
+    declines, takes the general numpy path below, which is also the reference the tests compare against.
+    """
+    fast = _encode_fast(theta, basis, cfg)
+    if fast is not None:
+        return fast
     half = _half(theta, basis)
     n = half.size
     support = np.flatnonzero(half)
@@ -196,7 +199,7 @@ def encode(theta: np.ndarray, basis: str, cfg: CodecConfig) -> EncodedPacket:
     b_max = cfg.value_bits if cfg.value_coding == "uniform" else _FLOAT_BITS[cfg.value_coding]
 
     def coding_for(s: int) -> str:
-        return _best_index_coding(n, s) if cfg.index_coding == "auto" else cfg.index_coding
+        return best_index_coding(n, s) if cfg.index_coding == "auto" else cfg.index_coding
 
     s_kept, b = keep_order.size, b_max
     bits = index_bits(coding_for(s_kept), n, s_kept) + int(n_vals.sum()) * b
@@ -207,7 +210,7 @@ def encode(theta: np.ndarray, basis: str, cfg: CodecConfig) -> EncodedPacket:
     coding = coding_for(s_kept)
     vals = _values(half, idx)
     w = BitWriter()
-    _write_indices(w, coding, n, idx)
+    w.write(index_code(coding, n, idx), index_bits(coding, n, idx.size))
     scale = 0.0
     if cfg.value_coding == "uniform":
         if vals.size:
@@ -261,60 +264,83 @@ def _fit_budget(half, keep_order, weight, n_vals, b_max, cfg, coding_for) -> tup
     return best
 
 
-def _write_indices(w: BitWriter, coding: str, n: int, idx: np.ndarray) -> None:
-    if coding == "fixed":
-        width = (n - 1).bit_length()
-        for j in idx:
-            w.write(int(j), width)
-    elif coding == "bitmap":
-        mask = 0
-        for j in idx:
-            mask |= 1 << (n - 1 - int(j))     # MSB first: bit for index 0 is sent first
-        w.write(mask, n)
-    else:
-        rank = sum(math.comb(int(c), i + 1) for i, c in enumerate(idx))
-        w.write(rank, index_bits("enumerative", n, idx.size))
+# ----------------------------------------------------------------------------------------- fast path
+_F64, _C128 = np.dtype(np.float64), np.dtype(np.complex128)
+_F32, _U32 = struct.Struct(">f"), struct.Struct(">I")     # a float32 and its bit pattern
+
+
+def _sent_fast(theta, basis: str) -> tuple[int, list[int], list[float]] | None:
+    """(n, the support j = 0..n-1 increasing, the values sent) of a float64 (real) or complex128 (complex)
+    1-D ndarray, or None for anything the general path must judge: another type or dtype, a size out of
+    range, a non-finite entry, an even N or a complex theta that is not exactly conjugate symmetric (the
+    general path accepts deviations up to SYMMETRY_RTOL and sends theta_m, m >= 0, as given)."""
+    if type(theta) is not np.ndarray or theta.ndim != 1 or not 1 <= theta.size <= MAX_COEFFS:
+        return None
+    where = theta.nonzero()[0]
+    nz, pos = theta[where].tolist(), where.tolist()
+    if basis == "real":
+        if theta.dtype is not _F64 or not all(map(math.isfinite, nz)):
+            return None
+        return theta.size, pos, nz
+    if basis != "complex" or theta.dtype is not _C128 or not theta.size % 2:
+        return None
+    m, last, idx, vals = theta.size // 2, len(pos) - 1, [], []
+    for i in range(len(pos) // 2, len(pos)):     # the entries m >= 0, each against its mirror -m
+        c, j = nz[i], pos[i] - m
+        if pos[last - i] != m - j or nz[last - i] != c.conjugate() or not cmath.isfinite(c):
+            return None
+        idx.append(j)
+        vals.append(c.real)
+        if j:
+            vals.append(c.imag)                   # Im of m = 0 is not sent
+    return m + 1, idx, vals
+
+
+def _encode_fast(theta, basis: str, cfg: CodecConfig) -> EncodedPacket | None:
+    """``encode`` without numpy for a theta that ``_sent_fast`` takes, float32 or uniform values, and no
+    budget cut; None (the general path decides, and raises) otherwise. Bit-identical to the general
+    path: same support, same coding choice, the same IEEE operations per value (v / S * L rounded half to
+    even, as np.rint; float32 by the C cast, as astype)."""
+    value_coding = cfg.value_coding
+    if value_coding == "float16":
+        return None
+    sent = _sent_fast(theta, basis)
+    if sent is None:
+        return None
+    n, idx, vals = sent
+    s = len(idx)
+    coding, n_bits = index_plan(cfg.index_coding, n, s)
+    b = cfg.value_bits if value_coding == "uniform" else 32
+    n_bits += len(vals) * b
+    if cfg.budget_bits is not None and n_bits > cfg.budget_bits:
+        return None
+    acc, scale = index_code(coding, n, idx), 0.0
+    if vals and value_coding == "uniform":
+        peak = max(map(abs, vals))                # the scale as _scale: max|v| rounded up to a float32
+        try:
+            raw = _F32.pack(peak)                 # the C cast double -> float, as np.float32(peak)
+        except OverflowError:
+            return None
+        scale = _F32.unpack(raw)[0]
+        if scale < peak:                          # the next float32 up: scale >= 0, so its bit pattern + 1
+            scale = _F32.unpack(_U32.pack(_U32.unpack(raw)[0] + 1))[0]
+            if scale == math.inf:
+                return None
+        levels = (1 << (b - 1)) - 1
+        for v in vals:
+            acc = acc << b | (round(v / scale * levels) + levels)
+    elif vals:
+        try:
+            words = struct.pack(f">{len(vals)}f", *vals)
+        except OverflowError:                     # a value beyond float32: the general path raises
+            return None
+        acc = acc << 32 * len(vals) | int.from_bytes(words, "big")
+    pad = -n_bits % 8
+    return EncodedPacket(theta.size, basis, coding, value_coding, b, scale, s,
+                         (acc << pad).to_bytes((n_bits + pad) // 8, "big"), n_bits)
 
 
 # ----------------------------------------------------------------------------------------------- decode
-
-def _overrun(field: str) -> None:
-    raise CodecError(field, "data ends before this field (data_bits too small)")
-
-
-def _read_indices(r: BitReader, coding: str, n: int, s: int) -> list[int]:
-    if coding == "fixed":
-        width = (n - 1).bit_length()
-        idx = [r.read(width, "indices") for _ in range(s)]
-        for a, b in zip(idx, idx[1:]):
-            if b <= a:
-                raise CodecError("indices", f"fixed indices must increase, got {a} then {b}")
-        if idx and idx[-1] >= n:
-            raise CodecError("indices", f"index {idx[-1]} out of range 0..{n - 1}")
-        return idx
-    if coding == "bitmap":
-        mask = r.read(n, "indices")
-        idx = [j for j in range(n) if mask >> (n - 1 - j) & 1]
-        if len(idx) != s:
-            raise CodecError("n_support", f"bitmap has {len(idx)} bits set, n_support says {s}")
-        return idx
-    rank = r.read(index_bits("enumerative", n, s), "indices")
-    if rank >= math.comb(n, s):
-        raise CodecError("indices", f"enumerative rank {rank} >= C({n},{s})")
-    # Greedy inverse of rank = sum C(c_i, i): c_i = largest c with C(c, i) <= remaining rank. The binomial
-    # is updated incrementally (C(c-1,i) = C(c,i)(c-i)/c, C(c-1,i-1) = C(c,i) i/c): O(n + s) big-int steps.
-    idx, c = [], n - 1
-    binom = math.comb(c, s) if s else 0
-    for i in range(s, 0, -1):
-        while binom > rank:
-            binom = binom * (c - i) // c
-            c -= 1
-        idx.append(c)
-        rank -= binom
-        if i > 1:
-            binom, c = binom * i // c if c else 0, c - 1
-    return idx[::-1]
-
 
 def header_error(p, n_coeffs: int, basis: str, cfg: CodecConfig) -> CodecError | None:
     """The first header field of packet ``p`` that ``encode(·, basis, cfg)`` of an N = ``n_coeffs`` vector could
@@ -354,62 +380,70 @@ def header_error(p, n_coeffs: int, basis: str, cfg: CodecConfig) -> CodecError |
 def decode(packet: EncodedPacket) -> np.ndarray:
     """Rebuild theta_hat (float64 for real, complex128 conjugate-symmetric for complex); CodecError if bad."""
     p = packet
-    if p.basis not in BASES:
-        raise CodecError("basis", f"{p.basis!r} is not one of {BASES}")
-    if p.index_coding not in INDEX_CODINGS:
-        raise CodecError("index_coding", f"{p.index_coding!r} is not one of {INDEX_CODINGS}")
-    if p.value_coding not in VALUE_CODINGS:
-        raise CodecError("value_coding", f"{p.value_coding!r} is not one of {VALUE_CODINGS}")
-    if not isinstance(p.n_coeffs, int) or not 1 <= p.n_coeffs <= MAX_COEFFS:
-        raise CodecError("n_coeffs", f"{p.n_coeffs!r} is not an int in 1..{MAX_COEFFS}")
-    if p.basis == "complex" and p.n_coeffs % 2 == 0:
-        raise CodecError("n_coeffs", f"basis complex needs odd N = 2M+1, got {p.n_coeffs}")
-    n = index_space(p.n_coeffs, p.basis)
-    if not isinstance(p.n_support, int) or not 0 <= p.n_support <= n:
-        raise CodecError("n_support", f"{p.n_support!r} is not an int in 0..n={n}")
-    s = p.n_support
-    uniform = p.value_coding == "uniform"
-    b = p.value_bits
+    basis, coding, value_coding, n_coeffs, s, b = (p.basis, p.index_coding, p.value_coding, p.n_coeffs, p.n_support,
+                                                   p.value_bits)
+    scale, data, data_bits = p.scale, p.data, p.data_bits
+    if basis not in BASES:
+        raise CodecError("basis", f"{basis!r} is not one of {BASES}")
+    if coding not in INDEX_CODINGS:
+        raise CodecError("index_coding", f"{coding!r} is not one of {INDEX_CODINGS}")
+    if value_coding not in VALUE_CODINGS:
+        raise CodecError("value_coding", f"{value_coding!r} is not one of {VALUE_CODINGS}")
+    if not isinstance(n_coeffs, int) or not 1 <= n_coeffs <= MAX_COEFFS:
+        raise CodecError("n_coeffs", f"{n_coeffs!r} is not an int in 1..{MAX_COEFFS}")
+    real = basis == "real"
+    if not real and n_coeffs % 2 == 0:
+        raise CodecError("n_coeffs", f"basis complex needs odd N = 2M+1, got {n_coeffs}")
+    n = n_coeffs if real else n_coeffs // 2 + 1                     # index_space
+    if not isinstance(s, int) or not 0 <= s <= n:
+        raise CodecError("n_support", f"{s!r} is not an int in 0..n={n}")
+    uniform = value_coding == "uniform"
     if uniform and b not in UNIFORM_BITS:
         raise CodecError("value_bits", f"{b!r} is not in 2..24 for uniform")
-    if not uniform and b != _FLOAT_BITS[p.value_coding]:
-        raise CodecError("value_bits", f"{b!r}: {p.value_coding} needs {_FLOAT_BITS[p.value_coding]}")
-    if not math.isfinite(p.scale) or p.scale < 0 or (not uniform and p.scale != 0):
-        raise CodecError("scale", f"{p.scale!r}: expected a finite S >= 0 for uniform, 0 otherwise")
-    if not isinstance(p.data_bits, int) or p.data_bits < 0 or len(p.data) != -(-p.data_bits // 8):
-        raise CodecError("data", f"{len(p.data)} bytes, data_bits={p.data_bits!r} needs ceil(data_bits/8)")
-    if p.data_bits % 8 and p.data[-1] & ((1 << (8 - p.data_bits % 8)) - 1):
+    if not uniform and b != _FLOAT_BITS[value_coding]:
+        raise CodecError("value_bits", f"{b!r}: {value_coding} needs {_FLOAT_BITS[value_coding]}")
+    if not math.isfinite(scale) or scale < 0 or (not uniform and scale != 0):
+        raise CodecError("scale", f"{scale!r}: expected a finite S >= 0 for uniform, 0 otherwise")
+    if not isinstance(data_bits, int) or data_bits < 0 or len(data) != -(-data_bits // 8):
+        raise CodecError("data", f"{len(data)} bytes, data_bits={data_bits!r} needs ceil(data_bits/8)")
+    if data_bits % 8 and data[-1] & ((1 << (8 - data_bits % 8)) - 1):
         raise CodecError("data", "padding bits after data_bits are not zero")
-    if (2 * s - 1 if p.basis == "complex" else s) * b > p.data_bits:
-        raise CodecError("data_bits", f"{p.data_bits} bits cannot hold the values of s={s} coefficients")
+    if (s if real else 2 * s - 1) * b > data_bits:
+        raise CodecError("data_bits", f"{data_bits} bits cannot hold the values of s={s} coefficients")
 
-    r = BitReader(p.data, p.data_bits, _overrun)
-    idx = _read_indices(r, p.index_coding, n, s)
-    n_vals = 2 * s - (1 if idx and idx[0] == 0 else 0) if p.basis == "complex" else s
-    if r.remaining != n_vals * b:
-        raise CodecError("data_bits", f"{p.data_bits} bits given, layout needs {r.pos + n_vals * b}")
-    raw = np.array([r.read(b, "values") for _ in range(n_vals)], dtype=np.int64)
+    bits = int.from_bytes(data, "big") >> (8 * len(data) - data_bits)     # the data_bits bits, MSB first
+    idx, used = read_indices(bits, data_bits, coding, n, s, CodecError)
+    n_vals = s if real else 2 * s - (1 if idx and idx[0] == 0 else 0)
+    if data_bits - used != n_vals * b:
+        raise CodecError("data_bits", f"{data_bits} bits given, layout needs {used + n_vals * b}")
+    block = bits & ((1 << n_vals * b) - 1)      # the values: exactly the bits after the index code
     if uniform:
-        levels = (1 << (b - 1)) - 1
-        if raw.size and raw.max() > 2 * levels:
-            raise CodecError("values", f"quantiser code {int(raw.max())} > 2L = {2 * levels}")
-        vals = (raw - levels) * (p.scale / levels)
+        levels, mask, top, vals = (1 << (b - 1)) - 1, (1 << b) - 1, 0, []
+        step = scale / levels
+        for shift in range((n_vals - 1) * b, -1, -b):    # a loop, not a comprehension: faster for a few
+            q = block >> shift & mask
+            top = q if q > top else top
+            vals.append((q - levels) * step)
+        if top > 2 * levels:
+            raise CodecError("values", f"quantiser code {top} > 2L = {2 * levels}")
     else:
-        dtype, utype = (np.float32, np.uint32) if b == 32 else (np.float16, np.uint16)
-        with np.errstate(invalid="ignore"):           # signalling-NaN patterns warn on the cast
-            vals = raw.astype(utype).view(dtype).astype(np.float64)
-        if not np.all(np.isfinite(vals)):
+        vals = struct.unpack(f">{n_vals}{'f' if b == 32 else 'e'}", block.to_bytes(n_vals * b // 8, "big"))
+        if not all(map(math.isfinite, vals)):
             raise CodecError("values", "non-finite float value")
 
-    idx_arr = np.asarray(idx, dtype=np.int64)
-    if p.basis == "real":
-        out = np.zeros(p.n_coeffs)
-        out[idx_arr] = vals
+    if real:
+        out = np.zeros(n_coeffs)
+        for j, v in zip(idx, vals):
+            out[j] = v
         return out
-    m = p.n_coeffs // 2
-    re_im = np.insert(vals, 1, 0.0) if idx and idx[0] == 0 else vals  # Im of m=0 is 0
-    c = re_im[0::2] + 1j * re_im[1::2]
-    out = np.zeros(p.n_coeffs, dtype=np.complex128)
-    out[m + idx_arr] = c
-    out[m - idx_arr] = np.conj(c)
+    m = n_coeffs // 2
+    out = np.zeros(n_coeffs, dtype=np.complex128)
+    it = iter(vals)
+    for j in idx:
+        re, im = next(it), next(it) if j else 0.0     # Im of m=0 is 0
+        # theta_m = re + 1j*im as numpy computes it, signed zeros included: (re + 0j) + (0 + 1j)(im + 0j)
+        # = (re + (0*im - 1*0)) + (0 + (0*0 + 1*im))j, and for finite im 0*im - 0 = 0*im, 0 + (0 + im) = im + 0
+        c = complex(re + 0.0 * im, im + 0.0)
+        out[m + j] = c
+        out[m - j] = c.conjugate()                    # m = 0: the conjugate is stored last
     return out

@@ -4,7 +4,10 @@ Frame = 10-byte header (0xFD, len, incompat_flags, compat_flags, seq, sysid, com
 (trailing zero bytes truncated, MAVLink 2) + CRC-16/MCRF4XX over header[1:] + payload + crc_extra
 [+ 13-byte signature: link_id, 48-bit timestamp (10 us units), sig = sha256(key + frame[:-6])[:6]].
 Each UDP datagram carries exactly one frame and is parsed on its own (no stream parser state), so a
-corrupt datagram can never swallow the next one.
+corrupt datagram can never swallow the next one. Frames are built and parsed with ``struct`` and
+channel/wire.py: the bytes pymavlink's generated code builds for the same message (signed or not), and
+pymavlink's parser accepts them (tests/channel/test_wire.py); the payload layouts are checked against the
+generated dialect when this module loads.
 
 SPARSE_CONTROL fragment layout: the codec's ``data`` (ceil(data_bits/8) bytes) is cut into chunks of
 ``CHUNK_BYTES`` = 235 (the largest that keeps the payload within 255 bytes); frag_count =
@@ -35,9 +38,10 @@ aliases ``channel.dialect.cosim_ncs`` as ``pymavlink.dialects.v20.cosim_ncs``, w
 from __future__ import annotations
 
 import enum
-import hashlib
 import hmac
+import math
 import os
+import struct
 import sys
 import time
 from collections.abc import Callable
@@ -45,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from channel import codec
+from channel import codec, wire
 from channel.codec import EncodedPacket
 from channel.dialect import cosim_ncs as mav
 
@@ -53,12 +57,29 @@ CONTROLLER_ID = (1, 1)             # (system_id, component_id) of the controller
 SENSOR_ID = (2, 1)                 # idem, the sensor's
 CHUNK_BYTES = 235                  # = len(SPARSE_CONTROL.data); 20 header bytes + 235 = 255
 MAX_STATES = 16                    # = len(PLANT_STATE.x)
-HEADER_LEN = 10
-SIGNATURE_LEN = 13
+HEADER_LEN = wire.HEADER_LEN
+SIGNATURE_LEN = wire.SIGNATURE_LEN
 REPLAY_WINDOW = 2 * 100_000       # default freshness / anti-replay window: 2 s in 10 us units
 MAX_SEEN = 4096                    # timestamps remembered per stream inside its window (bounded memory)
 _EPOCH_2015 = 1420070400           # MAVLink signing timestamps count from 2015-01-01 UTC
-_MESSAGES = {cls.id: cls for cls in (mav.MAVLink_sparse_control_message, mav.MAVLink_plant_state_message)}
+
+
+def _layout(cls, fmt: str) -> tuple[struct.Struct, int, int]:
+    """(payload struct, msgid, CRC_EXTRA) of a generated message class; ``fmt`` is its ``unpacker`` format
+    with the byte array as one ``s`` field (same bytes, no per-byte ints). Checked against the dialect."""
+    if cls.unpacker.format.replace("235B", "235s") != fmt:
+        raise ImportError(f"{cls.msgname}: the dialect's wire layout {cls.unpacker.format} is not {fmt}")
+    return struct.Struct(fmt), cls.id, cls.crc_extra
+
+
+# payload in wire order: k, scale, n_coeffs, n_support, data_bits, basis, index_coding, value_coding,
+# value_bits, frag_index, frag_count, data
+_CONTROL, _CONTROL_ID, _CONTROL_CRC_EXTRA = _layout(mav.MAVLink_sparse_control_message, "<IfHHHBBBBBB235s")
+_STATE, _STATE_ID, _STATE_CRC_EXTRA = _layout(mav.MAVLink_plant_state_message, "<16dIB")   # x[16], k, n_states
+_unpack_header, _crc16, _build, _pack_control = wire.HEADER.unpack_from, wire.crc16, wire.build, _CONTROL.pack
+_unpack_fixed = struct.Struct(_CONTROL.format[:-4]).unpack_from   # the 11 fixed fields of SPARSE_CONTROL
+_DATA_AT = HEADER_LEN + struct.calcsize(_CONTROL.format[:-4])      # frame offset of SPARSE_CONTROL.data: 30
+_BASES, _INDEX_CODINGS, _VALUE_CODINGS = codec.BASES, codec.INDEX_CODINGS, codec.VALUE_CODINGS
 
 
 class FrameErrorReason(str, enum.Enum):
@@ -82,7 +103,7 @@ class FrameError(ValueError):
         self.detail = detail
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class ControlFragment:
     """One SPARSE_CONTROL frame: the packet header fields and chunk ``frag_index`` of the data."""
     n_coeffs: int
@@ -97,8 +118,15 @@ class ControlFragment:
     frag_count: int
     chunk: bytes
 
+    def __init__(self, n_coeffs, basis, index_coding, value_coding, value_bits, n_support, scale, data_bits,
+                 frag_index, frag_count, chunk) -> None:
+        # the fields at once (the generated __init__ of a frozen dataclass sets them one by one, twice as slow)
+        self.__dict__.update(n_coeffs=n_coeffs, basis=basis, index_coding=index_coding, value_coding=value_coding,
+                             value_bits=value_bits, n_support=n_support, scale=scale, data_bits=data_bits,
+                             frag_index=frag_index, frag_count=frag_count, chunk=chunk)
 
-@dataclass(frozen=True)
+
+@dataclass(frozen=True, init=False)
 class ParsedFrame:
     message: str                        # "SPARSE_CONTROL" | "PLANT_STATE"
     k: int
@@ -110,6 +138,12 @@ class ParsedFrame:
     timestamp: int | None               # idem
     fragment: ControlFragment | None = None
     x: tuple[float, ...] | None = None  # PLANT_STATE: the n_states valid entries
+
+    def __init__(self, message, k, system_id, component_id, seq, signed, link_id, timestamp, fragment=None,
+                 x=None) -> None:
+        # the fields at once (the generated __init__ of a frozen dataclass sets them one by one, twice as slow)
+        self.__dict__.update(message=message, k=k, system_id=system_id, component_id=component_id, seq=seq,
+                             signed=signed, link_id=link_id, timestamp=timestamp, fragment=fragment, x=x)
 
 
 def signing_time_now() -> int:
@@ -192,33 +226,37 @@ class FrameCodec:
         self._streams: dict[tuple[int, int, int], ReplayWindow] = {}
 
     # ------------------------------------------------------------------------------------------ build
-    def _pack(self, msg) -> bytes:
-        sig = self._mav.signing
-        if self._key is not None:
+    def _pack(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
+        """One frame (channel/wire.py); the sequence number lives in ``self._mav.seq`` (pymavlink's state
+        object, kept so that callers and tests can set the counter as before)."""
+        state = self._mav
+        if self._key is None:
+            frame = _build(msgid, crc_extra, payload, state.seq, state.srcSystem, state.srcComponent)
+        else:
             ts = self._next_ts if self._fixed_ts else max(self._next_ts, self.clock())
-            sig.secret_key, sig.link_id, sig.timestamp, sig.sign_outgoing = self._key, self._link_id, ts, True
-        frame = msg.pack(self._mav)
-        if self._key is not None:
-            self._next_ts = sig.timestamp          # pymavlink advanced it by one
-        self._mav.seq = (self._mav.seq + 1) % 256
+            frame = _build(msgid, crc_extra, payload, state.seq, state.srcSystem, state.srcComponent,
+                           (self._key, self._link_id, ts))
+            self._next_ts = ts + 1                 # as pymavlink: the signing timestamp advances by one per frame
+        state.seq = (state.seq + 1) % 256
         return frame
 
     def control_frames(self, k: int, packet: EncodedPacket) -> list[bytes]:
         """SPARSE_CONTROL fragments of ``packet`` for period ``k`` (see the module docstring)."""
         p = packet
+        data, data_bits, n_coeffs, n_support, value_bits = p.data, p.data_bits, p.n_coeffs, p.n_support, p.value_bits
         if not 0 <= k < 2**32:
             raise ValueError(f"k={k}: must fit uint32")
-        if not 0 <= p.data_bits < 2**16 or len(p.data) != -(-p.data_bits // 8):
-            raise ValueError(f"data_bits={p.data_bits}: must fit uint16 and match len(data)={len(p.data)}")
-        if not (0 <= p.n_coeffs < 2**16 and 0 <= p.n_support < 2**16 and 0 <= p.value_bits < 256):
+        if not 0 <= data_bits < 2**16 or len(data) != -(-data_bits // 8):
+            raise ValueError(f"data_bits={data_bits}: must fit uint16 and match len(data)={len(data)}")
+        if not (0 <= n_coeffs < 2**16 and 0 <= n_support < 2**16 and 0 <= value_bits < 256):
             raise ValueError("n_coeffs, n_support must fit uint16 and value_bits uint8")
-        count = frag_count_for(p.data_bits)
-        header = (k, p.n_coeffs, codec.BASES.index(p.basis), codec.INDEX_CODINGS.index(p.index_coding),
-                  codec.VALUE_CODINGS.index(p.value_coding), p.value_bits, p.n_support, p.scale, p.data_bits)
-        frames = []
-        for i in range(count):
-            chunk = p.data[i * CHUNK_BYTES:(i + 1) * CHUNK_BYTES].ljust(CHUNK_BYTES, b"\0")
-            frames.append(self._pack(self._mav.sparse_control_encode(*header, i, count, chunk)))
+        count = max(1, -(-len(data) // CHUNK_BYTES))    # frag_count_for(data_bits)
+        basis, index_coding = _BASES.index(p.basis), _INDEX_CODINGS.index(p.index_coding)
+        value_coding, scale, frames = _VALUE_CODINGS.index(p.value_coding), p.scale, []
+        for i in range(count):                         # '235s' pads the chunk with zero bytes
+            frames.append(self._pack(_CONTROL_ID, _CONTROL_CRC_EXTRA, _pack_control(
+                k, scale, n_coeffs, n_support, data_bits, basis, index_coding, value_coding, value_bits, i, count,
+                data[i * CHUNK_BYTES:(i + 1) * CHUNK_BYTES])))
         return frames
 
     def state_frame(self, k: int, x: np.ndarray) -> bytes:
@@ -228,55 +266,54 @@ class FrameCodec:
             raise ValueError(f"k={k}: must fit uint32")
         if x.size > MAX_STATES or not np.all(np.isfinite(x)):
             raise ValueError(f"x: expected at most {MAX_STATES} finite entries, got {x.size}")
-        padded = np.zeros(MAX_STATES)
-        padded[:x.size] = x
-        return self._pack(self._mav.plant_state_encode(k, x.size, padded.tolist()))
+        padded = x.tolist() + [0.0] * (MAX_STATES - x.size)
+        return self._pack(_STATE_ID, _STATE_CRC_EXTRA, _STATE.pack(*padded, k, x.size))
 
     # ------------------------------------------------------------------------------------------ parse
     def parse(self, datagram: bytes) -> ParsedFrame:
         """Parse exactly one frame; raises only FrameError (never anything else, for any bytes)."""
         buf = bytes(datagram)
-        if len(buf) < HEADER_LEN + 2:
-            raise FrameError(FrameErrorReason.LENGTH, "header", f"{len(buf)} bytes < 12")
-        if buf[0] != mav.PROTOCOL_MARKER_V2:
+        size = len(buf)
+        if size < HEADER_LEN + 2:
+            raise FrameError(FrameErrorReason.LENGTH, "header", f"{size} bytes < 12")
+        magic, mlen, iflags, _cflags, seq, sysid, compid, id_lo, id_hi = _unpack_header(buf)
+        if magic != wire.MAGIC_V2:
             raise FrameError(FrameErrorReason.BAD_FIELD, "magic", f"0x{buf[0]:02x}, expected 0xfd")
-        mlen, iflags, _cflags, seq, sysid, compid = buf[1:7]
-        msgid = int.from_bytes(buf[7:10], "little")
-        if iflags & ~mav.MAVLINK_IFLAG_SIGNED:
+        if iflags & ~wire.IFLAG_SIGNED:
             raise FrameError(FrameErrorReason.BAD_FIELD, "incompat_flags", f"unknown bits 0x{iflags:02x}")
-        signed = bool(iflags & mav.MAVLINK_IFLAG_SIGNED)
+        signed = iflags == wire.IFLAG_SIGNED
         expected = HEADER_LEN + mlen + 2 + (SIGNATURE_LEN if signed else 0)
-        if len(buf) != expected:
-            raise FrameError(FrameErrorReason.LENGTH, "len", f"datagram {len(buf)} bytes, header says {expected}")
-        cls = _MESSAGES.get(msgid)
-        if cls is None:
+        if size != expected:
+            raise FrameError(FrameErrorReason.LENGTH, "len", f"datagram {size} bytes, header says {expected}")
+        msgid = id_lo | id_hi << 16
+        if msgid == _CONTROL_ID:
+            layout, crc_extra = _CONTROL, _CONTROL_CRC_EXTRA
+        elif msgid == _STATE_ID:
+            layout, crc_extra = _STATE, _STATE_CRC_EXTRA
+        else:
             raise FrameError(FrameErrorReason.UNKNOWN_MESSAGE, "msgid", str(msgid))
-        if mlen > cls.unpacker.size:
-            raise FrameError(FrameErrorReason.LENGTH, "payload", f"{mlen} > {cls.unpacker.size} bytes")
+        if mlen > layout.size:
+            raise FrameError(FrameErrorReason.LENGTH, "payload", f"{mlen} > {layout.size} bytes")
         crc_end = HEADER_LEN + mlen
-        crc = mav.x25crc(buf[1:crc_end])
-        crc.accumulate(bytes([cls.crc_extra]))
-        if crc.crc != int.from_bytes(buf[crc_end:crc_end + 2], "little"):
+        if _crc16(buf[1:crc_end], crc_extra) != buf[crc_end:crc_end + 2]:
             raise FrameError(FrameErrorReason.CRC, "checksum")
 
         link_id = ts = None
         if self._key is not None:
             if not signed:
                 raise FrameError(FrameErrorReason.UNSIGNED, "incompat_flags", "signing required")
-            good = hashlib.sha256(self._key + buf[:-6]).digest()[:6]
-            if not hmac.compare_digest(good, buf[-6:]):
+            if not hmac.compare_digest(wire.signature(self._key, buf[:-6]), buf[-6:]):
                 raise FrameError(FrameErrorReason.BAD_SIGNATURE, "signature")
             link_id, ts = buf[-13], int.from_bytes(buf[-12:-6], "little")
             self._check_fresh(self._streams.get((sysid, compid, link_id)), ts)
 
-        values = cls.unpacker.unpack(buf[HEADER_LEN:crc_end].ljust(cls.unpacker.size, b"\0"))
-        fields = dict(zip(cls.ordered_fieldnames, _group(values, cls)))
-        if cls is mav.MAVLink_sparse_control_message:
-            frame = ParsedFrame("SPARSE_CONTROL", fields["k"], sysid, compid, seq, ts is not None, link_id, ts,
-                                fragment=_fragment(fields))
+        if layout is _CONTROL:
+            k, fragment = _fragment(buf, crc_end)
+            frame = ParsedFrame("SPARSE_CONTROL", k, sysid, compid, seq, ts is not None, link_id, ts, fragment)
         else:
-            frame = ParsedFrame("PLANT_STATE", fields["k"], sysid, compid, seq, ts is not None, link_id, ts,
-                                x=_state(fields))
+            values = layout.unpack(buf[HEADER_LEN:crc_end].ljust(layout.size, b"\0"))
+            frame = ParsedFrame("PLANT_STATE", values[16], sysid, compid, seq, ts is not None, link_id, ts,
+                                None, _state(values[17], values[:16]))
         if ts is not None:
             self._streams.setdefault((sysid, compid, link_id), ReplayWindow(self.replay_window)).commit(ts)
         return frame
@@ -294,46 +331,46 @@ class FrameCodec:
                              f"(newest {window.top})")
 
 
-def _group(values: tuple, cls) -> list:
-    """Regroup struct.unpack output (arrays flattened) per field in wire order (``cls.lengths``)."""
-    out, i = [], 0
-    for n in cls.lengths:       # our messages have no 1-element arrays, so n == 1 means a scalar
-        out.append(values[i] if n == 1 else values[i:i + n])
-        i += n
-    return out
-
-
 def _enum(table: tuple[str, ...], value: int, field: str) -> str:
     if value >= len(table):
         raise FrameError(FrameErrorReason.BAD_FIELD, field, f"id {value} not in 0..{len(table) - 1}")
     return table[value]
 
 
-def _fragment(f: dict) -> ControlFragment:
-    count, index, data_bits = f["frag_count"], f["frag_index"], f["data_bits"]
-    if count != frag_count_for(data_bits):
+def _fragment(buf: bytes, crc_end: int) -> tuple[int, ControlFragment]:
+    """(k, the fragment) of the SPARSE_CONTROL payload ``buf[HEADER_LEN:crc_end]`` (``_CONTROL`` layout; bytes
+    past crc_end read as zero), checked in this order: frag_count, frag_index, data, scale, basis, index_coding,
+    value_coding. Only the 20 fixed bytes are unpacked; the chunk is sliced from the frame."""
+    if crc_end >= _DATA_AT:
+        fields = _unpack_fixed(buf, HEADER_LEN)
+    else:                                              # truncated inside the fixed fields
+        fields = _unpack_fixed(buf[HEADER_LEN:crc_end].ljust(_DATA_AT - HEADER_LEN, b"\0"))
+    k, scale, n_coeffs, n_support, data_bits, basis, index_coding, value_coding, value_bits, index, count = fields
+    n_bytes = -(-data_bits // 8)
+    if count != max(1, -(-n_bytes // CHUNK_BYTES)):   # frag_count_for(data_bits)
         raise FrameError(FrameErrorReason.BAD_FIELD, "frag_count",
                          f"{count}, data_bits={data_bits} needs {frag_count_for(data_bits)}")
     if index >= count:
         raise FrameError(FrameErrorReason.BAD_FIELD, "frag_index", f"{index} >= frag_count {count}")
-    size = min(CHUNK_BYTES, -(-data_bits // 8) - index * CHUNK_BYTES)
-    data = bytes(f["data"])
-    if any(data[size:]):
+    size = min(CHUNK_BYTES, n_bytes - index * CHUNK_BYTES)
+    end = _DATA_AT + size                              # bytes sent after the chunk must be zero
+    if end < crc_end and buf.count(0, end, crc_end) != crc_end - end:
         raise FrameError(FrameErrorReason.BAD_FIELD, "data", f"nonzero bytes after the {size}-byte chunk")
-    if not np.isfinite(f["scale"]):
+    if not math.isfinite(scale):
         raise FrameError(FrameErrorReason.BAD_FIELD, "scale", "not finite")
-    return ControlFragment(
-        n_coeffs=f["n_coeffs"], basis=_enum(codec.BASES, f["basis"], "basis"),
-        index_coding=_enum(codec.INDEX_CODINGS, f["index_coding"], "index_coding"),
-        value_coding=_enum(codec.VALUE_CODINGS, f["value_coding"], "value_coding"),
-        value_bits=f["value_bits"], n_support=f["n_support"], scale=f["scale"], data_bits=data_bits,
-        frag_index=index, frag_count=count, chunk=data[:size])
+    if basis >= len(_BASES) or index_coding >= len(_INDEX_CODINGS) or value_coding >= len(_VALUE_CODINGS):
+        _enum(_BASES, basis, "basis")                  # the first of them that is out of range raises
+        _enum(_INDEX_CODINGS, index_coding, "index_coding")
+        _enum(_VALUE_CODINGS, value_coding, "value_coding")
+    chunk = buf[_DATA_AT:min(end, crc_end)]
+    return k, ControlFragment(n_coeffs, _BASES[basis], _INDEX_CODINGS[index_coding], _VALUE_CODINGS[value_coding],
+                              value_bits, n_support, scale, data_bits, index, count,
+                              chunk if len(chunk) == size else chunk.ljust(size, b"\0"))   # truncated zeros back
 
 
-def _state(f: dict) -> tuple[float, ...]:
-    n, x = f["n_states"], f["x"]
+def _state(n: int, x: tuple[float, ...]) -> tuple[float, ...]:
     if n > MAX_STATES:
         raise FrameError(FrameErrorReason.BAD_FIELD, "n_states", f"{n} > {MAX_STATES}")
-    if any(x[n:]) or not all(np.isfinite(x[:n])):
+    if any(x[n:]) or not all(map(math.isfinite, x[:n])):
         raise FrameError(FrameErrorReason.BAD_FIELD, "x", "non-finite entry or nonzero entry past n_states")
-    return tuple(x[:n])
+    return x[:n]

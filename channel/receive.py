@@ -31,7 +31,8 @@ from __future__ import annotations
 
 import hashlib
 import itertools
-from dataclasses import dataclass, field
+import operator
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -45,6 +46,7 @@ MAX_VARIANTS = 3        # distinct chunks kept per fragment index of one header
 MAX_TRIES = 8           # decode attempts per arriving fragment (bounded work per datagram)
 MAX_DIGESTS = 4096      # unsigned datagrams remembered for copy detection
 _HEADER_FIELDS = tuple(f for f in ControlFragment.__dataclass_fields__ if f not in ("frag_index", "chunk"))
+_header_of = operator.attrgetter(*_HEADER_FIELDS)      # fragment -> the tuple of its header fields
 
 
 @dataclass(frozen=True)
@@ -74,12 +76,12 @@ class Outcome:
 
 
 # ---------------------------------------------------------------------------------------- reassembly
-@dataclass
 class _Candidate:
-    header: tuple
-    count: int
-    variants: dict[int, list[tuple[bytes, Any, int]]] = field(default_factory=dict)  # index → [(chunk, tag, seq)]
-    order: int = 0
+    __slots__ = ("header", "count", "variants", "order")
+
+    def __init__(self, header: tuple, count: int, order: int = 0) -> None:
+        self.header, self.count, self.order = header, count, order
+        self.variants: dict[int, list[tuple[bytes, Any, int]]] = {}   # index → [(chunk, tag, seq)]
 
     @property
     def size(self) -> int:
@@ -119,9 +121,11 @@ class Reassembler:
         frag = frame.fragment
         if frag is None or frame.k != self.k:
             raise ValueError(f"Reassembler.add: expected a SPARSE_CONTROL fragment of k={self.k}")
-        header = tuple(getattr(frag, f) for f in _HEADER_FIELDS)
-        cand = next((c for c in self._cands if c.header == header), None)
-        if cand is None:
+        header = _header_of(frag)
+        for cand in self._cands:                   # (loops, not generators: a packet is mostly one fragment)
+            if cand.header == header:
+                break
+        else:
             if len(self._cands) >= MAX_CANDIDATES:
                 gone = min(self._cands, key=lambda c: (c.size, c.order))
                 self._cands.remove(gone)
@@ -130,20 +134,28 @@ class Reassembler:
             cand = _Candidate(header, frag.frag_count, order=next(self._serial))
             self._cands.append(cand)
         slot = cand.variants.setdefault(frag.frag_index, [])
-        if any(v[0] == frag.chunk for v in slot) or len(slot) >= MAX_VARIANTS:
+        if len(slot) >= MAX_VARIANTS:
             return False, []
+        for v in slot:
+            if v[0] == frag.chunk:
+                return False, []
         slot.append((frag.chunk, tag, frame.seq))
         if len(cand.variants) < cand.count:
             return True, []
+        if cand.count == 1:                        # one fragment: the new variant is the one combination
+            return True, [(_packet(frag, bytes(frag.chunk)), (tag,))]
         # the combinations that use the new variant (the others were tried when they completed)
         axes = [[slot[-1]] if i == frag.frag_index else cand.variants[i] for i in range(cand.count)]
         combos = list(itertools.islice(itertools.product(*axes), MAX_TRIES * MAX_TRIES))
         combos.sort(key=lambda c: -sum((b[2] - a[2]) % 256 == 1 for a, b in zip(c, c[1:])))  # stable
-        return True, [(EncodedPacket(
-            n_coeffs=frag.n_coeffs, basis=frag.basis, index_coding=frag.index_coding,
-            value_coding=frag.value_coding, value_bits=frag.value_bits, scale=frag.scale,
-            n_support=frag.n_support, data=b"".join(v[0] for v in combo), data_bits=frag.data_bits),
-            tuple(v[1] for v in combo)) for combo in combos[:MAX_TRIES]]
+        return True, [(_packet(frag, b"".join(v[0] for v in combo)), tuple(v[1] for v in combo))
+                      for combo in combos[:MAX_TRIES]]
+
+
+def _packet(frag: ControlFragment, data: bytes) -> EncodedPacket:
+    """The packet of ``frag``'s header with the reassembled ``data``."""
+    return EncodedPacket(frag.n_coeffs, frag.basis, frag.index_coding, frag.value_coding, frag.value_bits, frag.scale,
+                         frag.n_support, data, frag.data_bits)
 
 
 # ---------------------------------------------------------------------------------------- the receiver
