@@ -3,13 +3,16 @@
     python tools/bench.py [--quick]
 
 1. Controller time per period at paper size (N = 101, K = 33, 10 FISTA iterations, complex basis),
-   median µs, against a plain numpy FISTA that takes the spectral norm by SVD every period.
-   Target: ≤ 50 µs median.
+   median µs back to back and inside the paper run, against a plain numpy FISTA that takes the spectral
+   norm by SVD every period.  Targets: ≤ 20 µs back to back, ≤ 30 µs inside a run.  Then the exact
+   path's 101-period run, first in a process against repeated (the period maps shared).
 2. Loop time per FMU communication step (the whole closed loop, controller included, divided by
-   the number of steps) against a bare fmpy loop (setReal, doStep, getReal) on the same FMU.
-   Target: ≤ 1.3× the bare loop.
-3. Sparse codec: encode + frame + parse + decode µs per packet, and the θ payload bits per
-   period at the paper default for each index coding against the bound ⌈log2 C(n,s)⌉ + s·b.
+   the number of steps), the period stepped in C and from Python, against a bare fmpy loop (setReal,
+   doStep, getReal) on the same FMU and the C stepping alone.  Target: ≤ 1 µs per step.  Then Model
+   Exchange per period against fmpy's CVode on the same FMU.
+3. Sparse codec: encode + frame + parse + decode µs per packet against a naive numpy + pymavlink round
+   trip (target ≤ 25 µs), and the θ payload bits per period at the paper default for each index coding
+   against the bound ⌈log2 C(n,s)⌉ + s·b.
 4. Receive path (``channel.receive.Receiver``): µs per datagram for the genuine θ[50] frame, signed
    and unsigned, and for hostile datagrams (the attacker's kinds), against ``FrameCodec.parse`` of the
    same bytes alone — what the checks beyond parsing cost, and what a forged datagram costs a node.
@@ -73,8 +76,25 @@ def bench_controller(repeats: int):
     theta0 = np.zeros(Phi.shape[1])
     base = median_us(lambda: plain_numpy_fista(Phi, alpha, cfg["control.mu"], 10, theta0), repeats)
     native = "C kernel" if ctrl.solve.__module__.startswith("cosim.control.native") else "numpy (no C compiler)"
-    print(f"controller per period      {ours:8.1f} µs median  ({native}; target ≤ 50 µs)")
+    inside = float(np.median([run(resolve("paper")).summary()["controller_median_us"] for _ in range(5)]))
+    print(f"controller per period      {ours:8.1f} µs median back to back ({native}; target ≤ 20 µs); inside the "
+          f"paper run (FMU, channel on) {inside:.1f} µs (target ≤ 30 µs)")
     print(f"plain numpy FISTA + SVD    {base:8.1f} µs median  → ours is {base / ours:.1f}× faster")
+
+
+def bench_exact_setup(rounds: int = 5):
+    """A 101-period exact run, first in a fresh process (the period maps are built) against the same run
+    repeated in that process (the maps are shared), interleaved over fresh processes."""
+    import subprocess
+    import sys
+    code = ("import time; from cosim import resolve, run; c = resolve('paper', overrides={'plant.model': 'exact', "
+            "'sim.open_loop': False}); t = []\nfor _ in range(4):\n t0 = time.perf_counter(); run(c); "
+            "t.append(time.perf_counter() - t0)\nprint(t[0], min(t[1:]))")
+    first, again = zip(*(map(float, subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                                   check=True).stdout.split()) for _ in range(rounds)))
+    f, a = float(np.median(first)), float(np.median(again))
+    print(f"exact path, 101 periods    {a * 1e3:8.1f} ms repeated in a process (maps shared) → the first run, which "
+          f"builds them, {f * 1e3:.1f} ms ({f / a:.1f}×); median of {rounds} processes")
 
 
 def bench_loop(periods: int, rounds: int = 5):
@@ -220,8 +240,13 @@ def bench_codec(repeats: int):
             for frame in fc.control_frames(50, packet):
                 got = reasm.add(fc.parse(frame))
             decode(got[1][0][0])
-        print(f"codec {coding:8s} round trip {median_us(round_trip, repeats):8.1f} µs per packet "
-              "(encode + frame + parse + decode)")
+        ours_r, naive_r = [], []
+        for _ in range(5):                          # interleaved rounds: A B A B …
+            ours_r.append(median_us(round_trip, max(1, repeats // 5)))
+            naive_r.append(_naive_round_trip_us(theta, max(1, repeats // 5)))
+        ours, naive_us = float(np.median(ours_r)), float(np.median(naive_r))
+        print(f"codec {coding:8s} round trip {ours:8.1f} µs per packet (encode + frame + parse + decode; target "
+              f"≤ 25 µs) → the naive numpy + pymavlink round trip {naive_us:.1f} µs is {naive_us / ours:.1f}× slower")
     n = index_space(result.config.n_coeffs, "complex")
     print(f"θ payload bits per period at the paper default (uniform b = 12, mean over k = 10..100, n = {n}):")
     bound = np.mean([entropy_bound_bits(n, encode(t, "complex", CodecConfig(value_coding="uniform")).n_support, 12)
@@ -231,6 +256,28 @@ def bench_codec(repeats: int):
                         for t in thetas])
         print(f"  {ic:12s} {bits:7.1f} bits   (bound ⌈log2 C(n,s)⌉ + V·b = {bound:.1f}; excess {bits - bound:+.1f})")
     _ = index_bits
+
+
+def _naive_round_trip_us(theta, repeats: int) -> float:
+    """The baseline a first version would write: uint8 indices and float32 values from numpy, packed and
+    parsed by the pymavlink-generated dialect (no bit packing, no checks beyond pymavlink's)."""
+    from channel.dialect import cosim_ncs as dialect
+    mav = dialect.MAVLink(None, srcSystem=1, srcComponent=1)
+    rx = dialect.MAVLink(None)
+
+    def round_trip():
+        half = np.asarray(theta)[(len(theta) - 1) // 2:]
+        idx = np.flatnonzero(half).astype(np.uint8)
+        data = idx.tobytes() + np.concatenate([half[idx].real, half[idx].imag]).astype(np.float32).tobytes()
+        msg = mav.sparse_control_encode(0, len(theta), 0, 0, 0, 32, len(idx), 1.0, 8 * len(data), 0, 1,
+                                        list(data) + [0] * (235 - len(data)))
+        got = rx.parse_buffer(msg.pack(mav))[0]
+        raw = bytes(got.data)
+        n = got.n_support
+        vals = np.frombuffer(raw[n:n + 8 * n], dtype=np.float32)
+        out = np.zeros(len(half), dtype=complex)
+        out[np.frombuffer(raw[:n], dtype=np.uint8)] = vals[:n] + 1j * vals[n:]
+    return median_us(round_trip, repeats)
 
 
 def bench_receive(repeats: int):
@@ -356,6 +403,7 @@ def main():
     args = ap.parse_args()
     repeats = 200 if args.quick else 2000
     bench_controller(repeats)
+    bench_exact_setup(2 if args.quick else 5)
     bench_loop(10 if args.quick else 101)
     bench_me(2 if args.quick else 10)
     bench_codec(50 if args.quick else 500)
