@@ -121,6 +121,7 @@ class Recorder:
         self._closed = False
         self._finished = False
         self._buf: dict[str, list[tuple[int, float]]] = {}
+        self._metrics: list[tuple] = []                       # (k, ‖θ‖₀, groups, ‖e‖², µs, d_k) per period
         self._sig: list[tuple[np.ndarray, ...]] = []          # (t, y, u) per buffered period
         self._bars_k: list[int] = []
         self._bars_rows: dict[str, list[np.ndarray]] = {"theta": [], "theta_hat": []}
@@ -163,6 +164,16 @@ class Recorder:
                 self.sink.bars(f"coefficients/{name}", ks, np.vstack(rows))
             self._bars_k = []
             self._bars_rows = {"theta": [], "theta_hat": []}
+        if self._metrics:                 # the per-period metrics, one column each (NaN: not in that period)
+            m = np.array(self._metrics, dtype=np.float64)
+            ks = m[:, 0].astype(np.int64)
+            for path, col in (("metrics/nonzeros", m[:, 1]), ("metrics/groups", m[:, 2]),
+                              ("metrics/error_db", to_db(np.sqrt(m[:, 3]))), ("metrics/controller_us", m[:, 4]),
+                              ("metrics/actuation_delay_s", m[:, 5])):
+                have = ~np.isnan(col)
+                if have.any():
+                    self.sink.scalars(path, ks[have], col[have])
+            self._metrics = []
         for path, rows in self._buf.items():
             if rows:
                 self.sink.scalars(path, np.array([r[0] for r in rows], dtype=np.int64),
@@ -193,16 +204,12 @@ class Recorder:
         self._bars_k.append(k)
         self._bars_rows["theta"].append(self._bars(theta))
         self._bars_rows["theta_hat"].append(self._bars(theta_hat))
-        self._push("metrics/nonzeros", k, result.nonzeros[k])
-        self._push("metrics/groups", k, result.groups[k])
-        self._push("metrics/error_db", k, float(to_db(math.sqrt(result.error_sq[k]))))
-        if k < len(result.controller_us):
-            self._push("metrics/controller_us", k, result.controller_us[k])
+        us = result.controller_us[k] if k < len(result.controller_us) else math.nan
         delay = result.timing[k].actuation_delay_s if k < len(result.timing) else None
-        if delay is not None:
-            self._push("metrics/actuation_delay_s", k, delay)
-            if delay > 0:
-                self._switch(k, delay, trace)
+        self._metrics.append((k, result.nonzeros[k], result.groups[k], result.error_sq[k], us,
+                              math.nan if delay is None else delay))
+        if delay is not None and delay > 0:
+            self._switch(k, delay, trace)
         self._last_k = k
         self._link(result, upto=k + 1)
         self._buffered_periods += 1
