@@ -84,8 +84,8 @@ def test_fmu_model_exchange_matches_exact():
     me = run(cfg, keep="traces")
     ex = run(cfg_of(**{"plant.model": "exact", **ov}), keep="traces")
     assert me.verdict == ex.verdict == "ok" and me.periods == periods
-    # solve_ivp (DOP853) keeps each step's local error near rtol·|x| + atol and takes ≥ periods·L
-    # steps (max_step = τ); the plant is stable, so local errors add up at most: ≲ periods·L·rtol
+    # CVODE keeps each step's local error near rtol·|x| + atol and restarts at every knot, so it takes
+    # ≥ periods·L steps; the plant is stable, so local errors add up at most: ≲ periods·L·rtol
     # relative, with a factor 10 because the embedded error estimate is not a strict bound.
     tol = 10 * periods * L * cfg["plant.rtol"] + cfg["plant.atol"]
     assert tol < 1e-6   # the default tolerances make this a sharp test (2e-7)
