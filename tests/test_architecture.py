@@ -2,8 +2,8 @@
 
 Every import of a project module — at module level or inside a function, absolute or relative — is
 read with ``ast`` and must go to the importer's own layer or a layer below; the independent nodes of
-Fig. 1 (control, plant, network) do not import each other, nor do the two user-facing groups (studies,
-hil); ``channel/`` imports nothing of ``cosim``; the import graph has no cycle; and docs/architecture.md
+Fig. 1 (control, plant, network) do not import each other, nor do the user-facing groups (studies,
+hil, sweep); ``channel/`` imports nothing of ``cosim``; the import graph has no cycle; and docs/architecture.md
 names exactly the modules that exist.
 """
 from __future__ import annotations
@@ -24,7 +24,7 @@ LAYERS: dict[str, int] = {
     "cosim.control": 2, "cosim.plant": 2, "cosim.network": 2,
     "cosim.config": 3, "cosim.assemble": 3, "cosim.loop": 3, "cosim.results": 3, "cosim.verdict": 3,
     "cosim.record": 3,
-    "cosim.studies": 4, "cosim.hil": 4,
+    "cosim.studies": 4, "cosim.hil": 4, "cosim.sweep": 4,
     "cosim.cli": 5,
     "cosim": 6, "cosim.__main__": 6,        # the package face (resolve, run) and ``python -m cosim``
     "cosim.entry": 6,                       # the ``cosim`` command's entry point

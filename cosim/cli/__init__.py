@@ -10,6 +10,7 @@
     cosim reproduce [--out docs/reproduction.md]       check each numerical claim of the paper
     cosim delays [--out docs]                          RMS against link rate and delay (± compensation)
     cosim probe FILE.fmu [--identify]                  an FMU's interface (and identified model)
+    cosim sweep SPEC.toml --out DIR [--dask ADDR|local]  many runs: one row each in DIR/results.parquet
     cosim keys          every configuration key with its default and meaning
 
 Each command module has ``register(subparsers)``; the arguments they share are in ``cosim.cli.args``.
@@ -28,10 +29,10 @@ import warnings
 from typing import Iterator
 
 from ..config import ConfigError
-from . import delays, figures, frame, hil, keys, node, probe, reproduce, run, stability, view
+from . import delays, figures, frame, hil, keys, node, probe, reproduce, run, stability, sweep, view
 
 #: the order of ``cosim --help``
-COMMANDS = (run, view, stability, frame, keys, probe, figures, reproduce, delays, node, hil)
+COMMANDS = (run, view, stability, frame, keys, probe, figures, reproduce, delays, sweep, node, hil)
 
 
 def build_parser() -> argparse.ArgumentParser:

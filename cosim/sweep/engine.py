@@ -1,0 +1,332 @@
+"""Where a sweep's points run: a local process pool (default) or a Dask distributed cluster.
+
+Both have one interface, for sweeps and for studies that submit many configurations::
+
+    with make_engine(dask=None, workers=None) as engine:        # all local cores
+        for i, value in engine.map(fn, items, on_error=None):   # as they complete, with the item's index
+            ...
+        values = engine.run(fn, items)                          # the same, returned in the items' order
+
+``fn`` must be picklable by reference (a module-level function) and is called as ``fn(item)`` in a worker
+process.  When ``fn`` raises, or the worker process dies under it, ``map`` raises that error — or, given
+``on_error(item, error)``, yields what that returns in the item's place and goes on.  At most ``window``
+items are in flight, so a long iterable is consumed lazily.  Leaving the ``with`` block on an exception
+(Ctrl-C) cancels what is queued and stops the workers at once.
+
+* ``ProcessPool``: ``concurrent.futures.ProcessPoolExecutor`` in the *spawn* context (a fresh interpreter:
+  ``cosim.sweep.worker.init_pool_worker`` sets one BLAS thread before numpy is imported, and leaves Ctrl-C to
+  this process).  A worker that dies (a segfault in an FMU's binary) breaks the whole pool: the pool is
+  restarted and the items that were in flight run again one at a time, so only the item that kills its
+  worker alone gets the error (``WorkerDied``).  Workers share this machine's files (``shares_files``).
+* ``DaskEngine``: tasks on an existing cluster (``tcp://HOST:PORT``) or on a ``LocalCluster`` it starts
+  (processes, one thread each).  Workers may not share this machine's disk: ``share(data)`` leaves the
+  bytes with the scheduler and returns a handle to put in the items (``handle.data()`` in the task fetches
+  them).  A task whose worker dies is retried by the scheduler and then fails with ``KilledWorker``.
+"""
+from __future__ import annotations
+
+import os
+from collections import deque
+from typing import Any, Callable, Iterable, Iterator
+
+#: items in flight per worker (keeps every worker busy while results travel back)
+WINDOW_PER_WORKER = 2
+CONNECT_TIMEOUT_S = 10
+
+
+class EngineError(RuntimeError):
+    """The engine cannot start or be reached (a setup problem, said before any point runs)."""
+
+
+class WorkerDied(RuntimeError):
+    """The worker process died while running the item (a crash in native code, or it was killed)."""
+
+
+def local_cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:          # not on Linux
+        return os.cpu_count() or 1
+
+
+class Engine:
+    """``map`` / ``run`` over worker processes (see the module docstring)."""
+
+    name = "engine"
+    workers = 1
+    shares_files = True
+
+    @property
+    def window(self) -> int:
+        return max(1, WINDOW_PER_WORKER * self.workers)
+
+    def map(self, fn: Callable[[Any], Any], items: Iterable[Any],
+            on_error: Callable[[Any, BaseException], Any] | None = None) -> Iterator[tuple[int, Any]]:
+        raise NotImplementedError
+
+    def run(self, fn: Callable[[Any], Any], items: Iterable[Any],
+            on_error: Callable[[Any, BaseException], Any] | None = None) -> list[Any]:
+        """``fn`` over ``items``, the results in the items' order."""
+        items = list(items)
+        out: list[Any] = [None] * len(items)
+        for i, value in self.map(fn, items, on_error):
+            out[i] = value
+        return out
+
+    def share(self, data: bytes) -> Any:
+        """A handle for ``data`` to put in items: the bytes themselves, or an object whose ``data()`` returns
+        them in the worker."""
+        return data
+
+    def close(self, abort: bool = False) -> None:
+        pass
+
+    def __enter__(self) -> "Engine":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(abort=exc_type is not None)
+
+    @staticmethod
+    def _failed(on_error, item, error: BaseException):
+        if on_error is None:
+            raise error
+        return on_error(item, error)
+
+
+class ProcessPool(Engine):
+    """A local process pool over ``workers`` processes (default: every core)."""
+
+    shares_files = True
+
+    def __init__(self, workers: int | None = None):
+        check_choice(None, workers)
+        self.workers = workers or local_cores()
+        self.name = f"local process pool, {self.workers} worker{'s' if self.workers > 1 else ''}"
+        self._pool = None
+
+    def _start(self):
+        if self._pool is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            from .worker import init_pool_worker
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=init_pool_worker)
+        return self._pool
+
+    def _death(self) -> str:
+        """How the pool's dead worker ended (its exit code or signal), best effort."""
+        import signal
+        procs = list((getattr(self._pool, "_processes", None) or {}).values())
+        for p in procs:              # its pipe can close a moment before its exit status is there
+            p.join(2.0)
+        codes = [p.exitcode for p in procs]
+        # the pool terminates (SIGTERM) the others once one has died: the odd one out is the dead one
+        dead = sorted((c for c in codes if c not in (None, 0)), key=lambda c: c == -signal.SIGTERM)
+        if not dead:
+            return "the worker process died under this item"
+        code = dead[0]
+        how = f"signal {signal.Signals(-code).name}" if code < 0 and -code in signal.valid_signals() \
+            else f"exit code {code}"
+        return f"the worker process died under this item ({how}): a crash in native code (an FMU's binary?) " \
+               "or the process was killed"
+
+    def map(self, fn, items, on_error=None):
+        from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures.process import BrokenProcessPool
+        source = iter(enumerate(items))
+        retry: deque = deque()               # in flight when a worker died: again, one at a time
+        inflight: dict[Any, tuple[int, Any, bool]] = {}
+        exhausted = False
+        try:
+            while True:
+                if retry:
+                    if not inflight:
+                        i, item = retry.popleft()
+                        inflight[self._start().submit(fn, item)] = (i, item, True)
+                else:
+                    while not exhausted and len(inflight) < self.window:
+                        nxt = next(source, None)
+                        if nxt is None:
+                            exhausted = True
+                            break
+                        inflight[self._start().submit(fn, nxt[1])] = (nxt[0], nxt[1], False)
+                if not inflight:
+                    return
+                done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
+                if any(isinstance(f.exception(), BrokenProcessPool) for f in done):
+                    wait(list(inflight))     # a broken pool fails every future at once
+                    done = set(inflight)
+                broken = False
+                for f in done:
+                    i, item, solo = inflight.pop(f)
+                    error = f.exception()
+                    if error is None:
+                        yield i, f.result()
+                    elif isinstance(error, BrokenProcessPool):
+                        broken = True
+                        if solo:
+                            yield i, self._failed(on_error, item, WorkerDied(self._death()))
+                        else:
+                            retry.append((i, item))
+                    else:
+                        yield i, self._failed(on_error, item, error)
+                if broken:
+                    self._pool.shutdown(wait=True)
+                    self._pool = None
+        finally:
+            for f in inflight:
+                f.cancel()
+
+    def close(self, abort: bool = False) -> None:
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        procs = list(getattr(pool, "_processes", {}).values())
+        if abort:                            # Ctrl-C: do not wait for the points in flight
+            pool.shutdown(wait=False, cancel_futures=True)
+            for p in procs:
+                p.terminate()
+            for p in procs:
+                p.join(5)
+                if p.is_alive():
+                    p.kill()
+                    p.join()
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+class DaskEngine(Engine):
+    """Tasks on a Dask distributed cluster: ``address`` ``tcp://HOST:PORT``, or None for a ``LocalCluster``
+    of ``workers`` processes with one thread each (default: every core)."""
+
+    shares_files = False
+
+    def __init__(self, address: str | None = None, workers: int | None = None):
+        import logging
+
+        from distributed import Client, LocalCluster
+        self.cluster = None
+        self._shared: list[str] = []
+        try:
+            if address is None:
+                n = workers or local_cores()
+                self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                            dashboard_address=None, silence_logs=logging.CRITICAL)
+                self.client = Client(self.cluster)
+            else:
+                self.client = Client(address, timeout=CONNECT_TIMEOUT_S)
+        except (OSError, TimeoutError) as e:
+            self.close()
+            raise EngineError(f"cannot reach the Dask scheduler at {address} ({e}); start one with `dask scheduler` "
+                              "and `dask worker ADDRESS --nthreads 1`, or use --dask local") from None
+        try:
+            self.client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
+        except TimeoutError:
+            self.close()
+            raise EngineError(f"the Dask cluster at {address} has no workers (waited {CONNECT_TIMEOUT_S} s)") from None
+        self.workers = sum(self.client.nthreads().values())
+        where = "LocalCluster" if address is None else f"Dask cluster {address}"
+        self.name = f"{where}, {self.workers} worker thread{'s' if self.workers > 1 else ''}"
+        self.probes = self._probe(address)
+
+    def _probe(self, address) -> dict:
+        """Every worker imports cosim and sets one BLAS thread before the first task (a clear error if not)."""
+        from .worker import probe
+        try:
+            return self.client.run(probe)
+        except (ImportError, AttributeError) as e:
+            self.close()
+            raise EngineError(f"the Dask workers at {address} cannot import this cosim ({type(e).__name__}: {e}): "
+                              "install cosim-ncs in the workers' environment, or start them with PYTHONPATH set to "
+                              "the directory that holds the cosim package") from None
+
+    def share(self, data: bytes) -> "SharedBytes":
+        """The bytes held by the scheduler (a ``distributed.Variable``): a worker fetches them only when its
+        machine lacks the file, and they outlive any worker (scattered data dies with the workers holding it)."""
+        import hashlib
+
+        from distributed import Variable
+        name = f"cosim-sweep-file-{hashlib.sha256(data).hexdigest()[:32]}"
+        if name not in self._shared:
+            Variable(name, client=self.client).set(data)
+            self._shared.append(name)
+        return SharedBytes(name)
+
+    def map(self, fn, items, on_error=None):
+        from distributed import as_completed
+        source = iter(enumerate(items))
+        running = as_completed()
+        index: dict[str, tuple[int, Any]] = {}
+
+        def submit() -> bool:
+            nxt = next(source, None)
+            if nxt is None:
+                return False
+            f = self.client.submit(fn, nxt[1], pure=False)
+            index[f.key] = nxt
+            running.add(f)
+            return True
+
+        try:
+            for _ in range(self.window):
+                if not submit():
+                    break
+            for f in running:
+                i, item = index.pop(f.key)
+                if f.status == "finished":
+                    value = f.result()
+                elif f.status == "error":       # fn raised, or KilledWorker: its worker died too often
+                    value = self._failed(on_error, item, f.exception())
+                else:
+                    value = self._failed(on_error, item, WorkerDied(f"the task ended {f.status}"))
+                f.release()
+                submit()
+                yield i, value
+        finally:
+            left = list(getattr(running, "futures", ()))
+            if left:
+                self.client.cancel(left)
+
+    def close(self, abort: bool = False) -> None:
+        client, cluster = getattr(self, "client", None), self.cluster
+        self.client, self.cluster = None, None
+        if client is not None:
+            from distributed import Variable
+            for name in getattr(self, "_shared", ()):
+                Variable(name, client=client).delete()
+            client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+class SharedBytes:
+    """A handle to bytes a ``DaskEngine`` shared; ``data()`` in a task fetches them from the scheduler."""
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def data(self) -> bytes:
+        from distributed import Variable, get_client
+        return Variable(self.name, client=get_client()).get()
+
+
+def check_choice(dask: str | None = None, workers: int | None = None) -> None:
+    """The engine's arguments, checked before anything starts (``EngineError``)."""
+    if workers is not None and workers < 1:
+        raise EngineError(f"--workers {workers}: need at least one worker")
+    if dask not in (None, "local"):
+        if workers is not None:
+            raise EngineError("--workers applies to the local pool and --dask local; an existing Dask cluster has "
+                              "the workers it has")
+        if "://" not in dask:
+            raise EngineError(f"--dask {dask!r}: expected a scheduler address such as tcp://127.0.0.1:8786, or local")
+
+
+def make_engine(dask: str | None = None, workers: int | None = None) -> Engine:
+    """``dask`` None: a local process pool; "local": a ``LocalCluster``; else a scheduler address."""
+    check_choice(dask, workers)
+    if dask is None:
+        return ProcessPool(workers)
+    return DaskEngine(None if dask == "local" else dask, workers)
