@@ -16,6 +16,10 @@
 5. Recording and memory: ``cosim run paper`` as a whole process with its rerun recording against the
    same with ``--no-rerun``, at 101 and 10 000 periods; the peak RSS of the run at both lengths.
    Targets: recording ≤ 15 % of the run; RSS at 10 000 periods within 20 % of the 101-period run's.
+6. Sweeps (``cosim.sweep``): runs/s of exact-path paper points (101 periods, channel on) on a warm local
+   pool of 1 worker against one of every core, interleaved rounds; the same points on a Dask
+   ``LocalCluster``; and the per-task cost of each engine on a task that does nothing.
+   Target: ≥ 1.7× the 1-worker rate on 2 cores.
 """
 from __future__ import annotations
 
@@ -344,6 +348,71 @@ def bench_recording(rounds: int, long_periods: int):
               f"({100 * (w2 - w1) / w1:+.0f} %)")
 
 
+def _sweep_rate(engine, tasks) -> tuple[float, float]:
+    """Runs per second of ``tasks`` (sweep point tasks) on a started ``engine``, and the mean wall time of
+    one run inside its worker (it grows when other processes take the cores)."""
+    from cosim.sweep.point import crashed_row, run_point
+    t0 = time.perf_counter()
+    rows = [r for _, r in engine.map(run_point, tasks, on_error=crashed_row)]
+    wall = time.perf_counter() - t0
+    bad = [r["message"] for r in rows if r["verdict"] != "ok"]
+    if bad:
+        raise RuntimeError(f"bench points failed: {bad[:3]}")
+    return len(rows) / wall, float(np.mean([r["wall_s"] for r in rows]))
+
+
+def _task_us(engine, n: int) -> float:
+    """Wall µs per task of ``abs`` (nothing to compute) through ``engine.map``: what dispatching one task,
+    pickling it and bringing its result back costs, at the engine's full rate."""
+    for _ in engine.map(abs, range(n // 10)):                  # warm
+        pass
+    t0 = time.perf_counter()
+    for _ in engine.map(abs, range(n)):
+        pass
+    return (time.perf_counter() - t0) / n * 1e6
+
+
+def bench_sweep(points: int, rounds: int):
+    """Sweep throughput: 1 worker against every core on the local pool (warm pools, interleaved rounds), the
+    same points on a Dask LocalCluster, and each engine's cost per task.  Target: ≥ 1.7× on 2 cores."""
+    import os
+
+    from cosim.sweep.engine import DaskEngine, ProcessPool, local_cores
+    from cosim.sweep.runner import tasks
+    from cosim.sweep.spec import expand, spec_from_dict
+    cores = local_cores()
+    spec = spec_from_dict({"base": {"set": {"plant.model": "exact"}}, "axes": {"sim.seed": {"range": [1, points]}}})
+    pts = expand(spec)
+    load = os.getloadavg()[0]
+    one, many = ProcessPool(1), ProcessPool(cores)
+    with one, many:
+        t0 = time.perf_counter()
+        for pool in (one, many):                               # start the workers and fill their caches
+            _sweep_rate(pool, list(tasks(pts[:2 * pool.workers], pool)))
+        start_s = time.perf_counter() - t0
+        r1, rn = [], []
+        for _ in range(rounds):
+            r1.append(_sweep_rate(one, list(tasks(pts, one))))
+            rn.append(_sweep_rate(many, list(tasks(pts, many))))
+        pool_us = _task_us(many, 2000)
+    (a, wa), (b, wb) = (tuple(float(np.median(x)) for x in zip(*r)) for r in (r1, rn))
+    print(f"sweep, exact paper points  {a:6.1f} runs/s on 1 worker, {b:6.1f} on {cores} → {b / a:.2f}× (target ≥ 1.7× "
+          f"on 2 cores); a run takes {wa * 1e3:.0f} ms in its worker alone, {wb * 1e3:.0f} ms beside {cores - 1} other(s) "
+          f"(load average {load:.1f} before); {points} points × {rounds} interleaved rounds, warm pools (starting both "
+          f"{start_s:.1f} s)")
+    t0 = time.perf_counter()
+    with DaskEngine(None, cores) as dask:
+        dask_start = time.perf_counter() - t0
+        _sweep_rate(dask, list(tasks(pts[:2 * cores], dask)))
+        d = float(np.median([_sweep_rate(dask, list(tasks(pts, dask)))[0] for _ in range(rounds)]))
+        dask_us = _task_us(dask, 500)
+    print(f"  the same on Dask         {d:6.1f} runs/s on a LocalCluster of {cores} ({d / b:.2f}× the pool; "
+          f"starting it {dask_start:.1f} s)")
+    print(f"  per task doing nothing   {pool_us:8.0f} µs local pool, {dask_us:8.0f} µs Dask LocalCluster "
+          f"({dask_us / pool_us:.0f}×): Dask's dispatch is {100 * dask_us * 1e-6 / (wb / cores):.0f} % of an exact "
+          f"paper point's share of the {cores} cores")
+
+
 def _extra_values(theta) -> int:
     """Complex pairs carry two values (Re, Im): the values beyond one per transmitted group."""
     M = (len(theta) - 1) // 2
@@ -361,6 +430,7 @@ def main():
     bench_codec(50 if args.quick else 500)
     bench_receive(50 if args.quick else 500)
     bench_recording(2 if args.quick else 5, 1000 if args.quick else 10_000)
+    bench_sweep(20 if args.quick else 60, 2 if args.quick else 3)
 
 
 if __name__ == "__main__":

@@ -106,15 +106,17 @@ class ProcessPool(Engine):
         self.name = f"local process pool, {self.workers} worker{'s' if self.workers > 1 else ''}"
         self._pool = None
 
-    def _start(self):
+    def _submit(self, fn, item):
+        """``fn(item)`` on the pool (started on first use).  The pool starts its processes inside ``submit``:
+        with SIGINT ignored there, they ignore it from their first instruction (``init_pool_worker`` again)."""
+        from .worker import init_pool_worker, sigint_ignored
         if self._pool is None:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
-
-            from .worker import init_pool_worker
             self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
                                              initializer=init_pool_worker)
-        return self._pool
+        with sigint_ignored():
+            return self._pool.submit(fn, item)
 
     def _death(self) -> str:
         """How the pool's dead worker ended (its exit code or signal), best effort."""
@@ -145,14 +147,14 @@ class ProcessPool(Engine):
                 if retry:
                     if not inflight:
                         i, item = retry.popleft()
-                        inflight[self._start().submit(fn, item)] = (i, item, True)
+                        inflight[self._submit(fn, item)] = (i, item, True)
                 else:
                     while not exhausted and len(inflight) < self.window:
                         nxt = next(source, None)
                         if nxt is None:
                             exhausted = True
                             break
-                        inflight[self._start().submit(fn, nxt[1])] = (nxt[0], nxt[1], False)
+                        inflight[self._submit(fn, nxt[1])] = (nxt[0], nxt[1], False)
                 if not inflight:
                     return
                 done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
@@ -211,9 +213,11 @@ class DaskEngine(Engine):
         self._shared: list[str] = []
         try:
             if address is None:
+                from .worker import sigint_ignored
                 n = workers or local_cores()
-                self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                            dashboard_address=None, silence_logs=logging.CRITICAL)
+                with sigint_ignored():       # its worker processes leave Ctrl-C to this one, which closes them
+                    self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                                dashboard_address=None, silence_logs=logging.CRITICAL)
                 self.client = Client(self.cluster)
             else:
                 self.client = Client(address, timeout=CONNECT_TIMEOUT_S)

@@ -10,8 +10,6 @@ reach workers that do not share this disk as bytes, shared once per file.  A rec
 from __future__ import annotations
 
 import contextlib
-import signal
-import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -22,6 +20,7 @@ from .engine import Engine
 from .point import ROW_FIELDS, crashed_row, run_point, version_columns
 from .spec import Point
 from .table import FILE_KEYS, HASH_COLUMN, Table, cell, file_digest
+from .worker import sigint_ignored
 
 RUNS = "runs"
 
@@ -91,19 +90,6 @@ def _write_files(out: Path, p: Point, files: dict[str, bytes]) -> str:
     return str(rel)
 
 
-@contextlib.contextmanager
-def _uninterrupted():
-    """Ctrl-C held off while the table is closed (on the main thread)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
 def run_sweep(points: list[Point], out: str | Path, engine: Engine | Callable[[], Engine],
               progress: Callable[[int, int], None] | None = None,
               on_plan: Callable[[Outcome], None] | None = None) -> Outcome:
@@ -156,7 +142,7 @@ def run_sweep(points: list[Point], out: str | Path, engine: Engine | Callable[[]
             if owned and eng is not None:
                 eng.close()
     finally:
-        with _uninterrupted():
+        with sigint_ignored():               # the table is closed whole, even on a second Ctrl-C
             table.close()
     outcome.rows = table.rows
     outcome.wall_s = time.perf_counter() - t0

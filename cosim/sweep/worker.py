@@ -10,10 +10,13 @@ the count back from the library, which is how the tests check it.
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 import signal
 import sys
+import threading
+from typing import Iterator
 
 THREAD_VARIABLES = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
                     "NUMEXPR_NUM_THREADS": "1", "VECLIB_MAXIMUM_THREADS": "1"}
@@ -29,6 +32,21 @@ def init_pool_worker() -> None:
     """The process pool's initializer: Ctrl-C goes to the parent (which stops the pool), one BLAS thread."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     single_threaded()
+
+
+@contextlib.contextmanager
+def sigint_ignored() -> Iterator[None]:
+    """Ctrl-C held off for a block (on the main thread; elsewhere a no-op).  Processes started inside it
+    inherit the ignored SIGINT (it survives exec, and Python then installs no handler of its own), so a
+    terminal's Ctrl-C reaches this process only, which stops them itself."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def single_threaded() -> None:

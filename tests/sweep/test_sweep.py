@@ -117,12 +117,14 @@ def test_a_recorded_point_writes_its_run_files(tmp_path):
     assert summary["verdict"] == "ok" and summary["rms_error"] == df.loc[1, "rms"]
 
 
-def test_ctrl_c_keeps_every_completed_row_and_leaves_no_worker(tmp_path):
+@pytest.mark.parametrize("engine", [["--workers", "2"], ["--dask", "local", "--workers", "2"]],
+                         ids=["pool", "dask-local"])
+def test_ctrl_c_keeps_every_completed_row_and_leaves_no_worker(tmp_path, engine):
     spec = write_spec(tmp_path / "s.toml", '[base]\nset = {"plant.model" = "exact", "sim.periods" = 150}\n'
                                            '[axes]\n"sim.seed" = {range = [1, 40]}\n')
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    argv = [sys.executable, "-m", "cosim", "sweep", str(spec), "--out", str(out), "--workers", "2"]
+    argv = [sys.executable, "-m", "cosim", "sweep", str(spec), "--out", str(out), *engine]
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)          # its own process group, as a terminal's job
     try:
@@ -139,10 +141,13 @@ def test_ctrl_c_keeps_every_completed_row_and_leaves_no_worker(tmp_path):
             proc.kill()
             proc.wait()
     assert proc.returncode == 130, err
-    assert "interrupted" in err and "Traceback" not in err
+    assert "interrupted" in err and "Traceback" not in err and "KeyboardInterrupt" not in err
     kept = read_table(out)
     assert 4 <= len(kept) < 40 and (kept["verdict"] == "ok").all()
     assert len(pd.read_csv(out / "results.csv")) == len(kept)
     assert children and not [p for p in children if psutil.pid_exists(p) and psutil.Process(p).status() != "zombie"]
     assert main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 0      # and it goes on from there
-    assert sorted(read_table(out)["sim.seed"]) == list(range(1, 41))
+    done = read_table(out)
+    assert sorted(done["sim.seed"]) == list(range(1, 41))
+    again = done.set_index("config_hash").loc[kept["config_hash"], ["worker", "finished_utc"]]
+    assert again.equals(kept.set_index("config_hash")[["worker", "finished_utc"]])     # kept rows not run again
