@@ -186,7 +186,7 @@ class ProcessPool(Engine):
         pool, self._pool = self._pool, None
         if pool is None:
             return
-        procs = list(getattr(pool, "_processes", {}).values())
+        procs = list((getattr(pool, "_processes", None) or {}).values())
         if abort:                            # Ctrl-C: do not wait for the points in flight
             pool.shutdown(wait=False, cancel_futures=True)
             for p in procs:
@@ -237,14 +237,24 @@ class DaskEngine(Engine):
 
     def _probe(self, address) -> dict:
         """Every worker imports cosim and sets one BLAS thread before the first task (a clear error if not)."""
+        import warnings
+
+        from ..record.metadata import versions
         from .worker import probe
         try:
-            return self.client.run(probe)
+            probes = self.client.run(probe)
         except (ImportError, AttributeError) as e:
             self.close()
             raise EngineError(f"the Dask workers at {address} cannot import this cosim ({type(e).__name__}: {e}): "
                               "install cosim-ncs in the workers' environment, or start them with PYTHONPATH set to "
                               "the directory that holds the cosim package") from None
+        here = versions()
+        other = sorted({f"{k} {v} (here {here.get(k)})" for p in probes.values()
+                        for k, v in p["versions"].items() if v != here.get(k)})
+        if other:
+            warnings.warn(f"the Dask workers run other versions than this process: {', '.join(other)}; each row "
+                          "records the versions of the worker that made it")
+        return probes
 
     def share(self, data: bytes) -> "SharedBytes":
         """The bytes held by the scheduler (a ``distributed.Variable``): a worker fetches them only when its

@@ -8,6 +8,9 @@ reaches too), so a 10 000-row sweep rewrites it a few hundred times, not 10 000.
 moment it arrives.  The Parquet file is the truth: on ``open``, a CSV that disagrees with it (a process
 killed between two flushes, rows deleted from the Parquet file) is rewritten from it, and the points missing
 from it run again.  A lock file keeps two sweeps from writing one directory.
+
+The hash is of the configuration, not of the code: after a change to cosim that alters results, sweep into
+a new directory (each row's ``version_*`` columns say which packages made it).
 """
 from __future__ import annotations
 

@@ -178,6 +178,12 @@ def test_a_real_cluster_gives_the_local_numbers_and_gets_the_fmu_shipped(tmp_pat
         assert eng.workers == 2 and {p["blas_threads"] for p in eng.probes.values()} == {1}
         assert eng.run(helpers.square, range(5)) == [0, 1, 4, 9, 16]
         assert eng.run(helpers.fail_on_three, range(5), on_error=lambda item, e: type(e).__name__)[3] == "ValueError"
+    from cosim.record import metadata
+    real = metadata.versions()
+    with monkeypatch.context() as m, \
+            pytest.warns(UserWarning, match=r"other versions than this process: numpy .* \(here 0.0\)"):
+        m.setattr(metadata, "versions", lambda: {**real, "numpy": "0.0"})     # as if this process had another
+        DaskEngine(cluster).close()
     for spec in ("s.toml", "fmu.toml"):
         assert main(["sweep", spec, "--out", f"dask-{spec}", "--dask", cluster, "--quiet"]) == 0
         assert main(["sweep", spec, "--out", f"pool-{spec}", "--quiet"]) == 0

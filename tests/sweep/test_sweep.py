@@ -103,6 +103,16 @@ def test_a_bad_spec_exits_2_before_anything_is_written(tmp_path, capsys, text, w
     assert not out.exists()
 
 
+def test_the_help_shows_the_spec_format(capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(["sweep", "--help"])
+    assert stop.value.code == 0
+    text = capsys.readouterr().out
+    for word in ("[base]", "[axes]", "[[zip]]", "linspace", "logspace", "range", "record", "--dask", "--workers",
+                 'read_parquet("DIR/results.parquet")'):
+        assert word in text, word
+
+
 def test_a_recorded_point_writes_its_run_files(tmp_path):
     spec = write_spec(tmp_path / "s.toml", 'record = [{"sim.seed" = 2}]\n[base]\nset = {"plant.model" = "exact", '
                                            '"sim.periods" = 12}\n[axes]\n"sim.seed" = [1, 2]\n')
