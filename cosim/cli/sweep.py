@@ -69,7 +69,13 @@ def cmd_sweep(args) -> int:
         print(f"cosim sweep: {e}", file=sys.stderr)
         return 2
     points = expand(read_spec(args.spec))    # every check before anything is written (SpecError: exit 2)
-    progress = work_progress("sweep", "run", args.quiet)
+    bars: list = []                          # the bar starts after the plan line, at the first progress call
+
+    def progress(done: int, total: int) -> None:
+        if not bars:
+            bars.append(work_progress("sweep", "run", args.quiet))
+        if bars[0]:
+            bars[0](done, total)
 
     def plan(o) -> None:
         where = f" on {o.engine}" if o.to_run else ""
@@ -83,8 +89,8 @@ def cmd_sweep(args) -> int:
         print(f"cosim sweep: {e}", file=sys.stderr)
         return 2
     finally:
-        if progress:
-            progress.close()
+        if bars and bars[0]:
+            bars[0].close()
     counts = ", ".join(f"{v} {n}" for v, n in sorted(outcome.verdicts.items())) or "nothing run"
     rate = f" ({outcome.ran / outcome.wall_s:.2f} runs/s)" if outcome.ran and outcome.wall_s > 0 else ""
     print(f"cosim sweep {args.spec}: ran {outcome.ran} of {outcome.to_run} in {outcome.wall_s:.1f} s{rate}: {counts}")

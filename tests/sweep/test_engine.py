@@ -54,7 +54,7 @@ def test_pool_workers_are_spawned_with_one_blas_thread(monkeypatch):
         states = pool.run(helpers.worker_state, range(4))
     for s in states:
         assert s["numpy_before"] is False and s["env"] == "1" and s["blas_threads"] == 1
-        # a fresh interpreter (spawn), not a fork of this one
+    # a fresh interpreter (spawn), not a fork of this one
     cmdlines = {" ".join(psutil.Process(s["pid"]).cmdline()) for s in states if psutil.pid_exists(s["pid"])}
     assert all("multiprocessing.spawn" in c for c in cmdlines)
 
