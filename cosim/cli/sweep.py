@@ -33,6 +33,7 @@ spec (TOML):
   "channel.value_bits" = [12, 8]
 
 Any key of `cosim keys` can be an axis. Points are numbered from 0, the first axis varying slowest.
+Paths in values (plant.fmu) are read from the current directory; on Dask the file is shipped to the workers.
 Results: pandas.read_parquet("DIR/results.parquet"), one row per run (the axis keys, verdict, message,
 rms, average_sparsity, payload bits, bit rate, frames, wall_s, versions, config_hash). Rerunning the
 same command runs only the points whose configuration hash is not in the table.

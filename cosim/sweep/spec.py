@@ -27,9 +27,12 @@ TOML keys, and its values are one of
 * ``{range = [a, b]}`` or ``{range = [a, b, step]}``: the integers a..b, both included (seeds);
 * ``{values = [...]}``: the same as a plain list.
 
-Computed values are rounded to 15 significant digits (0.30000000000000004 → 0.3), so a ``record`` entry
-can name them.  Points are numbered from 0 in the order of the factors as written ([axes] in file order,
-then each [[zip]] group), the first factor varying slowest.
+Paths in configuration values (``plant.fmu``, ``channel.signing_key_file``) are read as ``cosim run`` reads
+them, from the current directory.  A point already in the results table does not run again, so a ``record``
+entry added later records only once its row is deleted.  Computed values are rounded to 15 significant
+digits (0.30000000000000004 → 0.3), so a ``record`` entry can name them.  Points are numbered from 0 in the
+order of the factors as written ([axes] in file order, then each [[zip]] group), the first factor varying
+slowest.
 
 ``expand`` checks everything before anything runs — unknown keys and entries, bad values, empty axes, zip
 groups of unequal lengths, a key on two axes, every point's whole configuration through
@@ -166,7 +169,8 @@ def _base(table: Any, origin: str, root: Path) -> Config:
     source = table.get("config", "paper")
     overrides = table.get("set", {})
     if not isinstance(overrides, dict):
-        raise SpecError(f"{origin}: [base] set = {overrides!r}: expected a table, e.g. set = {{\"plant.model\" = \"exact\"}}")
+        raise SpecError(f"{origin}: [base] set = {overrides!r}: expected a table, "
+                        "e.g. set = {\"plant.model\" = \"exact\"}")
     try:
         if not isinstance(source, str):
             raise ConfigError(f"config = {source!r}: expected a preset name or a config file path")
