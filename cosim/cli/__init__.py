@@ -11,6 +11,7 @@
     cosim delays [--out docs]                          RMS against link rate and delay (± compensation)
     cosim probe FILE.fmu [--identify]                  an FMU's interface (and identified model)
     cosim sweep SPEC.toml --out DIR [--dask ADDR|local]  many runs: one row each in DIR/results.parquet
+    cosim tradeoff DIR [DIR ...]                        the bits-versus-control study from sweep tables
     cosim keys          every configuration key with its default and meaning
 
 Each command module has ``register(subparsers)``; the arguments they share are in ``cosim.cli.args``.
@@ -29,10 +30,10 @@ import warnings
 from typing import Iterator
 
 from ..config import ConfigError
-from . import delays, figures, frame, hil, keys, node, probe, reproduce, run, stability, sweep, view
+from . import delays, figures, frame, hil, keys, node, probe, reproduce, run, stability, sweep, tradeoff, view
 
 #: the order of ``cosim --help``
-COMMANDS = (run, view, stability, frame, keys, probe, figures, reproduce, delays, sweep, node, hil)
+COMMANDS = (run, view, stability, frame, keys, probe, figures, reproduce, delays, sweep, tradeoff, node, hil)
 
 
 def build_parser() -> argparse.ArgumentParser:

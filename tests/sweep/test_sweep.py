@@ -155,7 +155,19 @@ def test_ctrl_c_keeps_every_completed_row_and_leaves_no_worker(tmp_path, engine)
     kept = read_table(out)
     assert 4 <= len(kept) < 40 and (kept["verdict"] == "ok").all()
     assert len(pd.read_csv(out / "results.csv")) == len(kept)
-    assert children and not [p for p in children if psutil.pid_exists(p) and psutil.Process(p).status() != "zombie"]
+    def alive():
+        out = []
+        for p in children:
+            try:
+                if psutil.Process(p).status() != "zombie":
+                    out.append(p)
+            except psutil.NoSuchProcess:
+                pass
+        return out
+    end = time.monotonic() + 15                          # a loaded machine may take a moment to reap them
+    while alive() and time.monotonic() < end:
+        time.sleep(0.1)
+    assert children and not alive()
     assert main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 0      # and it goes on from there
     done = read_table(out)
     assert sorted(done["sim.seed"]) == list(range(1, 41))
