@@ -232,3 +232,10 @@ def test_replace_is_validated():
     assert cfg.replace(**{"control.method": "l2"})["control.method"] == "l2"
     with pytest.raises(ConfigError, match="control.mu2"):
         cfg.replace(**{"control.mu2": -1})
+
+
+def test_a_budget_below_an_empty_packet_is_a_configuration_error():
+    with pytest.raises(ConfigError, match=r"channel.budget_bits = 24: even an empty packet needs 51 bits .*'bitmap'"):
+        resolve(overrides={"channel.budget_bits": 24, "channel.index_coding": "bitmap"})
+    resolve(overrides={"channel.budget_bits": 24, "channel.index_coding": "auto"})          # auto sends nothing
+    resolve(overrides={"channel.budget_bits": 24, "channel.index_coding": "bitmap", "channel.enabled": False})
