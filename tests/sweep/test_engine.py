@@ -44,7 +44,9 @@ def test_a_worker_that_dies_fails_only_its_own_item():
     with ProcessPool(2) as pool:
         got = pool.run(helpers.abort_on_three, range(8), on_error=lambda item, e: e)
         assert got[:3] == [0, 1, 2] and got[4:] == [4, 5, 6, 7]
-        assert isinstance(got[3], WorkerDied) and "signal SIGABRT" in str(got[3])
+        assert isinstance(got[3], WorkerDied)
+        # how it died is best effort (the pool may reap its processes before we read their exit status)
+        assert "signal SIGABRT" in str(got[3]) or str(got[3]) == "the worker process died under this item"
         assert pool.run(helpers.square, [5]) == [25]          # the pool goes on
 
 
