@@ -16,8 +16,8 @@
 Each command module has ``register(subparsers)``; the arguments they share are in ``cosim.cli.args``.
 Command modules import their heavy dependencies inside the command, so ``cosim --help`` and a HIL
 node start quickly.  ``main`` turns the project's errors into one ``cosim: ...`` line (exit 2 for a
-setup that cannot run, 1 for an FMI call that failed, 3 for a bug: ``COSIM_TRACEBACK=1`` shows its
-traceback) and Python warnings into ``warning: ...`` lines.
+setup that cannot run, a bad ``--dask``/``--workers`` included, 1 for an FMI call that failed, 3 for a bug:
+``COSIM_TRACEBACK=1`` shows its traceback) and Python warnings into ``warning: ...`` lines.
 """
 from __future__ import annotations
 
@@ -61,12 +61,16 @@ def one_line_warnings() -> Iterator[None]:
 def main(argv: list[str] | None = None) -> int:
     from ..plant.build import FmuBuildError
     from ..plant.errors import FmuError, FmuSetupError
+    from ..sweep.engine import EngineError
     args = build_parser().parse_args(argv)
     try:
         with one_line_warnings():
             return args.func(args)
     except ConfigError as e:
         print(f"cosim: configuration error: {e}", file=sys.stderr)
+        return 2
+    except EngineError as e:    # --dask / --workers: a bad choice, or a cluster that cannot be reached
+        print(f"cosim {args.command}: {e}", file=sys.stderr)
         return 2
     except (FileNotFoundError, FmuSetupError, FmuBuildError) as e:
         print(f"cosim: {e}", file=sys.stderr)

@@ -1,4 +1,5 @@
-"""What every configured command shares: the config source and ``--set`` overrides, and the progress bar.
+"""What every configured command shares: the config source and ``--set`` overrides, the engine its runs go to
+(``--dask``, ``--workers``), and the progress bar.
 
 A command module adds these with :func:`add_config_args` and reads them back with
 :func:`config_from_args`; no command imports another command's private names.
@@ -40,6 +41,22 @@ def config_from_args(args: argparse.Namespace, base: Iterable[str] = ()) -> Conf
     if source is not None and (source.endswith(".toml") or Path(source).is_file()):
         return resolve(preset=None, file=source, overrides=overrides)
     return resolve(preset=source or "paper", overrides=overrides)
+
+
+def add_engine_args(p: argparse.ArgumentParser, what: str = "the runs") -> None:
+    """``--dask ADDRESS|local`` and ``--workers N``: where ``what`` run (default: a local process pool over every
+    core; ``cosim.sweep.engine``)."""
+    p.add_argument("--dask", metavar="ADDRESS", help=f"run {what} on a Dask cluster: a scheduler address "
+                                                     "tcp://HOST:PORT, or 'local' for a LocalCluster on this machine")
+    p.add_argument("--workers", type=int, metavar="N", help="worker processes of the local pool or --dask local "
+                                                            "(default: every core)")
+
+
+def engine_from_args(args: argparse.Namespace):
+    """The engine of ``--dask`` and ``--workers`` (``with engine_from_args(args) as engine:``); a bad choice or a
+    cluster that cannot be reached is an ``EngineError`` naming the flag, before anything runs."""
+    from ..sweep.engine import make_engine
+    return make_engine(args.dask, args.workers)
 
 
 class Lines:

@@ -1,27 +1,36 @@
 """``cosim figures``: the paper's Figs. 2-4 (PNG + CSV) from closed-loop runs (``cosim.studies.figures``).
 
     cosim figures --out DIR [PRESET | FILE.toml] [--set key=value ...] [--fmu] [--seeds N] [--quick]
+                  [--workers N | --dask ADDRESS|local]
 
 Runs use the exact LTI period map and the ideal channel (``BASE_SETTINGS``) unless ``--fmu`` or
-``--set`` say otherwise.
+``--set`` say otherwise; they go to a local process pool over every core (``--workers N``), or to Dask
+(``--dask``), and give the same CSVs on every engine.
 """
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
 from ..studies.figures import BASE_SETTINGS, DEFAULT_SEEDS, make_figures
-from .args import add_config_args, config_from_args
+from .args import add_config_args, add_engine_args, config_from_args, engine_from_args
 
 
 def cmd_figures(args) -> int:
     t0 = time.perf_counter()
     cfg = config_from_args(args, [*BASE_SETTINGS, *(["plant.model=fmu"] if args.fmu else [])])
-    paths = make_figures(cfg, Path(args.out), seeds=args.seeds, quick=args.quick, quiet=args.quiet)
+    try:
+        with engine_from_args(args) as engine:
+            paths = make_figures(cfg, Path(args.out), seeds=args.seeds, quick=args.quick, quiet=args.quiet,
+                                 engine=engine)
+    except KeyboardInterrupt:
+        print("cosim figures: interrupted", file=sys.stderr)
+        return 130
     print(f"cosim figures ({cfg.source}, plant {cfg['plant.model']}, channel "
           f"{'on' if cfg['channel.enabled'] else 'ideal'}): wrote {len(paths)} files to {args.out} "
-          f"in {time.perf_counter() - t0:.1f} s")
+          f"in {time.perf_counter() - t0:.1f} s on {engine.name}")
     for p in paths.values():
         print(f"  {p}")
     return 0
@@ -37,6 +46,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS, metavar="N",
                    help=f"sampling seeds for the Fig. 2 ℓ1 sweep (default {DEFAULT_SEEDS})")
     p.add_argument("--quick", action="store_true", help="few μ points and one seed (a smoke test)")
+    add_engine_args(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_figures)
     return p

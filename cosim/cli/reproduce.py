@@ -2,17 +2,23 @@
 report and its numbers as JSON beside it (``cosim.studies.reproduce``).
 
     cosim reproduce [PRESET | FILE.toml] [--set ...] [--out docs/reproduction.md] [--seeds N] [--quick]
+                    [--workers N | --dask ADDRESS|local]
+
+The closed-loop runs go to a local process pool over every core (``--workers N``), or to Dask (``--dask``);
+the report is the same on every engine (only the printed time differs), so its command line leaves them out.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import sys
+import time
 from pathlib import Path
 
 from ..studies.figures import BASE_SETTINGS
 from ..studies.reproduce import DEFAULT_OUT, DEFAULT_SEEDS, PAPER, build_report
 from ..studies.reproduce_report import render
-from .args import add_config_args, config_from_args
+from .args import add_config_args, add_engine_args, config_from_args, engine_from_args
 
 
 def cmd_reproduce(args) -> int:
@@ -31,13 +37,21 @@ def cmd_reproduce(args) -> int:
     step_args = argparse.Namespace(**{**vars(args), "config": "paper-step"})
     step_base = config_from_args(step_args, BASE_SETTINGS) if args.config in (None, "paper") else \
         base.replace(**{"reference.offset": 1.0, "reference.sin": [], "reference.cos": []})
-    rep = build_report(base, step_base, seeds=args.seeds, quick=args.quick, quiet=args.quiet, command=cmd)
+    t0 = time.perf_counter()
+    try:
+        with engine_from_args(args) as engine:
+            rep = build_report(base, step_base, seeds=args.seeds, quick=args.quick, quiet=args.quiet, command=cmd,
+                               engine=engine)
+    except KeyboardInterrupt:
+        print("cosim reproduce: interrupted; nothing written", file=sys.stderr)
+        return 130
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(render(rep))
     data = out.with_suffix(".json")
     data.write_text(json.dumps(rep.to_json(), indent=1, ensure_ascii=False) + "\n")
-    print(f"cosim reproduce: {rep.runs} runs in {rep.seconds:.1f} s; wrote {out} and {data}")
+    print(f"cosim reproduce: {rep.runs} runs in {time.perf_counter() - t0:.1f} s on {engine.name}; wrote {out} and "
+          f"{data}")
     for key, (claim, paper) in PAPER.items():
         print(f"  {key:3s} {claim}: paper {paper}; holds under {', '.join(rep.holds_under(key)) or 'none'}")
     return 0
@@ -52,6 +66,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS, metavar="N",
                    help=f"sampling seeds per seed-dependent value (default {DEFAULT_SEEDS})")
     p.add_argument("--quick", action="store_true", help="preset and closed grid only, one seed, four μ values")
+    add_engine_args(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reproduce)
     return p

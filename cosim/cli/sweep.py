@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .args import work_progress
+from .args import add_engine_args, work_progress
 
 EPILOG = """\
 spec (TOML):
@@ -48,10 +48,7 @@ def register(subparsers) -> argparse.ArgumentParser:
                               epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("spec", metavar="SPEC.toml", help="the sweep spec")
     p.add_argument("--out", metavar="DIR", required=True, help="the results directory (resumed if it has a table)")
-    p.add_argument("--dask", metavar="ADDRESS", help="run on a Dask cluster: a scheduler address tcp://HOST:PORT, or "
-                                                     "'local' for a LocalCluster on this machine")
-    p.add_argument("--workers", type=int, metavar="N", help="worker processes of the local pool or --dask local "
-                                                            "(default: every core)")
+    add_engine_args(p, "the points")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_sweep)
     return p

@@ -21,7 +21,8 @@ Runs use the exact LTI period map (``plant.model = exact``) unless ``--fmu`` is 
 paper's ideal channel (``channel.enabled = false``); ``--set`` overrides either.  Figs. 3 and 4 use
 the seed ``sim.seed`` of the configuration; Fig. 2 uses seeds ``sim.seed`` … ``sim.seed + N − 1``.
 
-The run bookkeeping (``RunCache``, ``Record``) is shared with ``cosim.studies.reproduce``.
+The run bookkeeping (``RunCache``, ``Record``) is shared with ``cosim.studies.reproduce``; ``requests`` lists
+the runs the figures read, which ``cosim figures`` runs on every local core first (``--workers``, ``--dask``).
 """
 from __future__ import annotations
 
@@ -34,7 +35,7 @@ import numpy as np
 from ..model.basis import real_coordinates
 from ..config import Config
 from ..control.controller import truncate_groups
-from .runs import COMPLETED, K_COEF, Record, RunCache, progress_bar
+from .runs import COMPLETED, K_COEF, Record, RunCache, l1_loop, l2_loop, planned_runs
 
 #: μ and μ₂ sweeps: {1, 2, 3, 5, 7} × decade, 1e-4 … 1e-1 (contains the paper's 0.002 and 0.0005).
 SWEEP = np.array(sorted({round(a * 10.0 ** e, 12) for e in range(-4, -1) for a in (1, 2, 3, 5, 7)} | {0.1}))
@@ -44,12 +45,19 @@ BASE_SETTINGS = ["plant.model=exact", "channel.enabled=false"]
 
 
 # -- data of each figure ---------------------------------------------------------------------------
+def requests(cfg: Config, mus: Sequence[float], seeds: Sequence[int]) -> list[tuple[Config, str]]:
+    """The runs the figures read (``RunCache.fill`` runs them first on an engine)."""
+    plain = [l1_loop(cfg, mu, seed) for mu in mus for seed in seeds] + [l2_loop(cfg, m) for m in mus]
+    plain += [l1_loop(cfg), l2_loop(cfg)]
+    return [(c, "plain") for c in plain] + [(cfg, "trunc-history")]
+
+
 def fig2_l1_rows(cache: RunCache, cfg: Config, mus: Sequence[float], seeds: Sequence[int]) -> list[dict]:
     rows = []
     conv = cfg["metrics.nonzero_count"]
     for mu in mus:
         for seed in seeds:
-            rec = cache.get(cfg.replace(**{"control.method": "l1", "control.mu": float(mu), "sim.seed": int(seed)}))
+            rec = cache.get(l1_loop(cfg, mu, seed))
             rows.append({"mu": float(mu), "seed": int(seed), "verdict": rec.verdict, "periods": rec.periods,
                          "rms": rec.rms, "average_sparsity": float(np.mean(rec.nonzeros(conv)))
                          if rec.periods else float("nan")})
@@ -61,7 +69,7 @@ def fig2_l2_rows(cache: RunCache, cfg: Config, mu2s: Sequence[float]) -> list[di
     loop = L2LoopMap(cfg)
     rows = []
     for mu2 in mu2s:
-        rec = cache.get(cfg.replace(**{"control.method": "l2", "control.mu2": float(mu2)}))
+        rec = cache.get(l2_loop(cfg, mu2))
         rows.append({"mu2": float(mu2), "verdict": rec.verdict, "periods": rec.periods, "rms": rec.rms,
                      "rho": loop.spectral_radius(float(mu2))})
     return rows
@@ -85,8 +93,8 @@ def truncated_kept(theta: np.ndarray, kind: str, keep: int) -> np.ndarray:
 
 
 def fig3_rows(cache: RunCache, cfg: Config, k: int = K_COEF) -> list[dict]:
-    l1 = cache.get(cfg.replace(**{"control.method": "l1"}))
-    l2 = cache.get(cfg.replace(**{"control.method": "l2"}))
+    l1 = cache.get(l1_loop(cfg))
+    l2 = cache.get(l2_loop(cfg))
     kind = cfg["basis.kind"]
     N = cfg.n_coeffs
     M = (N - 1) // 2
@@ -104,8 +112,8 @@ def fig3_rows(cache: RunCache, cfg: Config, k: int = K_COEF) -> list[dict]:
 
 def fig4_rows(cache: RunCache, cfg: Config) -> list[dict]:
     conv = cfg["metrics.nonzero_count"]
-    l1 = cache.get(cfg.replace(**{"control.method": "l1"}))
-    l2 = cache.get(cfg.replace(**{"control.method": "l2"}))
+    l1 = cache.get(l1_loop(cfg))
+    l2 = cache.get(l2_loop(cfg))
     tr = cache.get(cfg, "trunc-history")
     rows = []
     for k in range(cfg["sim.periods"]):
@@ -256,22 +264,18 @@ def plot_fig4(path: Path, rows, cfg: Config) -> Path:
 
 # -- driver ----------------------------------------------------------------------------------------
 def make_figures(cfg: Config, out: Path, seeds: int = DEFAULT_SEEDS, quick: bool = False,
-                 quiet: bool = False) -> dict[str, Path]:
-    """Compute and write Figs. 2–4 (PNG + CSV) into ``out``; returns the written paths."""
+                 quiet: bool = False, engine=None) -> dict[str, Path]:
+    """Compute and write Figs. 2–4 (PNG + CSV) into ``out``; returns the written paths.  The closed-loop runs
+    run on ``engine`` when one is given (``RunCache.fill``), else one at a time here: the same files."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     mus = QUICK_SWEEP if quick else SWEEP
     seed_list = [cfg["sim.seed"] + i for i in range(1 if quick else max(1, seeds))]
-    total = len(mus) * len(seed_list) + len(mus) + 3
-    bar = progress_bar(total, "figures", quiet)
-    cache = RunCache(bar)
-    try:
+    with planned_runs(requests(cfg, mus, seed_list), "figures", quiet, engine) as cache:
         l1_rows = fig2_l1_rows(cache, cfg, mus, seed_list)
         l2_rows = fig2_l2_rows(cache, cfg, mus)
         f3 = fig3_rows(cache, cfg)
         f4 = fig4_rows(cache, cfg)
-    finally:
-        bar.close()
     rho = rho_curve(cfg, float(mus[0]), float(mus[-1]), 60 if quick else 200)
     paths = {
         "fig2_l1.csv": write_csv(out / "fig2_l1.csv", l1_rows),

@@ -16,6 +16,9 @@ sampling are given as mean ± std over the seeds ``sim.seed`` … ``sim.seed + N
 controller uses every grid point and is deterministic.  ``--quick`` checks the preset and the closed
 grid only, with one seed and four μ values (a smoke test; the tests use it).
 
+``plan_report`` lists the configurations of every reading and the runs their claims read; ``cosim
+reproduce`` runs them on every local core first (``--workers``, ``--dask``), then the claims read them.
+
 The claims (paper's value → what is computed):
 
 1. optimal μ ≈ 0.002            → argmin over the μ sweep of the seed-mean RMS(e) of the ℓ1 loop
@@ -40,7 +43,7 @@ import numpy as np
 from ..model.basis import Basis
 from ..config import Config
 from .figures import QUICK_SWEEP, SWEEP
-from .runs import K_COEF, RunCache, progress_bar
+from .runs import K_COEF, RunCache, l1_loop, l2_loop, planned_runs
 from ..model.metrics import nonzeros
 
 READINGS: list[tuple[str, dict[str, Any]]] = [
@@ -124,15 +127,29 @@ def crossing(cfg: Config) -> tuple[list[float], float, float]:
 
 
 # -- the claims under one reading -----------------------------------------------------------------
+def seeded_l1(cfg: Config, seeds: Sequence[int]) -> list[Config]:
+    return [l1_loop(cfg, seed=s) for s in seeds]
+
+
+def requests(cfg: Config, step_cfg: Config, seeds: Sequence[int], mus: Sequence[float]) -> list[tuple[Config, str]]:
+    """The runs ``evaluate`` reads for one reading (``RunCache.fill`` runs them first on an engine; a run left
+    out here would run later, alone: ``tests/studies/test_engines.py`` checks that none is)."""
+    seeded = seeded_l1(cfg, seeds)
+    plain = [l1_loop(c, mu=mu) for mu in mus for c in seeded] + [l2_loop(cfg, m) for m in mus]
+    plain += seeded + [l2_loop(cfg, MU2_UNSTABLE_PROBE), l2_loop(cfg, MU2_PAPER)] + seeded_l1(step_cfg, seeds)
+    return [(c, "plain") for c in plain] + [(c, v) for v in ("trunc-history", "trunc-shadow") for c in seeded]
+
+
 def evaluate(cache: RunCache, cfg: Config, step_cfg: Config, seeds: Sequence[int], mus: Sequence[float]) -> dict[str, Cell]:
     conv = cfg["metrics.nonzero_count"]
     S = slots(cfg)
     cells: dict[str, Cell] = {}
-    seeded = [cfg.replace(**{"sim.seed": int(s), "control.method": "l1"}) for s in seeds]
+    seeded = seeded_l1(cfg, seeds)
 
     # 1. optimal μ
-    table = np.array([[cache.get(c.replace(**{"control.mu": float(mu)})).rms for c in seeded] for mu in mus])
-    ok = np.array([[cache.get(c.replace(**{"control.mu": float(mu)})).completed for c in seeded] for mu in mus])
+    sweep = [[cache.get(l1_loop(c, mu=mu)) for c in seeded] for mu in mus]
+    table = np.array([[r.rms for r in row] for row in sweep])
+    ok = np.array([[r.completed for r in row] for row in sweep])
     mean = np.where(ok.all(axis=1), table.mean(axis=1), np.inf)
     i = int(np.argmin(mean))
     per_seed = [float(mus[j]) for j in np.argmin(np.where(ok, table, np.inf), axis=0)]
@@ -147,7 +164,7 @@ def evaluate(cache: RunCache, cfg: Config, step_cfg: Config, seeds: Sequence[int
                                                        "per_seed_argmin": per_seed})
 
     # 1b. optimal μ₂ of the L2 loop (deterministic: no random sampling)
-    l2s = [cache.get(cfg.replace(**{"control.method": "l2", "control.mu2": float(m)})) for m in mus]
+    l2s = [cache.get(l2_loop(cfg, m)) for m in mus]
     from .stability import L2LoopMap
     loop = L2LoopMap(cfg)
     stable = [r.completed and loop.spectral_radius(float(m)) < 1.0 for m, r in zip(mus, l2s)]
@@ -175,8 +192,8 @@ def evaluate(cache: RunCache, cfg: Config, step_cfg: Config, seeds: Sequence[int
 
     # 4. the L2 stability boundary
     cross, rho_probe, rho_paper = crossing(cfg)
-    l2_probe = cache.get(cfg.replace(**{"control.method": "l2", "control.mu2": MU2_UNSTABLE_PROBE}))
-    l2_paper = cache.get(cfg.replace(**{"control.method": "l2", "control.mu2": MU2_PAPER}))
+    l2_probe = cache.get(l2_loop(cfg, MU2_UNSTABLE_PROBE))
+    l2_paper = cache.get(l2_loop(cfg, MU2_PAPER))
     near = len(cross) == 1 and abs(cross[0] / MU2_PAPER - 1.0) <= CROSSING_TOL
     runs_agree = l2_probe.verdict == "unstable" and l2_paper.completed
     where_c = ", ".join(f"{m:.3g}" for m in cross) or "none"
@@ -220,7 +237,7 @@ def evaluate(cache: RunCache, cfg: Config, step_cfg: Config, seeds: Sequence[int
                                float(np.mean(l1_db)) < float(np.mean(tr_db)), {"l1_db": l1_db, "trunc_db": tr_db})
 
     # 7. the step reference
-    steps = [cache.get(step_cfg.replace(**{"sim.seed": int(s), "control.method": "l1"})) for s in seeds]
+    steps = [cache.get(c) for c in seeded_l1(step_cfg, seeds)]
     med = [float(np.median(r.nonzeros(conv))) for r in steps]
     avg = [float(np.mean(r.nonzeros(conv))) for r in steps]
     k50 = [int(r.nonzeros(conv)[K_COEF]) if r.periods > K_COEF else -1 for r in steps]
@@ -274,47 +291,66 @@ def _plain(v: Any) -> Any:
     return v
 
 
-def build_report(base: Config, step_base: Config, seeds: int = DEFAULT_SEEDS, quick: bool = False,
-                 quiet: bool = False, command: str = "cosim reproduce") -> Report:
-    t0 = time.perf_counter()
+@dataclass
+class Plan:
+    """What the report computes: its readings, μ sweep and seeds, each section's configurations, and the
+    closed-loop runs they read."""
+
+    readings: list[tuple[str, dict[str, Any]]]
+    mus: list[float]
+    seeds: list[int]
+    sections: list[tuple[dict[str, Any], Config, Config]]   # (overrides, config, step config): readings, product
+    requests: list[tuple[Config, str]]                       # (config, run variant) in the order they are read
+    fmu_check: bool
+
+
+def plan_report(base: Config, step_base: Config, seeds: int = DEFAULT_SEEDS, quick: bool = False) -> Plan:
+    import itertools
     readings = QUICK_READINGS if quick else READINGS
     mus = list(map(float, QUICK_SWEEP if quick else SWEEP))
     seed_list = [base["sim.seed"] + i for i in range(1 if quick else max(1, seeds))]
-    per_reading = len(seed_list) * (len(mus) + 4) + len(mus) + 2
-    bar = progress_bar(per_reading * (len(readings) if quick else len(readings) + 4) + (0 if quick else 1),
-                       "reproduce", quiet)
-    cache = RunCache(bar)
-    cells, configs = {}, {}
-    try:
-        for name, ov in readings:
-            cfg = base.replace(**ov)
+    keys = [k for k, _ in PRODUCT]
+    combos = [] if quick else [dict(zip(keys, c)) for c in itertools.product(*(v for _, v in PRODUCT))]
+    sections = [(ov, base.replace(**ov), step_base.replace(**ov)) for ov in [ov for _, ov in readings] + combos]
+    runs = [r for _, cfg, step in sections for r in requests(cfg, step, seed_list, mus)]
+    if not quick:
+        runs += [(c, "plain") for c in fmu_check_configs(base)]
+    return Plan(readings, mus, seed_list, sections, runs, fmu_check=not quick)
+
+
+def build_report(base: Config, step_base: Config, seeds: int = DEFAULT_SEEDS, quick: bool = False,
+                 quiet: bool = False, command: str = "cosim reproduce", engine=None) -> Report:
+    """The report of every claim under every reading.  Its closed-loop runs are planned first and run on
+    ``engine`` when one is given (``RunCache.fill``; the command makes it), else one at a time here as the
+    claims ask for them: the same report either way."""
+    t0 = time.perf_counter()
+    p = plan_report(base, step_base, seeds, quick)
+    cells, configs, extra = {}, {}, {}
+    with planned_runs(p.requests, "reproduce", quiet, engine) as cache:
+        for (name, _), (_, cfg, step) in zip(p.readings, p.sections):
             configs[name] = cfg
-            cells[name] = evaluate(cache, cfg, step_base.replace(**ov), seed_list, mus)
-        extra = {}
-        product = []
-        if not quick:
+            cells[name] = evaluate(cache, cfg, step, p.seeds, p.mus)
+        if p.fmu_check:
             extra["fmu"] = _fmu_cross_check(cache, base)
-            import itertools
-            keys = [k for k, _ in PRODUCT]
-            for combo in itertools.product(*(v for _, v in PRODUCT)):
-                ov = dict(zip(keys, combo))
-                product.append((ov, evaluate(cache, base.replace(**ov), step_base.replace(**ov), seed_list, mus)))
-    finally:
-        bar.close()
-    return Report([n for n, _ in readings], cells, configs, seed_list, mus, cache.runs,
-                  time.perf_counter() - t0, command, extra, product, {n: dict(ov) for n, ov in readings})
+        product = [(ov, evaluate(cache, cfg, step, p.seeds, p.mus)) for ov, cfg, step in p.sections[len(p.readings):]]
+    return Report([n for n, _ in p.readings], cells, configs, p.seeds, p.mus, cache.runs,
+                  time.perf_counter() - t0, command, extra, product, {n: dict(ov) for n, ov in p.readings})
+
+
+def fmu_check_configs(base: Config) -> tuple[Config, Config]:
+    """The preset's ℓ1 loop as configured (the exact ideal loop), and on the FMU plant with the channel on."""
+    return l1_loop(base), l1_loop(base).replace(**{"plant.model": "fmu", "channel.enabled": True})
 
 
 def _fmu_cross_check(cache: RunCache, base: Config) -> dict[str, Any]:
     """The preset once on the FMU plant with the MAVLink channel on, against the exact ideal loop."""
-    exact = cache.get(base.replace(**{"control.method": "l1"}))
+    exact_cfg, fmu_cfg = fmu_check_configs(base)
+    exact = cache.get(exact_cfg)
     try:
-        fmu = cache.get(base.replace(**{"control.method": "l1", "plant.model": "fmu", "channel.enabled": True}))
+        fmu = cache.get(fmu_cfg)
     except Exception as err:  # a missing compiler or fmpy problem must not sink the report
         return {"error": f"{type(err).__name__}: {err}"}
     conv = base["metrics.nonzero_count"]
     return {"exact_rms": exact.rms, "fmu_rms": fmu.rms, "fmu_verdict": fmu.verdict,
             "exact_nz50": int(exact.nonzeros(conv)[K_COEF]), "fmu_nz50": int(fmu.nonzeros(conv)[K_COEF])
             if fmu.periods > K_COEF else None}
-
-

@@ -133,3 +133,32 @@ def _with_func(parser, func):
     sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
     sub.choices["run"].set_defaults(func=func)
     return parser
+
+
+@pytest.mark.parametrize("command", ["reproduce", "figures"])
+@pytest.mark.parametrize("flags, words", [
+    (["--workers", "0"], "--workers 0: need at least one worker"),
+    (["--dask", "127.0.0.1:8786"], "expected a scheduler address such as tcp://127.0.0.1:8786, or local"),
+    (["--dask", "tcp://127.0.0.1:8786", "--workers", "2"], "--workers applies to the local pool and --dask local"),
+])
+def test_bad_engine_flags_are_one_line_errors_that_write_nothing(tmp_path, capsys, command, flags, words):
+    out = tmp_path / "out"
+    target = out / "reproduction.md" if command == "reproduce" else out
+    assert main([command, "--quick", "--quiet", "--out", str(target), *flags]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"cosim {command}: ") and words in err and len(err.splitlines()) == 1
+    assert not out.exists()
+
+
+def test_an_unreachable_dask_scheduler_is_a_clear_error(tmp_path, capsys, monkeypatch):
+    from cosim.sweep import engine
+    monkeypatch.setattr(engine, "CONNECT_TIMEOUT_S", 2)
+    out = tmp_path / "reproduction.md"
+    assert main(["reproduce", "--quick", "--quiet", "--out", str(out), "--dask", "tcp://127.0.0.1:9"]) == 2
+    assert "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in capsys.readouterr().err and not out.exists()
+
+
+def test_figures_run_on_the_workers_asked_for(tmp_path, capsys):
+    assert main(["figures", "--quick", "--quiet", "--workers", "1", "--out", str(tmp_path)]) == 0
+    assert "on local process pool, 1 worker\n" in capsys.readouterr().out
+    assert (tmp_path / "fig4.csv").is_file()
