@@ -23,6 +23,8 @@
    pool of 1 worker against one of every core, interleaved rounds; the same points on a Dask
    ``LocalCluster``; and the per-task cost of each engine on a task that does nothing.
    Target: ≥ 1.7× the 1-worker rate on 2 cores.
+7. ``cosim reproduce --out <tmp>`` as a whole process on the default engine (a local pool over every core)
+   against ``--workers 1``, interleaved rounds; the two reports must be identical.  Target: ≤ 45 s on 2 cores.
 """
 from __future__ import annotations
 
@@ -460,6 +462,45 @@ def bench_sweep(points: int, rounds: int):
           f"paper point's share of the {cores} cores")
 
 
+def _cli_reproduce(out: str, flags: list[str]) -> tuple[float, str]:
+    """``cosim reproduce`` as a whole process: wall s, and the report it wrote."""
+    import subprocess
+    import sys
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "cosim", "reproduce", "--quiet", "--out", out, *flags],
+                          capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(proc.stderr)
+    with open(out) as f:
+        return wall, f.read()
+
+
+def bench_reproduce(rounds: int, quick: bool = False):
+    """``cosim reproduce`` on every core (the default) against ``--workers 1``, whole processes, interleaved
+    A B A B …; ``quick``: the ``--quick`` report (a smoke test of the bench).  Target: ≤ 45 s on 2 cores."""
+    import os
+    import tempfile
+
+    from cosim.sweep.engine import local_cores
+    flags = ["--quick"] if quick else []
+    load = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        out = f"{tmp}/reproduction.md"             # the same path both times: the report names its --out
+        one, many = [], []
+        for _ in range(rounds):
+            w1, text1 = _cli_reproduce(out, [*flags, "--workers", "1"])
+            wn, textn = _cli_reproduce(out, flags)
+            if text1 != textn:
+                raise RuntimeError("cosim reproduce wrote another report on 1 worker than on every core")
+            one.append(w1)
+            many.append(wn)
+    a, b = float(np.median(one)), float(np.median(many))
+    print(f"cosim reproduce{' --quick' if quick else ''}  {b:6.1f} s on {local_cores()} workers (the default), "
+          f"{a:6.1f} s on 1 → {a / b:.2f}× (target ≤ 45 s on 2 cores); the same report; whole processes, median of "
+          f"{rounds} interleaved round(s) (load average {load:.1f} before)")
+
+
 def _extra_values(theta) -> int:
     """Complex pairs carry two values (Re, Im): the values beyond one per transmitted group."""
     M = (len(theta) - 1) // 2
@@ -479,6 +520,7 @@ def main():
     bench_receive(50 if args.quick else 500)
     bench_recording(2 if args.quick else 5, 1000 if args.quick else 10_000)
     bench_sweep(20 if args.quick else 60, 2 if args.quick else 3)
+    bench_reproduce(1 if args.quick else 3, quick=args.quick)
 
 
 if __name__ == "__main__":
