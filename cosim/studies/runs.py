@@ -173,8 +173,10 @@ class RunCache:
     def _wave(self, tasks: list[tuple[tuple, tuple]]) -> None:
         if not tasks:
             return
-        for i, rec in self.engine.map(run_variant, [t for _, t in tasks], on_error=_failed):
-            self._keep(tasks[i][0], rec)
+        # closed at once on Ctrl-C too: what is queued is cancelled before the engine stops its workers
+        with contextlib.closing(self.engine.map(run_variant, [t for _, t in tasks], on_error=_failed)) as results:
+            for i, rec in results:
+                self._keep(tasks[i][0], rec)
 
     def _keep(self, key: tuple, rec: Record | Failed) -> None:
         self.store[key] = rec
