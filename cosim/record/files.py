@@ -7,21 +7,19 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 from pathlib import Path
 from typing import Iterator
 
 import numpy as np
 
+from ..atomic import replacing, write_text
 from ..results import Result
 
 PERIOD_COLUMNS = ["k", "error_l2", "error_db", "nonzeros", "groups", "state_norm", "controller_us"]
 
 
 def atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_text(path, text)
 
 
 def period_columns(result: Result) -> list[str]:
@@ -53,12 +51,10 @@ def write_run(result: Result, out_dir: Path) -> dict[str, Path]:
     summary.pop("period_columns", None)
     paths = {"summary": out_dir / "summary.json", "periods": out_dir / "periods.csv"}
     atomic_write(paths["summary"], json.dumps(summary, indent=2, default=_jsonable) + "\n")
-    tmp = paths["periods"].with_name(f".{paths['periods'].name}.tmp")
-    with tmp.open("w", newline="") as f:
+    with replacing(paths["periods"]) as tmp, tmp.open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(period_columns(result))
         writer.writerows(period_rows(result))
-    os.replace(tmp, paths["periods"])
     return paths
 
 

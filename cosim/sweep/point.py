@@ -24,6 +24,8 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+from ..atomic import write_bytes
+
 #: the row's columns after the point's keys, and their Arrow types (``pyarrow`` type names)
 ROW_FIELDS: dict[str, str] = {
     "verdict": "string", "message": "string", "periods_completed": "int64",
@@ -78,9 +80,7 @@ def materialise(name: str, digest: str, shared: Any) -> Path:
     if hashlib.sha256(data).hexdigest() != digest:
         raise ValueError(f"the shipped file {name!r} arrived damaged (its SHA-256 differs)")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    write_bytes(path, data)
     return path
 
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
+from ..atomic import write_bytes
 from .engine import Engine
 from .point import ROW_FIELDS, crashed_row, run_point, version_columns
 from .spec import Point
@@ -80,13 +81,10 @@ def tasks(points: list[Point], engine: Engine) -> Iterator[dict[str, Any]]:
 
 
 def _write_files(out: Path, p: Point, files: dict[str, bytes]) -> str:
-    import os
     rel = Path(RUNS) / f"{p.index:05d}-{p.hash}"
     (out / rel).mkdir(parents=True, exist_ok=True)
     for name, data in files.items():
-        tmp = out / rel / f".{name}.tmp"
-        tmp.write_bytes(data)
-        os.replace(tmp, out / rel / name)
+        write_bytes(out / rel / name, data)
     return str(rel)
 
 

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..atomic import replacing
 from ..config import Config
 
 #: configuration keys that name files: their contents are part of the hash, and they are shipped to
@@ -129,13 +130,11 @@ class Table:
                         return
         except FileNotFoundError:
             pass
-        tmp = self.csv_path.with_name(f".{CSV}.{os.getpid()}.tmp")
-        with open(tmp, "w", newline="") as f:
+        with replacing(self.csv_path) as tmp, open(tmp, "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(header)
             for row in (self.table.to_pylist() if self.table is not None else []):
                 w.writerow([_csv_text(row.get(c)) for c in header])
-        os.replace(tmp, self.csv_path)
 
     def add(self, row: dict[str, Any]) -> None:
         """One completed run: into the CSV now, into the Parquet file within ``FLUSH_S``."""
@@ -155,9 +154,8 @@ class Table:
             return
         new = pa.Table.from_pylist(self.pending, schema=self.schema)
         self.table = new if self.table is None else pa.concat_tables([self.table, new], promote_options="permissive")
-        tmp = self.parquet.with_name(f".{PARQUET}.{os.getpid()}.tmp")
-        pq.write_table(self.table, tmp)
-        os.replace(tmp, self.parquet)
+        with replacing(self.parquet) as tmp:
+            pq.write_table(self.table, tmp)
         self.pending = []
 
     def close(self) -> None:
