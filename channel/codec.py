@@ -117,6 +117,12 @@ def index_space(n_coeffs: int, basis: str) -> int:
     return n_coeffs if basis == "real" else n_coeffs // 2 + 1
 
 
+def empty_packet_bits(index_coding: str, n: int) -> int:
+    """The payload bits of a packet that carries no value: the least ``budget_bits`` can be (``auto`` can
+    always send an empty support in 0 bits)."""
+    return 0 if index_coding == "auto" else index_bits(index_coding, n, 0)
+
+
 # ----------------------------------------------------------------------------------------------- encode
 
 def _half(theta: np.ndarray, basis: str) -> np.ndarray:

@@ -435,10 +435,10 @@ def _cross_checks(v: dict[str, Any]):
             raise ConfigError(f"control.delay_compensation = {v['control.delay_compensation']!r} needs the plant "
                               "model (A, b, c, d) for the delayed maps G_d: set plant.model_source = 'config' with "
                               "plant.A, plant.b, plant.c, plant.d, or control.delay_compensation = 'none'")
-    if v["channel.enabled"] and v["channel.budget_bits"] is not None and v["channel.index_coding"] != "auto":
-        from channel.codec import index_bits, index_space
+    if v["channel.enabled"] and v["channel.budget_bits"] is not None:
+        from channel.codec import empty_packet_bits, index_space
         m = index_space(n, v["basis.kind"])
-        if v["channel.budget_bits"] < (empty := index_bits(v["channel.index_coding"], m, 0)):
+        if v["channel.budget_bits"] < (empty := empty_packet_bits(v["channel.index_coding"], m)):
             raise ConfigError(f"channel.budget_bits = {v['channel.budget_bits']}: even an empty packet needs {empty} "
                               f"bits with channel.index_coding = {v['channel.index_coding']!r} (n = {m}): raise the "
                               "budget, or use index_coding = 'auto'")

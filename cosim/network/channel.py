@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from channel.codec import CodecConfig, EncodedPacket, encode, index_bits, index_space
+from channel.codec import CodecConfig, EncodedPacket, empty_packet_bits, encode, index_space
 from channel.framing import FrameCodec
 from channel.link import Link, LinkConfig
 from channel.receive import Expected, Receiver
@@ -90,7 +90,7 @@ class NetworkChannel:
         self.codec = codec or CodecConfig()
         n = index_space(self.n_coeffs, basis_kind)
         if self.codec.budget_bits is not None:
-            empty = 0 if self.codec.index_coding == "auto" else index_bits(self.codec.index_coding, n, 0)
+            empty = empty_packet_bits(self.codec.index_coding, n)
             if self.codec.budget_bits < empty:
                 raise ValueError(f"budget_bits = {self.codec.budget_bits}: even an empty packet needs {empty} "
                                  f"bits with index_coding={self.codec.index_coding!r} (n = {n})")
