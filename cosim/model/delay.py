@@ -138,3 +138,11 @@ class DelayedPeriodModel:
         y = np.zeros(L + 1)
         y[j + 1:] = G_knots[j + 1:] @ theta - C[1:L - j + 1] @ z
         return y, self.model.Gamma_T @ theta - P[L - j] @ z
+
+
+def delayed_of(model: PeriodModel) -> DelayedPeriodModel:
+    """The delayed maps of ``model``, made on first use and kept with it, so the runs that share one model
+    (``PeriodModel.shared``) share its delayed maps and their knot states too."""
+    if model.delayed is None:
+        model.delayed = DelayedPeriodModel(model)
+    return model.delayed

@@ -77,6 +77,11 @@ def paper_plant(alpha: float = 5.0, beta: float = 10.0) -> StateSpace:
     return StateSpace(A=[[0.0, 1.0], [-alpha * beta, -alpha - beta]], b=[0.0, 1.0], c=[-alpha, 1.0])
 
 
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
 _SHARED: dict[tuple, "PeriodModel"] = {}
 _KEPT = 32          # models kept per process (a sweep over plants or DACs evicts the oldest)
 _MEMO_KEPT = 8      # G and H matrices kept per model (by their times)
@@ -95,6 +100,7 @@ class PeriodModel:
         self.dac = dac
         self.basis: Basis = dac.basis
         self._memo: dict[tuple, np.ndarray] = {}
+        self.delayed = None         # its DelayedPeriodModel, kept with it by ``cosim.model.delay.delayed_of``
 
     @classmethod
     def shared(cls, plant: StateSpace, dac: Dac) -> "PeriodModel":
@@ -112,8 +118,7 @@ class PeriodModel:
         key = (name, times.shape, times.tobytes())
         hit = self._memo.get(key)
         if hit is None:
-            hit = np.asarray(make(times))
-            hit.flags.writeable = False
+            hit = _read_only(np.asarray(make(times)))
             if len(self._memo) >= _MEMO_KEPT:
                 self._memo.pop(next(iter(self._memo)))
             self._memo[key] = hit
@@ -130,12 +135,13 @@ class PeriodModel:
 
     @cached_property
     def A_T(self) -> np.ndarray:
-        return expm(self.plant.A * self.basis.period)
+        """e^{AT} (read-only)."""
+        return _read_only(expm(self.plant.A * self.basis.period))
 
     @cached_property
     def Gamma_T(self) -> np.ndarray:
-        """ν × N: the state at t = T from zero state for each basis function."""
-        return self.basis.columns_from_half(self._end_state_half())
+        """ν × N: the state at t = T from zero state for each basis function (read-only)."""
+        return _read_only(self.basis.columns_from_half(self._end_state_half()))
 
     def state(self, t: float) -> np.ndarray:
         """ν × N: x(t) for t ∈ [0, T] from zero state for each basis function (the DAC's full program)."""

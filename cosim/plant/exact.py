@@ -15,31 +15,16 @@ from dataclasses import replace
 import numpy as np
 
 from .interface import DacOutput, PeriodTrace
-from ..model.delay import DelayedPeriodModel
+from ..model.delay import delayed_of
 from ..model.lti import PeriodModel, StateSpace
 
 
-#: the exact maps by (plant, DAC): every run of a sweep in this process shares one set (read-only arrays)
-_MAPS: dict[tuple, tuple] = {}
-_MAPS_KEPT = 32
-
-
 def _maps(plant: StateSpace, real_dac) -> tuple:
-    """(A_T, Γ_T, H on the grid, G on the grid, the delayed maps) of ``plant`` under ``real_dac``."""
-    key = (np.asarray(plant.A, float).tobytes(), np.asarray(plant.b, float).tobytes(),
-           np.asarray(plant.c, float).tobytes(), float(plant.d), real_dac)
-    hit = _MAPS.get(key)
-    if hit is None:
-        model = PeriodModel.shared(plant, real_dac)
-        grid = real_dac.knot_times
-        arrays = [model.A_T, model.Gamma_T, model.H(grid), model.G(grid)]
-        for a in arrays:
-            a.flags.writeable = False
-        hit = (*arrays, DelayedPeriodModel(model))
-        if len(_MAPS) >= _MAPS_KEPT:
-            _MAPS.pop(next(iter(_MAPS)))
-        _MAPS[key] = hit
-    return hit
+    """(A_T, Γ_T, H on the grid, G on the grid, the delayed maps) of ``plant`` under ``real_dac``: those of
+    the process's shared model, so every run of a sweep builds them once (read-only arrays)."""
+    model = PeriodModel.shared(plant, real_dac)
+    grid = real_dac.knot_times
+    return model.A_T, model.Gamma_T, model.H(grid), model.G(grid), delayed_of(model)
 
 
 class ExactPlant:
