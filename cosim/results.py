@@ -69,7 +69,7 @@ class Result:
 
     def vectors(self, k: int) -> PeriodVectors:
         """θ[k], θ̂[k] and the trace of period k: kept ones, or the latest period's."""
-        if self.keep == "traces" or len(self.traces) > k:
+        if len(self.traces) > k:
             return PeriodVectors(self.theta[k], self.theta_hat[k], self.traces[k])
         if self.latest is not None and k == self.periods - 1:
             return self.latest

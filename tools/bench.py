@@ -347,22 +347,29 @@ def bench_receive(repeats: int):
           f"kind (parse alone {base / len(hostile):.1f} µs → ratio {ours / base:.2f})")
 
 
+#: ``cosim ARGS`` that reports its own peak RSS on stderr when it ends
 _CLI = ("import resource, sys; from cosim.entry import main; rc = main(sys.argv[1:]); "
         "print('maxrss_kb', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); sys.exit(rc)")
+
+
+def _timed_cosim(args: list[str]) -> tuple[float, int]:
+    """``cosim ARGS`` as a whole process (through the entry point, as the command runs): wall s and the
+    process's peak RSS (KB); raises with its stderr if it fails."""
+    import subprocess
+    import sys
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", _CLI, *args], capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(proc.stderr)
+    return wall, int(proc.stderr.rsplit("maxrss_kb", 1)[1].split()[0])
 
 
 def _cli_run(periods: int, out: str, record: bool) -> tuple[float, int, dict]:
     """``cosim run paper`` as a whole process: wall s, the run process's peak RSS (KB), summary.json."""
     import json
-    import subprocess
-    import sys
-    argv = [sys.executable, "-c", _CLI, "run", "paper", "--quiet", "--out", out, "--set", f"sim.periods={periods}"]
-    t0 = time.perf_counter()
-    proc = subprocess.run(argv + ([] if record else ["--no-rerun"]), capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    if proc.returncode != 0:
-        raise RuntimeError(proc.stderr)
-    rss = int(proc.stderr.rsplit("maxrss_kb", 1)[1].split()[0])
+    wall, rss = _timed_cosim(["run", "paper", "--quiet", "--out", out, "--set", f"sim.periods={periods}",
+                              *([] if record else ["--no-rerun"])])
     with open(f"{out}/summary.json") as f:
         return wall, rss, json.load(f)
 
@@ -464,14 +471,7 @@ def bench_sweep(points: int, rounds: int):
 
 def _cli_reproduce(out: str, flags: list[str]) -> tuple[float, str]:
     """``cosim reproduce`` as a whole process: wall s, and the report it wrote."""
-    import subprocess
-    import sys
-    t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "cosim", "reproduce", "--quiet", "--out", out, *flags],
-                          capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    if proc.returncode != 0:
-        raise RuntimeError(proc.stderr)
+    wall, _ = _timed_cosim(["reproduce", "--quiet", "--out", out, *flags])
     with open(out) as f:
         return wall, f.read()
 
