@@ -140,8 +140,10 @@ class ProcessSink:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
-        out = self.proc.stdout.read().decode(errors="replace") if self.proc.stdout else ""
-        self.proc.stdout and self.proc.stdout.close()
+        out = ""
+        if self.proc.stdout:
+            out = self.proc.stdout.read().decode(errors="replace")
+            self.proc.stdout.close()
         err_file = self.proc.stderr_file
         err_file.seek(0)
         err = err_file.read().decode(errors="replace").strip()
