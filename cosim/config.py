@@ -306,6 +306,11 @@ SCHEMA.update(_channel_keys())
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "paper-step": {"reference.offset": 1.0, "reference.sin": [], "reference.cos": []},
+    # plants where stability is at stake (issue 16): the paper's loop and output c = [−5, 1] (its zero at +5),
+    # with poles +0.1 and −5 (open-loop unstable: ρ(A_T) = e^{0.1·2π} ≈ 1.87 per period) …
+    "unstable": {"plant.A": [[0.0, 1.0], [0.5, -4.9]]},
+    # … and a lightly damped resonance between the reference's 5 and 10 rad/s (ω = 7 rad/s, ζ = 0.005)
+    "resonant": {"plant.A": [[0.0, 1.0], [-49.0, -0.07]]},
 }
 
 

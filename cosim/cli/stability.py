@@ -1,6 +1,7 @@
-"""``cosim stability``: the spectral radius of the L2 loop against μ₂ on both grids, and where it crosses 1.
+"""``cosim stability``: the spectral radius of the L2 loop against μ₂ on both grids, and where it crosses 1;
+with ``--method l1`` the certified sufficient condition of the ℓ1 loop (``cosim.studies.l1_stability``).
 
-    cosim stability [PRESET | FILE.toml] [--set ...] [--out DIR]
+    cosim stability [PRESET | FILE.toml] [--set ...] [--out DIR] [--method l2 | l1] [--delay]
 """
 from __future__ import annotations
 
@@ -11,8 +12,12 @@ from .args import add_config_args, config_from_args
 
 
 def register(subparsers) -> None:
-    s = subparsers.add_parser("stability", help="spectral radius of the L2 loop against μ₂, both grids")
+    s = subparsers.add_parser("stability", help="spectral radius of the L2 loop against μ₂, both grids; "
+                                                 "--method l1: the ℓ1 loop's certified stability margin")
     add_config_args(s)
+    s.add_argument("--method", choices=("l2", "l1"), default="l2",
+                   help="l2 (default): ρ(F) of the linear L2 loop against μ₂; l1: the certified sufficient "
+                        "condition of the ℓ1 loop for this configuration (its margin, verdict and assumptions)")
     s.add_argument("--out", metavar="DIR", help="write DIR/stability.json and DIR/stability.png (with --delay "
                                                 "also DIR/stability_delay.csv and .png)")
     s.add_argument("--delay", action="store_true",
@@ -25,6 +30,8 @@ def cmd_stability(args) -> int:
     import numpy as np
     from ..studies.stability import L2LoopMap, critical_mu2, plot_radius, radius_curve
     cfg = config_from_args(args)
+    if args.method == "l1":
+        return l1_report(cfg, Path(args.out) if args.out else None)
     mus = np.logspace(-6, -1, 121)
     curves, report = {}, {}
     for grid in ("closed", "open"):
@@ -83,3 +90,38 @@ def delay_report(cfg, out: Path | None) -> dict:
         plot_radius_vs_delay(out / "stability_delay.png", delays, curves, mu2)
         print(f"wrote {out / 'stability_delay.csv'}, {out / 'stability_delay.png'}")
     return {"mu2": mu2, "largest_stable_delay_s": limits}
+
+
+def l1_report(cfg, out: Path | None) -> int:
+    """The ℓ1 certificate of ``cosim.studies.l1_stability`` for ``cfg``, printed (and DIR/stability_l1.json)."""
+    from ..studies.l1_stability import L1LoopBound
+    bound = L1LoopBound(cfg)
+    periods = cfg["sim.periods"]
+    c = bound.certify(draws=periods)
+    s = bound.settings
+    start = "warm start θ₀ = θ[k−1]" if s.start == "warm" else "cold start θ₀ = 0"
+    print(f"ℓ1 loop ({cfg.source}): {c.verdict.upper()}  (certified margin 1 − ρ(M) = {c.margin:.4g})")
+    print(f"  FISTA, T = {s.iterations} iteration{'s' if s.iterations > 1 else ''}, step 1/L ({s.step}), {start}: "
+          f"‖δθ[k]‖ ≤ {c.gain.alpha:.4g}·‖(2/L)Φᵀδα‖ + {c.gain.theta if s.start == 'warm' else 0.0:.4g}·‖δθ[k−1]‖")
+    print(f"  period map, ‖x‖ {c.norm}: a = ‖A_T‖ = {c.a:.4g}, γ = ‖Γ‖ = {c.gamma:.4g}, ρ(A_T) = {c.rho_open_loop:.4g}")
+    print(f"  K = {s.samples} samples: c_S = ‖(2/L) Φ_Sᵀ U_S H‖ ≤ {c.c_worst:.4g} for every sample set "
+          f"(≤ {c.c_draws_max:.4g} on this seed's {periods} draws)")
+    print(f"  ρ(M), worst sample set: {c.rho_worst:.4g};  growth of ∏ M_S along seed {cfg['sim.seed']}'s draws: "
+          f"{c.rho_draws:.4g} per period")
+    print(f"  dead zone: θ[k] = 0 for ‖x[k]‖ < R = {c.dead_zone_radius:.4g} when r = 0 (μ = {s.mu:g})")
+    e = c.envelope
+    if e is not None:
+        print(f"  along the draws, thresholds as a disturbance: the linear part's rate {e.rate:.4g} per period; "
+              f"‖x[k]‖ ≤ E_k ≤ {e.bound.max():.4g} for k ≤ {periods} (reference alone {e.nominal.max():.4g}, "
+              f"thresholds ≤ μ·{e.gain_mu.max():.4g})")
+    for r in c.reasons:
+        print(f"  - {r}")
+    print("  assumptions:")
+    for a in c.assumptions:
+        print(f"  - {a}")
+    if out is not None:
+        import json
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "stability_l1.json").write_text(json.dumps({"config": cfg.source, **c.as_dict()}, indent=2) + "\n")
+        print(f"wrote {out / 'stability_l1.json'}")
+    return 0

@@ -24,6 +24,8 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..atomic import write_bytes
 
 #: the row's columns after the point's keys, and their Arrow types (``pyarrow`` type names)
@@ -34,7 +36,7 @@ ROW_FIELDS: dict[str, str] = {
     "bit_rate_bps": "float64",
     "frames_sent": "int64", "frames_delivered": "int64", "frames_late": "int64", "frames_lost": "int64",
     "frames_rejected": "int64", "dropout_periods": "int64", "budget_dropped_groups": "int64",
-    "max_quant_error": "float64",
+    "max_quant_error": "float64", "state_growth": "float64", "max_state_norm": "float64",
     "wall_s": "float64", "recording": "string", "worker": "string", "finished_utc": "string",
 }
 #: columns that differ from run to run of the same configuration (timing, where, when, versions)
@@ -52,14 +54,35 @@ def version_columns() -> dict[str, str]:
     return {f"version_{name.replace('-', '_')}": v for name, v in versions().items()}
 
 
+def state_growth(x: list[np.ndarray]) -> tuple[float | None, float | None]:
+    """(growth, max ‖x[k]‖) of a run's states x[0..n−1].
+
+    growth = (max of ‖x[k]‖ over the second half / max over the first half)^(1/h), h = n − ⌊n/2⌋ (about the
+    distance of the two maxima): the factor per period by which the envelope of ‖x[k]‖ grows (> 1, a diverging loop: its rate)
+    or decays (< 1); ≈ 1 for a loop that stays bounded and is kept moving by the reference.  None when the
+    first half rests at x = 0 or the run has fewer than two states.
+    """
+    if len(x) < 2:
+        return None, (float(np.linalg.norm(x[0])) if x else None)
+    norms = np.linalg.norm(np.asarray(x, dtype=float), axis=1)
+    h = len(norms) // 2
+    first, second = norms[:h].max(), norms[h:].max()
+    top = float(max(first, second))
+    if not (first > 0 and np.isfinite(top)):
+        return None, top
+    return float((second / first) ** (1.0 / (len(norms) - h))), top
+
+
 def metrics(result) -> dict[str, Any]:
     """The row's metrics from a run's ``Result`` (the channel's from ``summary()["channel"]``)."""
     s = result.summary()
     ch = s.get("channel") or {}
     frames = ch.get("frames") or {}
+    growth, top = state_growth(result.x)
     row = {"verdict": result.verdict, "message": result.message, "periods_completed": result.periods,
            "rms": s["rms_error"], "average_sparsity": s["average_sparsity"],
-           "open_loop_rms": (s.get("control") or {}).get("open_loop_rms")}
+           "open_loop_rms": (s.get("control") or {}).get("open_loop_rms"),
+           "state_growth": growth, "max_state_norm": top}
     row.update({k: ch.get(k) for k in _CHANNEL})
     row.update({f"frames_{k}": frames.get(k) for k in _FRAMES})
     return row

@@ -1,0 +1,456 @@
+"""A certified sufficient condition for the stability of the ℓ1 loop (the paper's future work, issue 16).
+
+**The controller as a Lipschitz map.**  In period k the ℓ1 law (``cosim.control.controller``) runs T
+FISTA iterations (``cosim.control.fista``) on Φ = U_S G, α = U_S (r[k] − H x[k]) (weighted by √w), with
+step 1/L, from θ₀ = 0 (cold) or θ₀ = θ[k−1] (warm).  Take two runs with the same sample set S, the same
+L and μ, and inputs (α, θ₀), (α', θ₀').  With δ for their differences, each iteration is
+
+    δθ_j = prox(Q y_j + q) − prox(Q y'_j + q'),   Q = I − (2/L) ΦᵀΦ,   δq = (2/L) Φᵀ δα,
+    δy_{j+1} = (1 + β_j) δθ_j − β_j δθ_{j−1},       β_j = (t_j − 1) / t_{j+1},
+
+and every prox of the law (the soft threshold, the complex pair threshold) is nonexpansive, so
+
+    e_j ≤ ‖Q‖ f_j + ‖δq‖,    f_{j+1} ≤ (1 + β_j) e_j + β_j e_{j−1},    f_1 = e_0 = ‖δθ₀‖,
+
+for bounds e_j ≥ ‖δθ_j‖, f_j ≥ ‖δy_j‖.  The recursion is linear in (‖δq‖, ‖δθ₀‖), so after T iterations
+
+    ‖δθ_T‖ ≤ g_α ‖(2/L) Φᵀ δα‖ + g_θ ‖δθ₀‖          (``fista_gain``)
+
+with g_α, g_θ fixed by T, the momentum sequence t_j and ‖Q‖ (= 1 whenever K < N columns, the paper's
+case: ΦᵀΦ is singular).  Thresholds do not enter: the map is positively homogeneous in (α, θ₀, μ), so no
+incremental bound can depend on μ.
+
+**The loop.**  With the exact period map x[k+1] = A_T x[k] + Γ θ[k] (real coordinates, θ̂ = θ) and
+δα = −√w U_S H δx, put c_S = (2/L) w ‖G_Sᵀ H_S P^{-1/2}‖ for a fixed weighted norm ‖x‖_P = ‖P^{1/2} x‖,
+a = ‖P^{1/2} A_T P^{-1/2}‖ and γ = ‖P^{1/2} Γ‖.  The differences of two trajectories under the same
+reference and the same draws then obey the comparison system (componentwise, nonnegative)
+
+    ( ‖δx[k+1]‖_P )    ( a + γ g_α c_S   γ g_θ ) ( ‖δx[k]‖_P  )
+    (  ‖δθ[k]‖    ) ≤  (    g_α c_S        g_θ ) ( ‖δθ[k−1]‖  ) = M_S (…),        g_θ = 0 when cold.
+
+If ρ(M) < 1 for M ≥ M_S entrywise over every sample set, the loop is incrementally exponentially stable
+(any two trajectories approach each other at rate ρ(M) per period), hence input-to-state stable with
+respect to the reference: ‖x[k]‖ stays bounded for every bounded r.  ``certify`` reports the margin
+1 − ρ(M) for the worst sample set (rigorous bounds over all C(N, K) sets, ``worst_case_c``) and, as a
+finite-horizon check, the growth rate of the product of M_S along the configuration's own draws.
+
+**The bound along the draws (cold start).**  The thresholds can also be taken out exactly instead of
+bounded by a gain: prox(z) = z − e with |e_i| ≤ μ/L per coordinate (‖e_g‖₂ ≤ √2 μ/L per conjugate
+pair), so T iterations are a linear map of (α, e_1..e_T) and, cold-started,
+
+    x[k+1] = A_lin(S_k) x[k] + ΓP_T q_r[k] − Γ Σ_j W_j e_j,     A_lin(S) = A_T − ΓP_T(Q_S) (2/L) Φ_Sᵀ H_S,
+
+the linear part keeping the sign of the feedback (``linear_period``).  Along the configuration's own draws
+(state-independent: the seeded generator) ``envelope`` bounds every run of that seed and reference,
+whatever the thresholds do: ‖x[k]‖ ≤ E_k = ‖x̄[k]‖ + μ Σ_{j<k} ‖A_lin(S_{k−1}) ⋯ A_lin(S_{j+1})‖ δ_j.
+When the products decay (rate < 1) the loop is input-to-state stable along those draws with the
+thresholds as a disturbance of size μ — practical stability, the only kind an open-loop unstable plant
+can have (below).  This is what certifies loops that need the controller to be stable; it is finite-
+horizon and per seed, and warm start (θ[k−1] adds N states) is outside it.
+
+**The necessary side.**  Cold (or warm from θ[k−1] = 0), FISTA returns exactly 0 while ‖2Φᵀα‖_∞ ≤ μ:
+for r = 0 that holds for every ‖x‖₂ < R = μ / (2 w max_S ‖G_Sᵀ H_S‖_{2→∞}) (``dead_zone_radius``).  Near
+x = 0 the loop is then the open loop, so if ρ(A_T) ≥ 1 the equilibrium is not asymptotically stable
+whatever the other settings — the ℓ1 loop can at best be practically stable around an open-loop
+unstable plant, at amplitudes beyond ~R.  With the reference, |r(t)| ≤ r_max, the same holds on a smaller
+ball; when μ is so large that it reaches past ``sim.divergence_bound`` every run from inside it diverges:
+the verdict ``unstable``.
+
+Verdicts (``certify``), strongest first: ``certified`` (ρ(M) < 1 over every sample set), ``unstable``,
+``bounded on its draws`` (the envelope's rate < 1), ``not certified``.
+
+Assumptions (printed by ``cosim stability --method l1``): the plant is the LTI model (A, b, c, d) of the
+configuration, stepped exactly; θ̂[k] = θ[k] (no loss, delay, quantisation or budget on the link); the
+sample draws do not depend on the state (they come from the seeded generator).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..config import Config, ConfigError
+from ..model.basis import sample_times
+
+
+class CertificateError(ConfigError):
+    """The configuration is outside what the certificate handles; the message says what and what to do."""
+
+
+@dataclass(frozen=True)
+class FistaGain:
+    """‖δθ_T‖ ≤ alpha ‖(2/L) Φᵀ δα‖ + theta ‖δθ₀‖ for T FISTA iterations (module docstring)."""
+    alpha: float
+    theta: float
+
+
+def fista_gain(iterations: int, q_norm: float = 1.0) -> FistaGain:
+    """The recursion e_j ≤ ‖Q‖ f_j + ‖δq‖, f_{j+1} ≤ (1+β_j) e_j + β_j e_{j−1}, run for each unit source."""
+    if iterations < 1:
+        raise CertificateError(f"control.iterations = {iterations}: the certificate needs at least one iteration")
+    gains = []
+    for dq, e0 in ((1.0, 0.0), (0.0, 1.0)):
+        t, e_prev, f = 1.0, e0, e0
+        for _ in range(iterations):
+            e = q_norm * f + dq
+            t_next = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
+            beta = (t - 1.0) / t_next
+            f = (1.0 + beta) * e + beta * e_prev
+            e_prev, t = e, t_next
+        gains.append(float(e_prev))
+    return FistaGain(*gains)
+
+
+def spectral_radius(M: np.ndarray) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(M))))
+
+
+def _spectral_norm(M: np.ndarray) -> float:
+    return float(np.linalg.norm(M, 2)) if M.size else 0.0
+
+
+@dataclass
+class Certificate:
+    """What ``certify`` found; ``verdict`` is ``certified``, ``bounded on its draws``, ``unstable`` or
+    ``not certified`` (module docstring)."""
+    verdict: str
+    margin: float                  # 1 − ρ(M) for the worst sample set (negative: not certified)
+    rho_worst: float
+    rho_draws: float | None        # growth rate per period of ∏ M_S along the configuration's draws
+    gain: FistaGain
+    a: float
+    gamma: float
+    c_worst: float
+    c_draws_max: float | None
+    rho_open_loop: float           # ρ(A_T)
+    dead_zone_radius: float
+    norm: str                      # which ‖x‖_P was used
+    envelope: "Envelope | None"    # the input-to-state bound along the draws (cold start), or None
+    reasons: list[str] = field(default_factory=list)
+    assumptions: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        d = {k: v for k, v in self.__dict__.items() if k not in ("gain", "envelope")}
+        d["gain_alpha"], d["gain_theta"] = self.gain.alpha, self.gain.theta
+        if self.envelope is not None:
+            e = self.envelope
+            d["envelope"] = {"rate": e.rate, "bound_max": float(e.bound.max()),
+                             "nominal_max": float(e.nominal.max()), "threshold_gain_max": float(e.gain_mu.max())}
+        return d
+
+
+ASSUMPTIONS = [
+    "the plant is the configuration's LTI model (plant.A, plant.b, plant.c, plant.d) with its exact period map "
+    "x[k+1] = A_T x[k] + Γ θ[k]",
+    "the actuator plays θ[k] itself: no loss, delay, quantisation or budget on the link",
+    "the K sample indices are drawn independently of the state (the seeded generator), as in the runs",
+    "certified = incrementally exponentially stable: two trajectories under the same reference and draws "
+    "approach each other at rate ρ(M), so x stays bounded for every bounded reference",
+]
+
+
+class L1LoopBound:
+    """The controller's rows and the period map of a configuration, and the certificate's constants."""
+
+    def __init__(self, cfg: Config):
+        from ..assemble import build_plant_model, control_settings
+        from ..control.controller import Controller
+        from ..model.lti import PeriodModel
+        s = control_settings(cfg)
+        if s.method != "l1":
+            s = replace(s, method="l1")
+        if s.delay_compensation != "none":
+            raise CertificateError(f"control.delay_compensation = {s.delay_compensation!r}: the certificate covers "
+                                   "the paper's problem (θ[k] acts from kT on); set it to 'none'")
+        if cfg["plant.fmu"] and cfg["plant.model_source"] != "config":
+            raise CertificateError(f"plant.fmu = {cfg['plant.fmu']!r}: the certificate needs the plant as (A, b, c, d); "
+                                   "give them in plant.A … plant.d and set plant.model_source = 'config'")
+        plant, basis, dac = build_plant_model(cfg)
+        with np.errstate(all="ignore"):
+            model = PeriodModel(plant, replace(dac, basis=replace(basis, kind="real")))
+            A_T, Gamma = np.array(model.A_T), np.array(model.Gamma_T)
+            times = sample_times(basis.period, basis.n_coeffs, s.grid)
+            maps = (("A_T = e^{A T}", A_T), ("Γ_T (the state at T for each basis function)", Gamma),
+                    ("G (the forced response on the sample grid)", model.G(times)),
+                    ("H (the free response on the sample grid)", model.H(times)))
+            for name, M in maps:
+                # 1e150: the law squares these (ΦᵀΦ, L = 2‖Φ‖²); beyond it a finite map still overflows
+                if not (np.all(np.isfinite(M)) and np.abs(M).max(initial=0.0) < 1e150):
+                    raise CertificateError(
+                        f"the exact period map is not finite: {name} has non-finite (or overflowing, ≥ 1e150) "
+                        f"entries (plant.A = {cfg['plant.A']}, sim.period = {basis.period:g} s; ‖A‖·T = "
+                        f"{np.linalg.norm(plant.A, 2) * basis.period:.3g}). The certificate needs finite A_T, Γ, G "
+                        "and H: check plant.A, or shorten sim.period")
+        self.settings = s
+        from ..assemble import reference_function
+        self.controller = Controller(model, s, reference_function(cfg), cfg["sim.seed"])
+        ctl = self.controller
+        self.w = ctl.w_l1
+        self.x0 = np.array(cfg["plant.x0"], dtype=float)
+        self.r_max = abs(cfg["reference.offset"]) + sum(abs(a) for a, _ in cfg["reference.sin"] + cfg["reference.cos"])
+        self.G, self.H = np.array(ctl.G), np.array(ctl.H)      # the law's rows, weighted by √w
+        self.A_T, self.Gamma = A_T, Gamma
+        self.L_bound = ctl.L_bound
+        self.kind = basis.kind
+        self.periods = cfg["sim.periods"]
+        self.divergence_bound = cfg["sim.divergence_bound"]
+        self.n = self.G.shape[1]
+        self.seed = cfg["sim.seed"]
+        self._draws: dict[tuple, list[tuple[float, float]]] = {}
+
+    # -- per sample set ---------------------------------------------------------------------------
+    def L(self, S: np.ndarray) -> float:
+        from ..control.fista import lipschitz
+        return lipschitz(self.G[S]) if self.settings.step == "sampled" else self.L_bound
+
+    def q_norm(self, S: np.ndarray) -> float:
+        """‖I − (2/L) Φ_SᵀΦ_S‖: 1 whenever K < N (ΦᵀΦ is singular, and 2λmax ≤ L keeps the rest in [0, 1])."""
+        if len(S) < self.n:
+            return 1.0
+        Phi = self.G[S]
+        lam = np.linalg.eigvalsh(Phi.T @ Phi)
+        lo = lam[0] if len(S) >= self.n else 0.0
+        L = self.L(S)
+        return float(max(abs(1.0 - 2.0 * lam[-1] / L), abs(1.0 - 2.0 * lo / L)))
+
+    def c(self, S: np.ndarray, P_half_inv: np.ndarray) -> float:
+        """c_S = (2/L) ‖Φ_Sᵀ U_S H P^{-1/2}‖: ‖(2/L) Φᵀ δα‖ per unit ‖δx‖_P."""
+        return 2.0 / self.L(S) * _spectral_norm(self.G[S].T @ (self.H[S] @ P_half_inv))
+
+    def worst_case_c(self, P_half_inv: np.ndarray) -> float:
+        """An upper bound of c_S over every K-subset S of the N grid rows.
+
+        c_S ≤ (2/L) ‖G_S‖ ‖H̃_S‖ with ‖H̃_S‖² ≤ min(‖H̃‖², Σ of the K largest ‖h̃_i‖²); with the sampled
+        step L = 2‖G_S‖², and ‖G_S‖ ≥ max(K-th smallest ‖g_i‖, (Σ of the K smallest ‖g_i‖² / min(K, n))^½)
+        because ‖G_S‖² ≥ ‖G_S‖_F² / rank; with the bound step L = 2‖G‖² and ‖G_S‖² ≤ min(‖G‖², Σ of the K
+        largest ‖g_i‖²) (a row subset, and ‖·‖ ≤ ‖·‖_F).
+        """
+        K = self.settings.samples
+        Ht = self.H @ P_half_inv
+        h2 = np.sort(np.einsum("ij,ij->i", Ht, Ht))[::-1]
+        H_S = np.sqrt(min(_spectral_norm(Ht) ** 2, h2[:K].sum()))
+        if self.settings.step == "sampled":
+            g2 = np.sort(np.einsum("ij,ij->i", self.G, self.G))
+            G_min = max(np.sqrt(g2[K - 1]), np.sqrt(g2[:K].sum() / min(K, self.n)))
+            return float(H_S / G_min) if G_min > 0 else np.inf
+        g2 = np.sort(np.einsum("ij,ij->i", self.G, self.G))[::-1]
+        G_max = min(_spectral_norm(self.G), np.sqrt(g2[:K].sum()))
+        return float(2.0 / self.L_bound * G_max * H_S)
+
+    def dead_zone_radius(self, mu: float | None = None, r_max: float = 0.0) -> float:
+        """R: FISTA returns 0 (cold) for every S and every ‖x‖₂ < R while |r(t)| ≤ r_max (module docstring).
+
+        ‖2Φᵀα‖_∞ ≤ μ is implied by 2 (r_max √w max_j Σ_{i∈S} |G_ij| + max_j Σ_{i∈S} |G_ij| ‖h_i‖ ‖x‖) ≤ μ,
+        each sum bounded over S by the K largest terms of its column j (G, H the law's weighted rows).
+        """
+        K = self.settings.samples
+        mu = self.settings.mu if mu is None else mu
+        top = lambda terms: float(np.sort(terms, axis=0)[::-1][:K].sum(axis=0).max())   # noqa: E731
+        worst = top(np.abs(self.G) * np.linalg.norm(self.H, axis=1)[:, None])     # N × n: |G_ij| ‖h_i‖
+        free = mu - 2.0 * r_max * self.w * top(np.abs(self.G))
+        if free <= 0.0:
+            return 0.0
+        return free / (2.0 * worst) if worst > 0 else np.inf
+
+    def draws(self, periods: int) -> list[np.ndarray]:
+        """The sample sets the configuration's run draws, period by period (same generator, same seed)."""
+        return [self.controller.draw_samples() for _ in range(periods)]
+
+    # -- the input-to-state bound along the draws (cold start) ------------------------------------
+    def linear_period(self, S: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """(A_lin, ΓP_T, δ, L) of one cold-started period on sample set S (the module docstring's ISS part).
+
+        FISTA with the thresholds taken out is linear: θ_j = z_j − e_j, e_j = z_j − prox(z_j), so
+        θ_T = P_T q − Σ_j W_j e_j for q = (2/L)Φᵀα.  ΓP_T and every ΓW_j come from one adjoint pass of
+        s_j = (θ_j, θ_{j−1}) = M_{j−1} s_{j−1} + (q − e_j, 0), M = [[(1+β)Q, −βQ], [I, 0]], backwards from
+        [Γ, 0].  Each e_j has |e_ji| ≤ μ/L (a real coordinate, the complex θ₀) or ‖e_jg‖₂ ≤ √2 μ/L (a
+        conjugate pair), so ‖Γ Σ_j W_j e_j‖ ≤ μ δ with δ = (1/L) Σ_j Σ_g r_g ‖ΓW_j[:, g]‖_F.
+        With q = (2/L)Φᵀ(√w r_S) − B x, B = (2/L) Φᵀ H_S:  x[k+1] = A_lin x[k] + ΓP_T q_r − Γ Σ W_j e_j.
+        """
+        Phi = self.G[S]
+        L = self.L(S)
+        Q = (Phi.T @ Phi) * (-2.0 / L)
+        Q.flat[:: self.n + 1] += 1.0
+        betas, t = [0.0], 1.0                       # β₀ = 0: y₁ = θ₀
+        for _ in range(iterations - 1):
+            t_next = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
+            betas.append((t - 1.0) / t_next)
+            t = t_next
+        lam_a, lam_b = self.Gamma.copy(), np.zeros_like(self.Gamma)
+        gamma_p = np.zeros_like(self.Gamma)
+        delta = 0.0
+        for j in range(iterations, 0, -1):           # λ⁽ʲ⁾ is the weight of what enters s_j
+            gamma_p += lam_a
+            delta += self._group_norms(lam_a)
+            beta = betas[j - 1]
+            aq = lam_a @ Q
+            lam_a, lam_b = (1.0 + beta) * aq + lam_b, -beta * aq
+        B = (2.0 / L) * (Phi.T @ self.H[S])
+        return self.A_T - gamma_p @ B, gamma_p, delta / L, L
+
+    def _group_norms(self, W: np.ndarray) -> float:
+        """Σ_g r_g ‖W[:, g]‖_F over the prox's groups (r = 1 for a coordinate or θ₀, √2 for a pair)."""
+        if self.kind == "real":
+            return float(np.sqrt(np.einsum("ij,ij->j", W, W)).sum())
+        pairs = np.sqrt(np.einsum("ij,ij->j", W[:, 1:], W[:, 1:]).reshape(-1, 2).sum(axis=1))
+        return float(np.linalg.norm(W[:, 0]) + np.sqrt(2.0) * pairs.sum())
+
+    def envelope(self, periods: int, iterations: int | None = None, mu: float | None = None) -> Envelope:
+        """E_k ≥ ‖x[k]‖₂ for the cold-started loop of this configuration (its x(0), reference and draws).
+
+        x̄[k+1] = A_k x̄[k] + ΓP_T q_r[k] from x̄[0] = x(0) is the linear part; the thresholds add at most
+        ε̄_k = μ Σ_{j<k} ‖A_{k−1} ⋯ A_{j+1}‖ δ_j, so ‖x[k]‖ ≤ ‖x̄[k]‖ + ε̄_k whatever the thresholds do.
+        """
+        T = iterations or self.settings.iterations
+        mu = self.settings.mu if mu is None else mu
+        key = ("envelope", periods, T)
+        if key not in self._draws:
+            self.controller.rng = np.random.default_rng(self.seed)
+            nx = self.A_T.shape[0]
+            x = self.x0.copy()
+            nominal, gain = np.zeros(periods + 1), np.zeros(periods + 1)
+            nominal[0] = np.linalg.norm(x)
+            trans = np.zeros((periods, nx, nx))          # trans[j] = A_k ⋯ A_{j+1} after period k
+            deltas = np.zeros(periods)
+            log_rate, prod = 0.0, np.eye(nx)
+            for k in range(periods):
+                S = self.controller.draw_samples()
+                A, gamma_p, deltas[k], L = self.linear_period(S, T)
+                r = self.controller.reference_samples(k)[S]
+                x = A @ x + gamma_p @ ((2.0 / L) * (self.G[S].T @ (self.w * r)))
+                np.matmul(A, trans[:k], out=trans[:k])
+                trans[k] = np.eye(nx)
+                nominal[k + 1] = np.linalg.norm(x)
+                gain[k + 1] = float(_norms(trans[: k + 1]) @ deltas[: k + 1])
+                prod = A @ prod
+                scale = np.linalg.norm(prod, 2)
+                if not scale > 0.0:
+                    log_rate, prod = -np.inf, np.eye(nx)
+                else:
+                    log_rate += np.log(scale)
+                    prod /= scale
+            self._draws[key] = (float(np.exp(log_rate / periods)), nominal, gain)
+        rate, nominal, gain = self._draws[key]
+        return Envelope(rate, nominal + mu * gain, nominal, gain)
+
+    # -- the certificate --------------------------------------------------------------------------
+    def norms(self) -> dict[str, np.ndarray]:
+        """Candidate P^{1/2} for ‖x‖_P: the identity, and (A_T stable) the discrete Lyapunov P of A_T."""
+        from scipy.linalg import solve_discrete_lyapunov
+        nx = self.A_T.shape[0]
+        out = {"euclidean": np.eye(nx)}
+        if spectral_radius(self.A_T) < 1.0:
+            P = solve_discrete_lyapunov(self.A_T.T, np.eye(nx))      # A_Tᵀ P A_T − P = −I
+            w, V = np.linalg.eigh(0.5 * (P + P.T))
+            out["lyapunov"] = (V * np.sqrt(w)) @ V.T
+        return out
+
+    def draw_constants(self, periods: int, P_half_inv: np.ndarray) -> list[tuple[float, float]]:
+        """(‖Q_S‖, c_S) for each of the first ``periods`` draws of the configuration's seed (kept: the draws
+        do not depend on the iterations or the start, so one replay serves them all)."""
+        key = (periods, P_half_inv.tobytes())
+        if key not in self._draws:
+            self.controller.rng = np.random.default_rng(self.seed)
+            self._draws[key] = [(self.q_norm(S), self.c(S, P_half_inv)) for S in self.draws(periods)]
+        return self._draws[key]
+
+    def certify(self, draws: int | None = None, iterations: int | None = None, start: str | None = None,
+                mu: float | None = None) -> Certificate:
+        """The worst-case margin over the candidate norms, the draws' rate, the dead zone and the verdict;
+        ``iterations``, ``start`` and ``mu`` replace the configuration's (the rest of the law is the same)."""
+        s = replace(self.settings, iterations=iterations or self.settings.iterations,
+                    start=start or self.settings.start, mu=self.settings.mu if mu is None else mu)
+        gain = fista_gain(s.iterations, 1.0)
+        gamma_theta = gain.theta if s.start == "warm" else 0.0
+        best = None
+        for name, Ph in self.norms().items():
+            Pi = np.linalg.inv(Ph)
+            a = _spectral_norm(Ph @ self.A_T @ Pi)
+            gamma = _spectral_norm(Ph @ self.Gamma)
+            c = self.worst_case_c(Pi)
+            rho = spectral_radius(comparison_matrix(a, gamma, gain.alpha * c, gamma_theta))
+            if best is None or rho < best[0]:
+                best = (rho, name, Ph, Pi, a, gamma, c)
+        rho, name, Ph, Pi, a, gamma, c = best
+        rho_draws = c_max = None
+        if draws:
+            constants = self.draw_constants(draws, Pi)
+            gains = {q: fista_gain(s.iterations, q) for q in {q for q, _ in constants}}
+            Ms = [comparison_matrix(a, gamma, gains[q].alpha * c_S, gains[q].theta if s.start == "warm" else 0.0)
+                  for q, c_S in constants]
+            rho_draws, c_max = product_rate(Ms), float(max(c_S for _, c_S in constants))
+        rho_A = spectral_radius(self.A_T)
+        R = self.dead_zone_radius(s.mu)
+        R_ref = self.dead_zone_radius(s.mu, self.r_max)
+        env = self.envelope(draws, s.iterations, s.mu) if draws and s.start == "cold" else None
+        reasons = []
+        if rho < 1.0:
+            verdict = "certified"
+            reasons.append(f"ρ(M) = {rho:.4g} < 1 for every sample set: incrementally exponentially stable")
+        elif rho_A >= 1.0 and s.mu > 0 and R_ref >= self.divergence_bound:
+            verdict = "unstable"
+            reasons.append(f"ρ(A_T) = {rho_A:.4g} ≥ 1 and, with this reference (|r| ≤ {self.r_max:g}), FISTA returns "
+                           f"θ = 0 for every ‖x‖ < {R_ref:.3g}, beyond sim.divergence_bound = "
+                           f"{self.divergence_bound:g}: a run from there is the open loop until it is stopped")
+        elif env is not None and env.bounded:
+            verdict = "bounded on its draws"
+            reasons.append(f"along seed {self.seed}'s {draws} draws the linear part decays at {env.rate:.4g} per period "
+                           f"and ‖x[k]‖ ≤ E_k ≤ {env.bound.max():.4g} (of which the thresholds ≤ "
+                           f"{s.mu * env.gain_mu.max():.4g} = μ·{env.gain_mu.max():.4g})")
+        else:
+            verdict = "not certified"
+            reasons.append(f"ρ(M) = {rho:.4g} ≥ 1: the incremental condition does not hold (the loop may still be "
+                           "stable: the bound is conservative)")
+            if env is not None:
+                reasons.append(f"along seed {self.seed}'s draws the linear part grows at {env.rate:.4g} per period")
+        if rho_A >= 1.0:
+            reasons.append(f"ρ(A_T) = {rho_A:.4g} ≥ 1: no gain bound certifies it (a ≥ ρ(A_T) whatever the controller "
+                           f"does), and with μ > 0 x = 0 is not asymptotically stable: θ = 0 for ‖x‖ < R = {R:.3g} "
+                           "(r = 0), where the loop is the open loop; at best it is practically stable")
+        if s.start == "warm":
+            reasons.append(f"warm start: g_θ = {gain.theta:.4g} ≥ 1 (θ[k−1]'s part in the null space of Φ_S passes "
+                           "FISTA unchanged), so no one-period contraction on (x, θ[k−1]) is certified, and the "
+                           "bound along the draws covers the cold start only (θ[k−1] would add N states)")
+        return Certificate(verdict, 1.0 - rho, rho, rho_draws, gain, a, gamma, c, c_max, rho_A, R, name, env,
+                           reasons, list(ASSUMPTIONS))
+
+
+@dataclass
+class Envelope:
+    """The input-to-state bound of the cold-started loop along a draw sequence (``L1LoopBound.envelope``)."""
+    rate: float                    # ‖Φ(n, 0)‖^{1/n}: the linear part's growth per period along the draws
+    bound: np.ndarray              # E_k ≥ ‖x[k]‖₂, k = 0..n
+    nominal: np.ndarray            # ‖x̄[k]‖₂: the linear part driven by the reference alone
+    gain_mu: np.ndarray            # ε̄_k / μ: the thresholds' share, per unit μ
+
+    @property
+    def bounded(self) -> bool:
+        return bool(self.rate < 1.0)
+
+
+def comparison_matrix(a: float, gamma: float, gc: float, g_theta: float) -> np.ndarray:
+    """M_S of the module docstring from a, γ, g_α c_S and g_θ."""
+    return np.array([[a + gamma * gc, gamma * g_theta], [gc, g_theta]])
+
+
+def _norms(M: np.ndarray) -> np.ndarray:
+    """Spectral norms of a stack of square matrices (2 × 2 in closed form: the plants of this project)."""
+    if M.shape[1:] != (2, 2):
+        return np.linalg.norm(M, 2, axis=(1, 2))
+    a, b, c, d = M[:, 0, 0], M[:, 0, 1], M[:, 1, 0], M[:, 1, 1]
+    f = a * a + b * b + c * c + d * d
+    det = a * d - b * c
+    return np.sqrt(0.5 * (f + np.sqrt(np.maximum(f * f - 4.0 * det * det, 0.0))))
+
+
+def product_rate(Ms: list[np.ndarray]) -> float:
+    """‖M_{n−1} ⋯ M_0‖_∞^{1/n}: the per-period growth of the comparison system along a draw sequence."""
+    v, log = np.ones(2), 0.0
+    for M in Ms:
+        v = M @ v
+        s = v.max()
+        if s <= 0.0:
+            return 0.0
+        log += np.log(s)
+        v /= s
+    return float(np.exp(log / len(Ms)))
