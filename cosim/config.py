@@ -311,6 +311,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     "unstable": {"plant.A": [[0.0, 1.0], [0.5, -4.9]]},
     # … and a lightly damped resonance between the reference's 5 and 10 rad/s (ω = 7 rad/s, ζ = 0.005)
     "resonant": {"plant.A": [[0.0, 1.0], [-49.0, -0.07]]},
+    # … and a slow, well-damped plant (poles −1, −2, y = x₁), where the small-gain certificate holds for
+    # few iterations (docs/stability.md)
+    "slow": {"plant.A": [[0.0, 1.0], [-2.0, -3.0]], "plant.c": [1.0, 0.0]},
 }
 
 

@@ -2,7 +2,8 @@
 
     cosim run [PRESET | FILE.toml] [--method l1|l2|l2-truncated] [--set key=value ...] [--out DIR] [--view]
     cosim view DIR      open the rerun viewer on a finished run
-    cosim stability [PRESET | FILE.toml] [--set ...] [--out DIR]
+    cosim stability [PRESET | FILE.toml] [--set ...] [--out DIR] [--method l2|l1]   L2 ρ(F), or the ℓ1 certificate
+    cosim stability-map SPEC.toml ...                   the ℓ1 loop's stability map (runs + certificate + L2)
     cosim frame [PRESET | FILE.toml] [--k 50 | --theta JSON]   the wire layout of θ[k]'s frames
     cosim hil [PRESET | FILE.toml] [--time-scale S]    controller and plant as processes over UDP
     cosim node plant|controller ...                    one node of a HIL run
@@ -30,10 +31,12 @@ import warnings
 from typing import Iterator
 
 from ..config import ConfigError
-from . import delays, figures, frame, hil, keys, node, probe, reproduce, run, stability, sweep, tradeoff, view
+from . import (delays, figures, frame, hil, keys, node, probe, reproduce, run, stability, stability_map, sweep,
+               tradeoff, view)
 
 #: the order of ``cosim --help``
-COMMANDS = (run, view, stability, frame, keys, probe, figures, reproduce, delays, sweep, tradeoff, node, hil)
+COMMANDS = (run, view, stability, stability_map, frame, keys, probe, figures, reproduce, delays, sweep, tradeoff,
+            node, hil)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -6,6 +6,7 @@ with ``--method l1`` the certified sufficient condition of the ℓ1 loop (``cosi
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from .args import add_config_args, config_from_args
@@ -31,6 +32,10 @@ def cmd_stability(args) -> int:
     from ..studies.stability import L2LoopMap, critical_mu2, plot_radius, radius_curve
     cfg = config_from_args(args)
     if args.method == "l1":
+        if args.delay:
+            print("cosim stability: --delay is the L2 loop's delay study; the ℓ1 certificate assumes no delay "
+                  "(θ[k] acts from kT on): drop one of --delay, --method l1", file=sys.stderr)
+            return 2
         return l1_report(cfg, Path(args.out) if args.out else None)
     mus = np.logspace(-6, -1, 121)
     curves, report = {}, {}
@@ -100,7 +105,8 @@ def l1_report(cfg, out: Path | None) -> int:
     c = bound.certify(draws=periods)
     s = bound.settings
     start = "warm start θ₀ = θ[k−1]" if s.start == "warm" else "cold start θ₀ = 0"
-    print(f"ℓ1 loop ({cfg.source}): {c.verdict.upper()}  (certified margin 1 − ρ(M) = {c.margin:.4g})")
+    print(f"ℓ1 loop ({cfg.source}): {c.verdict.upper()}  (certified margin 1 − ρ(M) = {c.margin:.4g} for the worst "
+          "sample set; > 0 certifies)")
     print(f"  FISTA, T = {s.iterations} iteration{'s' if s.iterations > 1 else ''}, step 1/L ({s.step}), {start}: "
           f"‖δθ[k]‖ ≤ {c.gain.alpha:.4g}·‖(2/L)Φᵀδα‖ + {c.gain.theta if s.start == 'warm' else 0.0:.4g}·‖δθ[k−1]‖")
     print(f"  period map, ‖x‖ {c.norm}: a = ‖A_T‖ = {c.a:.4g}, γ = ‖Γ‖ = {c.gamma:.4g}, ρ(A_T) = {c.rho_open_loop:.4g}")

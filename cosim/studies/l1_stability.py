@@ -46,10 +46,12 @@ whatever the thresholds do: ‖x[k]‖ ≤ E_k = ‖x̄[k]‖ + μ Σ_{j<k} ‖A
 When the products decay (rate < 1) the loop is input-to-state stable along those draws with the
 thresholds as a disturbance of size μ — practical stability, the only kind an open-loop unstable plant
 can have (below).  This is what certifies loops that need the controller to be stable; it is finite-
-horizon and per seed, and warm start (θ[k−1] adds N states) is outside it.
+horizon and per seed, and warm start is outside it: with the thresholds out, θ[k−1]'s part that neither
+Γ nor Φ_S sees is kept (eigenvalue 1), so only the thresholds bound it.
 
 **The necessary side.**  Cold (or warm from θ[k−1] = 0), FISTA returns exactly 0 while ‖2Φᵀα‖_∞ ≤ μ:
-for r = 0 that holds for every ‖x‖₂ < R = μ / (2 w max_S ‖G_Sᵀ H_S‖_{2→∞}) (``dead_zone_radius``).  Near
+for r = 0 that holds, whatever S, for every ‖x‖₂ < R = μ / (2 max_j Σ_{K largest i} |G̃_ij| ‖h̃_i‖) (G̃, H̃
+the law's weighted rows, so ‖G̃_Sᵀ H̃_S x‖_∞ ≤ R⁻¹ μ/2 ‖x‖; ``dead_zone_radius``).  Near
 x = 0 the loop is then the open loop, so if ρ(A_T) ≥ 1 the equilibrium is not asymptotically stable
 whatever the other settings — the ℓ1 loop can at best be practically stable around an open-loop
 unstable plant, at amplitudes beyond ~R.  With the reference, |r(t)| ≤ r_max, the same holds on a smaller
@@ -57,7 +59,8 @@ ball; when μ is so large that it reaches past ``sim.divergence_bound`` every ru
 the verdict ``unstable``.
 
 Verdicts (``certify``), strongest first: ``certified`` (ρ(M) < 1 over every sample set), ``unstable``,
-``bounded on its draws`` (the envelope's rate < 1), ``not certified``.
+``bounded on its draws`` (the envelope's rate < 1 and E_k below ``sim.divergence_bound``: that seed's run
+provably never diverges), ``not certified``.
 
 Assumptions (printed by ``cosim stability --method l1``): the plant is the LTI model (A, b, c, d) of the
 configuration, stepped exactly; θ̂[k] = θ[k] (no loss, delay, quantisation or budget on the link); the
@@ -196,6 +199,7 @@ class L1LoopBound:
         self.divergence_bound = cfg["sim.divergence_bound"]
         self.n = self.G.shape[1]
         self.seed = cfg["sim.seed"]
+        self.outside = outside_assumptions(cfg)
         self._draws: dict[tuple, list[tuple[float, float]]] = {}
 
     # -- per sample set ---------------------------------------------------------------------------
@@ -305,33 +309,44 @@ class L1LoopBound:
         mu = self.settings.mu if mu is None else mu
         key = ("envelope", periods, T)
         if key not in self._draws:
-            self.controller.rng = np.random.default_rng(self.seed)
-            nx = self.A_T.shape[0]
-            x = self.x0.copy()
-            nominal, gain = np.zeros(periods + 1), np.zeros(periods + 1)
-            nominal[0] = np.linalg.norm(x)
-            trans = np.zeros((periods, nx, nx))          # trans[j] = A_k ⋯ A_{j+1} after period k
-            deltas = np.zeros(periods)
-            log_rate, prod = 0.0, np.eye(nx)
-            for k in range(periods):
-                S = self.controller.draw_samples()
-                A, gamma_p, deltas[k], L = self.linear_period(S, T)
-                r = self.controller.reference_samples(k)[S]
-                x = A @ x + gamma_p @ ((2.0 / L) * (self.G[S].T @ (self.w * r)))
-                np.matmul(A, trans[:k], out=trans[:k])
-                trans[k] = np.eye(nx)
-                nominal[k + 1] = np.linalg.norm(x)
-                gain[k + 1] = float(_norms(trans[: k + 1]) @ deltas[: k + 1])
-                prod = A @ prod
-                scale = np.linalg.norm(prod, 2)
-                if not scale > 0.0:
-                    log_rate, prod = -np.inf, np.eye(nx)
-                else:
-                    log_rate += np.log(scale)
-                    prod /= scale
-            self._draws[key] = (float(np.exp(log_rate / periods)), nominal, gain)
+            with np.errstate(over="ignore", invalid="ignore"):      # a diverging linear part: inf, not a bound
+                self._draws[key] = self._envelope(periods, T)
         rate, nominal, gain = self._draws[key]
-        return Envelope(rate, nominal + mu * gain, nominal, gain)
+        with np.errstate(over="ignore"):
+            bound = nominal + mu * gain
+        return Envelope(rate, bound, nominal, gain, self.divergence_bound)
+
+    def _envelope(self, periods: int, T: int) -> tuple[float, np.ndarray, np.ndarray]:
+        """(rate, ‖x̄[k]‖, ε̄_k / μ) for ``envelope``; NaN from an overflow is read as ∞."""
+        self.controller.rng = np.random.default_rng(self.seed)
+        nx = self.A_T.shape[0]
+        x = self.x0.copy()
+        nominal, gain = np.zeros(periods + 1), np.zeros(periods + 1)
+        nominal[0] = np.linalg.norm(x)
+        trans = np.zeros((periods, nx, nx))          # trans[j] = A_k ⋯ A_{j+1} after period k
+        deltas = np.zeros(periods)
+        log_rate, prod = 0.0, np.eye(nx)
+        for k in range(periods):
+            S = self.controller.draw_samples()
+            A, gamma_p, deltas[k], L = self.linear_period(S, T)
+            r = self.controller.reference_samples(k)[S]
+            x = A @ x + gamma_p @ ((2.0 / L) * (self.G[S].T @ (self.w * r)))
+            np.matmul(A, trans[:k], out=trans[:k])
+            trans[k] = np.eye(nx)
+            nominal[k + 1] = np.linalg.norm(x)
+            gain[k + 1] = float(_norms(trans[: k + 1]) @ deltas[: k + 1])
+            prod = A @ prod
+            scale = np.linalg.norm(prod, 2)
+            if not np.isfinite(scale):                 # an overflowing period map: no bound
+                log_rate, prod = np.inf, np.eye(nx)
+            elif scale == 0.0:                         # the linear part forgot x entirely
+                log_rate, prod = -np.inf, np.eye(nx)
+            else:
+                log_rate += np.log(scale)
+                prod /= scale
+        rate = float(np.exp(log_rate / periods))
+        return (np.inf if np.isnan(rate) else rate, np.nan_to_num(nominal, nan=np.inf),
+                np.nan_to_num(gain, nan=np.inf))
 
     # -- the certificate --------------------------------------------------------------------------
     def norms(self) -> dict[str, np.ndarray]:
@@ -395,22 +410,30 @@ class L1LoopBound:
         elif env is not None and env.bounded:
             verdict = "bounded on its draws"
             reasons.append(f"along seed {self.seed}'s {draws} draws the linear part decays at {env.rate:.4g} per period "
-                           f"and ‖x[k]‖ ≤ E_k ≤ {env.bound.max():.4g} (of which the thresholds ≤ "
-                           f"{s.mu * env.gain_mu.max():.4g} = μ·{env.gain_mu.max():.4g})")
+                           f"and ‖x[k]‖ ≤ E_k ≤ {env.bound.max():.4g} < sim.divergence_bound (of which the "
+                           f"thresholds ≤ {s.mu * env.gain_mu.max():.4g} = μ·{env.gain_mu.max():.4g})")
         else:
             verdict = "not certified"
             reasons.append(f"ρ(M) = {rho:.4g} ≥ 1: the incremental condition does not hold (the loop may still be "
                            "stable: the bound is conservative)")
             if env is not None:
-                reasons.append(f"along seed {self.seed}'s draws the linear part grows at {env.rate:.4g} per period")
+                reasons.append(f"along seed {self.seed}'s draws the linear part changes ‖x‖ by {env.rate:.4g} per "
+                               f"period and the envelope reaches {env.bound.max():.4g}: not bounded below "
+                               f"sim.divergence_bound = {self.divergence_bound:g}")
         if rho_A >= 1.0:
             reasons.append(f"ρ(A_T) = {rho_A:.4g} ≥ 1: no gain bound certifies it (a ≥ ρ(A_T) whatever the controller "
                            f"does), and with μ > 0 x = 0 is not asymptotically stable: θ = 0 for ‖x‖ < R = {R:.3g} "
                            "(r = 0), where the loop is the open loop; at best it is practically stable")
         if s.start == "warm":
+            kept = self.n - s.samples - self.A_T.shape[0]
             reasons.append(f"warm start: g_θ = {gain.theta:.4g} ≥ 1 (θ[k−1]'s part in the null space of Φ_S passes "
-                           "FISTA unchanged), so no one-period contraction on (x, θ[k−1]) is certified, and the "
-                           "bound along the draws covers the cold start only (θ[k−1] would add N states)")
+                           "FISTA unchanged), so no one-period contraction on (x, θ[k−1]) is certified; nor is an "
+                           "envelope: with the thresholds taken out, every period's map of (x, θ[k−1]) keeps the "
+                           f"{max(kept, 0)}-dimensional (N − K − n_x) part of θ[k−1] that neither Γ nor Φ_S sees "
+                           "(eigenvalue 1), so only the thresholds bound it; the envelope covers the cold start")
+        if self.outside:
+            reasons.append("this configuration is outside the assumptions (" + "; ".join(self.outside) + "): the "
+                           "verdict is for the same loop with θ̂ = θ on the LTI model")
         return Certificate(verdict, 1.0 - rho, rho, rho_draws, gain, a, gamma, c, c_max, rho_A, R, name, env,
                            reasons, list(ASSUMPTIONS))
 
@@ -423,9 +446,59 @@ class Envelope:
     nominal: np.ndarray            # ‖x̄[k]‖₂: the linear part driven by the reference alone
     gain_mu: np.ndarray            # ε̄_k / μ: the thresholds' share, per unit μ
 
+    limit: float = np.inf          # sim.divergence_bound
+
     @property
     def bounded(self) -> bool:
-        return bool(self.rate < 1.0)
+        """The linear part decays and the envelope stays below the divergence bound: the run provably never
+        diverges, and stays within ``bound``."""
+        return bool(self.rate < 1.0 and self.bound.max() < self.limit)
+
+
+def observed_gain(bound: L1LoopBound, pairs: int = 2000, seed: int = 0) -> float:
+    """The largest ‖δθ_T‖ / ‖(2/L)Φᵀδα‖ found on ``pairs`` cold-started pairs of the configuration's law
+    (random sample sets and α, half the δα along Φ_S's weakest direction): how far below g_α the map is."""
+    from ..control.fista import fista, lipschitz
+    s = bound.settings
+    rng = np.random.default_rng(seed)
+    N, K = bound.G.shape[0], s.samples
+    worst = 0.0
+    for i in range(pairs):
+        S = np.sort(rng.permutation(N)[:K])
+        Phi = bound.G[S]
+        L = lipschitz(Phi) if s.step == "sampled" else bound.L_bound
+        alpha = rng.normal(size=K) * rng.uniform(0.01, 3.0)
+        if i % 2:
+            U, sv, _ = np.linalg.svd(Phi, full_matrices=False)
+            d = U[:, np.sum(sv > 1e-10 * sv[0]) - 1] * rng.uniform(1e-3, 1.0)
+        else:
+            d = rng.normal(size=K) * rng.uniform(1e-3, 1.0)
+        dq = np.linalg.norm((2.0 / L) * Phi.T @ d)
+        if dq > 0:
+            t1 = fista(Phi, alpha, s.mu, s.iterations, L, groups=bound.kind)
+            t2 = fista(Phi, alpha + d, s.mu, s.iterations, L, groups=bound.kind)
+            worst = max(worst, float(np.linalg.norm(t2 - t1)) / dq)
+    return worst
+
+
+#: channel keys whose non-default value makes θ̂[k] differ from θ[k] (loss, delay, quantisation, a budget)
+_LINK = {"loss": 0.0, "delay_s": 0.0, "jitter_s": 0.0, "burst": None, "reorder": 0.0, "corrupt": 0.0,
+         "rate_bps": None, "value_coding": "float32", "budget_bits": None, "state_delay_s": 0.0, "state_loss": 0.0,
+         "state_rate_bps": None}
+
+
+def outside_assumptions(cfg: Config) -> list[str]:
+    """What in ``cfg`` the certificate does not model (empty: the run is the certified loop)."""
+    out = []
+    if cfg["channel.enabled"]:
+        out += [f"channel.{k} = {cfg['channel.' + k]!r}" for k, v in _LINK.items() if cfg["channel." + k] != v]
+        if cfg["channel.value_coding"] == "float32":
+            out.append("channel.enabled: θ̂ is θ rounded to float32")
+    if cfg["control.compute_s"] not in (0, 0.0):
+        out.append(f"control.compute_s = {cfg['control.compute_s']!r} (θ[k] acts after a delay)")
+    if cfg["plant.model"] == "fmu" and cfg["plant.fmu"]:
+        out.append("plant.fmu: a third-party FMU, certified through its LTI model")
+    return out
 
 
 def comparison_matrix(a: float, gamma: float, gc: float, g_theta: float) -> np.ndarray:

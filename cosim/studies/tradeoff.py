@@ -17,13 +17,13 @@ Only configurations whose seeds all completed (verdict ok or poor) enter the fro
 """
 from __future__ import annotations
 
-import csv
 import math
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
+from . import summary_csv
 from .runs import COMPLETED
 
 #: the configuration keys of the study (the sweep tables' axis columns)
@@ -312,34 +312,14 @@ def read_tables(dirs: Sequence[Path]) -> list[dict[str, Any]]:
 
 
 def write_summary(configs: Sequence[dict[str, Any]], path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=SUMMARY_COLUMNS)
-        w.writeheader()
-        for c in configs:
-            w.writerow({k: ("" if c[k] is None else (f"{c[k]:.10g}" if isinstance(c[k], float) else c[k]))
-                        for k in SUMMARY_COLUMNS})
-    return path
+    return summary_csv.write(configs, SUMMARY_COLUMNS, path, digits=10)
 
 
 def read_summary(path: Path) -> list[dict[str, Any]]:
     """``summary.csv`` back into the rows ``summarise`` made (the rounding of ``write_summary`` included)."""
-    out = []
-    with path.open(newline="") as f:
-        for r in csv.DictReader(f):
-            c: dict[str, Any] = {}
-            for k in SUMMARY_COLUMNS:
-                v = r[k]
-                if k in ("family", "control.method", "channel.index_coding", "channel.value_coding"):
-                    c[k] = v
-                elif v == "":
-                    c[k] = None
-                elif k in ("channel.budget_bits", "channel.value_bits", "seeds", "completed"):
-                    c[k] = int(v)
-                else:
-                    c[k] = float(v)
-            out.append(c)
-    return out
+    return summary_csv.read(path, SUMMARY_COLUMNS,
+                            text=("family", "control.method", "channel.index_coding", "channel.value_coding"),
+                            integers=("channel.budget_bits", "channel.value_bits", "seeds", "completed"))
 
 
 def plot(configs: Sequence[dict[str, Any]], cost: str, path: Path) -> Path:

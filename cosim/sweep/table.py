@@ -174,3 +174,15 @@ class Table:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def read_rows(out: str | Path) -> list[dict[str, Any]]:
+    """Every row of the table in ``out`` (its ``results.parquet``) as a dict per run; NaN cells are None."""
+    import math
+
+    import pyarrow.parquet as pq
+    path = Path(out) / PARQUET
+    if not path.is_file():
+        raise TableError(f"no sweep table at {path}: run the sweep first (`cosim sweep SPEC --out {out}`)")
+    rows = pq.read_table(path).to_pylist()
+    return [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items()} for r in rows]

@@ -22,7 +22,6 @@ from cosim.studies.l1_stability import CertificateError, L1LoopBound, fista_gain
 PAIRS = 10_000
 SETS = 500                       # sample sets per configuration, PAIRS // SETS pairs on each
 EXACT = {"plant.model": "exact", "channel.enabled": False, "sim.open_loop": False}
-SLOW_PLANT = {"plant.A": [[0.0, 1.0], [-2.0, -3.0]], "plant.c": [1.0, 0.0]}   # poles −1, −2: certified
 
 
 def sample_sets(rng, N, K, count):
@@ -158,12 +157,12 @@ def test_fista_is_exactly_zero_inside_the_dead_zone():
 
 
 def test_a_certified_configuration_never_diverges_in_its_seeds():
-    base = {**EXACT, **SLOW_PLANT, "control.iterations": 1, "control.start": "cold", "control.samples": 9,
+    base = {**EXACT, "control.iterations": 1, "control.start": "cold", "control.samples": 9,
             "sim.periods": 150, "plant.x0": [1.0, -1.0]}
-    cert = L1LoopBound(resolve("paper", overrides=base)).certify(draws=150)
+    cert = L1LoopBound(resolve("slow", overrides=base)).certify(draws=150)
     assert cert.verdict == "certified" and cert.margin > 0
     for seed in range(20):
-        r = run(resolve("paper", overrides={**base, "sim.seed": seed}), keep="scalars")
+        r = run(resolve("slow", overrides={**base, "sim.seed": seed}), keep="scalars")
         assert r.verdict != "unstable"
         x = np.linalg.norm(np.array(r.x), axis=1)
         assert x[-50:].max() < 10 * x[:50].max()
@@ -208,10 +207,26 @@ def test_the_cli_prints_verdict_margin_and_assumptions(tmp_path, capsys):
 
 
 def test_the_presets_are_the_plants_their_comments_claim():
-    """unstable: poles +0.1, −5 (ρ(A_T) = e^{0.1·2π} ≈ 1.87); resonant: ω = 7 rad/s, ζ = 0.005 (≈ 0.80)."""
+    """unstable: poles +0.1, −5 (ρ(A_T) = e^{0.1·2π} ≈ 1.87); resonant: ω = 7 rad/s, ζ = 0.005 (≈ 0.80);
+    slow: poles −1, −2 (e^{−2π} ≈ 0.0019), certified at T = 1; the paper's: e^{−5·2π} ≈ 2e-14."""
     unstable, resonant = (L1LoopBound(resolve(p)) for p in ("unstable", "resonant"))
     assert np.sort(np.linalg.eigvals(np.array(resolve("unstable")["plant.A"])).real) == pytest.approx([-5.0, 0.1])
     assert unstable.certify().rho_open_loop == pytest.approx(np.exp(0.1 * 2 * np.pi), rel=1e-9)
     poles = np.linalg.eigvals(np.array(resolve("resonant")["plant.A"]))
     assert np.abs(poles) == pytest.approx([7.0, 7.0]) and -poles.real / np.abs(poles) == pytest.approx([0.005] * 2)
     assert resonant.certify().rho_open_loop == pytest.approx(np.exp(-0.035 * 2 * np.pi), rel=1e-9)
+    slow = L1LoopBound(resolve("slow", overrides={"control.start": "cold", "control.iterations": 1}))
+    assert slow.certify().rho_open_loop == pytest.approx(np.exp(-2 * np.pi), rel=1e-9)
+    assert slow.certify().verdict == "certified"              # the preset's reason to exist
+    assert L1LoopBound(resolve("paper")).certify().rho_open_loop == pytest.approx(np.exp(-5 * 2 * np.pi), rel=1e-6)
+
+
+def test_what_the_configuration_does_beyond_the_assumptions_is_named():
+    from cosim.studies.l1_stability import outside_assumptions
+    assert outside_assumptions(resolve("paper", overrides=EXACT)) == []
+    named = outside_assumptions(resolve("paper", overrides={"channel.loss": 0.2, "channel.value_coding": "uniform",
+                                                            "control.compute_s": 0.1}))
+    assert any("channel.loss" in n for n in named) and any("value_coding" in n for n in named)
+    assert any("compute_s" in n for n in named)
+    cert = L1LoopBound(resolve("paper", overrides={"channel.loss": 0.2})).certify()
+    assert any("outside the assumptions" in r and "channel.loss" in r for r in cert.reasons)
