@@ -194,6 +194,7 @@ def plant_findings(configs: Sequence[dict[str, Any]]) -> dict[str, Any]:
                                                      for c in cold),
         "unstable_verdict_configs": sum(c["unstable_seeds"] > 0 for c in cold),
         "rho_worst_min": min(c["rho_worst"] for c in configs),
+        "tightness": tightness(cold),
         "diverging": diverging(configs),
         "mu_invariant": len({frozenset(diverging([c for c in configs if c["control.mu"] == mu]).items())
                              for mu in {c["control.mu"] for c in configs}}) == 1,
@@ -201,6 +202,17 @@ def plant_findings(configs: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "warm_diverged_runs": sum(c["diverged"] for c in configs if c["control.start"] == "warm"),
         "amplitude": amplitude(configs),
     }
+
+
+def tightness(cold: Sequence[dict[str, Any]]) -> tuple[float, float, int] | None:
+    """(μ, median of E_max / the runs' largest ‖x[k]‖, configurations) over the cold configurations bounded on
+    every draw at the smallest μ of the sweep: how far above the runs the envelope is."""
+    if not cold:
+        return None
+    mu = min(c["control.mu"] for c in cold)
+    ratios = [c["envelope_max_median"] / c["max_state_median"] for c in cold
+              if c["control.mu"] == mu and c["bounded_seeds"] == c["seeds"] and c["max_state_median"]]
+    return (mu, float(np.median(ratios)), len(ratios)) if ratios else None
 
 
 def diverging(configs: Sequence[dict[str, Any]]) -> dict[tuple, tuple]:
@@ -270,6 +282,11 @@ def momentum_gain(iterations: int = 10, pairs: int = 2000) -> dict[str, float]:
     bound = L1LoopBound(resolve("paper", overrides={"control.start": "cold", "control.iterations": iterations}))
     return {"iterations": iterations, "bound": fista_gain(iterations).alpha, "pairs": pairs,
             "observed": observed_gain(bound, pairs)}
+
+
+def _growth_cell(group: list[dict]) -> str:
+    v = [c["growth_median"] for c in group if c["growth_median"] is not None]
+    return f"{np.median(v):.3g}" if v else "–"
 
 
 def _amplitude_cell(group: list[dict]) -> str:
@@ -360,7 +377,11 @@ def render(configs: Sequence[dict[str, Any]], l2: dict[str, dict[str, Any]], gai
         "unstable plant. Warm start is never certified: θ[k−1]'s part in the null space of Φ_S passes FISTA "
         "unchanged (g_θ ≥ 1). The envelope along the draws keeps the sign and certifies "
         + ", ".join(f"{f[p]['bounded_all_never']} of {f[p]['cold_never']} on `{p}`" for p in plants)
-        + " (cold start); it is a per-seed, finite-horizon statement, and the runs never went above it.", ""]
+        + " (cold start); it is a per-seed, finite-horizon statement, and the runs never went above it. "
+        "How far above the runs it is: at the smallest μ its largest E_k is "
+        + ", ".join(f"{t[1]:.2f}× the runs' largest ‖x[k]‖ on `{p}` (median of {t[2]} configurations)"
+                    for p in plants if (t := f[p]["tightness"]) is not None)
+        + "; it loosens in proportion to μ, the thresholds' share.", ""]
     for p in plants:
         lines += [f"![{p}](figures/stability_{p}.png)", ""]
     lines += ["![L2](figures/stability_l2.png)", ""]
@@ -371,7 +392,11 @@ def render(configs: Sequence[dict[str, Any]], l2: dict[str, dict[str, Any]], gai
         for c in cfgs:
             c["start · T"] = f"{c['control.start']} · {c['control.iterations']:>3d}"
         lines += _table(cfgs, "start · T", "control.samples", _fraction)
-        lines += ["", "By μ (rows) and K (columns), pooled over starts and iterations:", ""]
+        lines += ["", "Growth factor of ‖x[k]‖ per period (`cosim.sweep.point.state_growth`: the largest ‖x[k]‖ of the "
+                  "run's second half against its first half's, per period; > 1 grows), the median over μ and seeds of each configuration's median, by start and "
+                  "iterations (rows) and K (columns):", ""]
+        lines += _table(cfgs, "start · T", "control.samples", _growth_cell)
+        lines += ["", "Diverged fraction by μ (rows) and K (columns), pooled over starts and iterations:", ""]
         lines += _table(cfgs, "control.mu", "control.samples", _fraction, _g)
         lines += ["", "Median largest ‖x[k]‖ by μ (rows) and K (columns), over the configurations where no run "
                   "diverged:", ""]
