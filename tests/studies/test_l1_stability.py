@@ -230,3 +230,24 @@ def test_what_the_configuration_does_beyond_the_assumptions_is_named():
     assert any("compute_s" in n for n in named)
     cert = L1LoopBound(resolve("paper", overrides={"channel.loss": 0.2})).certify()
     assert any("outside the assumptions" in r and "channel.loss" in r for r in cert.reasons)
+
+
+@pytest.mark.parametrize("over", [
+    {"plant.A": [[0, 1, 0], [0, 0, 1], [-6, -11, -6]], "plant.b": [0, 0, 1], "plant.c": [1, 0, 0],
+     "plant.x0": [0.1, 0, 0]},                                                     # three states
+    {"plant.A": [[0.2]], "plant.b": [1.0], "plant.c": [1.0], "plant.x0": [0.1]},   # one, unstable
+    {"plant.d": 0.5},                                                              # feedthrough
+    {"control.cost_scale": "integral", "basis.grid": "closed", "basis.kind": "real", "control.step": "sampled"},
+    {"control.cost_scale": "nyquist", "control.sampler": "choice", "reference.offset": 1.0},
+    {"dac.kind": "zoh"}, {"dac.kind": "ideal"},
+], ids=["3-state", "1-state", "feedthrough", "integral-closed-real-sampled", "nyquist-choice-offset", "zoh", "ideal"])
+def test_the_envelope_holds_across_plants_dacs_and_laws(over):
+    for T in (1, 10):
+        cfg = resolve("unstable", overrides={**EXACT, "control.start": "cold", "sim.periods": 60,
+                                             "plant.x0": [0.1, 0.0], **over, "control.iterations": T})
+        cert = L1LoopBound(cfg).certify(draws=60)
+        result = run(cfg, keep="scalars")
+        x = np.linalg.norm(np.array(result.x), axis=1)
+        assert np.all(x <= cert.envelope.bound[: len(x)] * (1 + 1e-9) + 1e-12), (over, T)
+        if cert.verdict in ("certified", "bounded on its draws"):
+            assert result.verdict != "unstable", (over, T)
