@@ -25,6 +25,9 @@
    Target: ≥ 1.7× the 1-worker rate on 2 cores.
 7. ``cosim reproduce --out <tmp>`` as a whole process on the default engine (a local pool over every core)
    against ``--workers 1``, interleaved rounds; the two reports must be identical.  Target: ≤ 45 s on 2 cores.
+8. The ℓ1 certificate (``cosim.studies.l1_stability``): the envelope of a 300-period cold-started run along
+   its draws (T = 10 and 100 iterations) and the worst-case small-gain margin, against the run it bounds
+   (the exact path, θ̂ = θ), interleaved rounds: what proving a run costs next to running it.
 """
 from __future__ import annotations
 
@@ -507,6 +510,33 @@ def _extra_values(theta) -> int:
     return int(np.count_nonzero(theta[M + 1:]))
 
 
+def bench_certificate(rounds: int):
+    """The envelope along the draws and the worst-case margin against the 300-period run they bound."""
+    from cosim import resolve, run
+    from cosim.studies.l1_stability import L1LoopBound
+    for T in (10, 100):
+        cfg = resolve("unstable", overrides={"plant.model": "exact", "channel.enabled": False, "sim.open_loop": False,
+                                             "control.start": "cold", "control.iterations": T, "sim.periods": 300})
+        run(cfg, keep="scalars")
+        times: dict[str, list[float]] = {"run": [], "envelope": [], "margin": []}
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            run(cfg, keep="scalars")
+            t1 = time.perf_counter()
+            bound = L1LoopBound(cfg)
+            bound.envelope(300)
+            t2 = time.perf_counter()
+            bound.certify()
+            t3 = time.perf_counter()
+            times["run"].append(t1 - t0)
+            times["envelope"].append(t2 - t1)
+            times["margin"].append(t3 - t2)
+        run_s, env_s, margin_s = (float(np.median(times[k])) for k in ("run", "envelope", "margin"))
+        print(f"ℓ1 certificate, T = {T:3d}    bound + envelope of 300 periods {env_s * 1e3:7.1f} ms, worst-case margin "
+              f"{margin_s * 1e3:5.1f} ms → the 300-period run it bounds {run_s * 1e3:.1f} ms "
+              f"(envelope {env_s / run_s:.1f}× the run); median of {rounds}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fewer repeats (smoke test)")
@@ -521,6 +551,7 @@ def main():
     bench_recording(2 if args.quick else 5, 1000 if args.quick else 10_000)
     bench_sweep(20 if args.quick else 60, 2 if args.quick else 3)
     bench_reproduce(1 if args.quick else 3, quick=args.quick)
+    bench_certificate(2 if args.quick else 5)
 
 
 if __name__ == "__main__":
