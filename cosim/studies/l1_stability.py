@@ -55,10 +55,14 @@ the law's weighted rows, so ‖G̃_Sᵀ H̃_S x‖_∞ ≤ R⁻¹ μ/2 ‖x‖; 
 x = 0 the loop is then the open loop, so if ρ(A_T) ≥ 1 the equilibrium is not asymptotically stable
 whatever the other settings — the ℓ1 loop can at best be practically stable around an open-loop
 unstable plant, at amplitudes beyond ~R.  With the reference, |r(t)| ≤ r_max, the same holds on a smaller
-ball; when μ is so large that it reaches past ``sim.divergence_bound`` every run from inside it diverges:
-the verdict ``unstable``.
+ball R_ref; while the open loop from x(0) stays inside it the run *is* that open loop, so when it crosses
+``sim.divergence_bound`` first, the run diverges in that period: the verdict ``unstable``
+(``open_loop_crossing``).
 
-Verdicts (``certify``), strongest first: ``certified`` (ρ(M) < 1 over every sample set), ``unstable``,
+Verdicts (``certify``), strongest first: ``certified`` (ρ(M) < 1 over every sample set, and the bound on
+‖x[k]‖ it gives for this x(0) and |r| ≤ r_max below ``sim.divergence_bound``; ``certified beyond the
+divergence bound`` when that bound is not), ``unstable`` (from x(0) the run stays in the dead zone until it
+crosses ``sim.divergence_bound``: a prediction of that run),
 ``bounded on its draws`` (the envelope's rate < 1 and E_k below ``sim.divergence_bound``: that seed's run
 provably never diverges), ``not certified``.
 
@@ -105,7 +109,17 @@ def fista_gain(iterations: int, q_norm: float = 1.0) -> FistaGain:
 
 
 def spectral_radius(M: np.ndarray) -> float:
+    """ρ(M); ∞ for a matrix with a non-finite entry (an unbounded constant)."""
+    if not np.all(np.isfinite(M)):
+        return np.inf
     return float(np.max(np.abs(np.linalg.eigvals(M))))
+
+
+#: the envelope's floating-point allowance per period, in units of ε (L + N(T + 1)) (``envelope``); the
+#: largest run above the exact-arithmetic bound had 3e-3 of it (‖A_T‖ = 5e12), 64 leaves a factor > 10
+ROUNDING = 64.0
+#: ρ(A_T) above 1 + this is open-loop unstable (below: rounding of a marginal plant)
+UNSTABLE_TOL = 1e-9
 
 
 def _spectral_norm(M: np.ndarray) -> float:
@@ -160,6 +174,7 @@ class L1LoopBound:
         from ..control.controller import Controller
         from ..model.lti import PeriodModel
         s = control_settings(cfg)
+        self.method = s.method
         if s.method != "l1":
             s = replace(s, method="l1")
         if s.delay_compensation != "none":
@@ -183,7 +198,7 @@ class L1LoopBound:
                         f"the exact period map is not finite: {name} has non-finite (or overflowing, ≥ 1e150) "
                         f"entries (plant.A = {cfg['plant.A']}, sim.period = {basis.period:g} s; ‖A‖·T = "
                         f"{np.linalg.norm(plant.A, 2) * basis.period:.3g}). The certificate needs finite A_T, Γ, G "
-                        "and H: check plant.A, or shorten sim.period")
+                        "and H: check plant.A and sim.period")
         self.settings = s
         from ..assemble import reference_function
         self.controller = Controller(model, s, reference_function(cfg), cfg["sim.seed"])
@@ -192,6 +207,11 @@ class L1LoopBound:
         self.x0 = np.array(cfg["plant.x0"], dtype=float)
         self.r_max = abs(cfg["reference.offset"]) + sum(abs(a) for a, _ in cfg["reference.sin"] + cfg["reference.cos"])
         self.G, self.H = np.array(ctl.G), np.array(ctl.H)      # the law's rows, weighted by √w
+        if not ctl.L_bound > 1e-300:
+            raise CertificateError(
+                "the input does not reach the output on the sample grid (G = 0 to rounding: plant.b = "
+                f"{cfg['plant.b']}, plant.c = {cfg['plant.c']}): the ℓ1 law sends θ = 0 every period, there is no "
+                "loop to certify; check plant.b and plant.c")
         self.A_T, self.Gamma = A_T, Gamma
         self.L_bound = ctl.L_bound
         self.kind = basis.kind
@@ -199,6 +219,7 @@ class L1LoopBound:
         self.divergence_bound = cfg["sim.divergence_bound"]
         self.n = self.G.shape[1]
         self.seed = cfg["sim.seed"]
+        self.steps = cfg["sim.steps_per_period"]
         self.outside = outside_assumptions(cfg)
         self._draws: dict[tuple, list[tuple[float, float]]] = {}
 
@@ -218,28 +239,32 @@ class L1LoopBound:
         return float(max(abs(1.0 - 2.0 * lam[-1] / L), abs(1.0 - 2.0 * lo / L)))
 
     def c(self, S: np.ndarray, P_half_inv: np.ndarray) -> float:
-        """c_S = (2/L) ‖Φ_Sᵀ U_S H P^{-1/2}‖: ‖(2/L) Φᵀ δα‖ per unit ‖δx‖_P."""
-        return 2.0 / self.L(S) * _spectral_norm(self.G[S].T @ (self.H[S] @ P_half_inv))
+        """c_S = (2/L) ‖Φ_Sᵀ U_S H P^{-1/2}‖: ‖(2/L) Φᵀ δα‖ per unit ‖δx‖_P (0 when Φ_S = 0: the law then
+        returns θ = 0, as ``Controller.l1`` does for L = 0)."""
+        L = self.L(S)
+        return 2.0 / L * _spectral_norm(self.G[S].T @ (self.H[S] @ P_half_inv)) if L > 0 else 0.0
 
     def worst_case_c(self, P_half_inv: np.ndarray) -> float:
-        """An upper bound of c_S over every K-subset S of the N grid rows.
-
-        c_S ≤ (2/L) ‖G_S‖ ‖H̃_S‖ with ‖H̃_S‖² ≤ min(‖H̃‖², Σ of the K largest ‖h̃_i‖²); with the sampled
-        step L = 2‖G_S‖², and ‖G_S‖ ≥ max(K-th smallest ‖g_i‖, (Σ of the K smallest ‖g_i‖² / min(K, n))^½)
-        because ‖G_S‖² ≥ ‖G_S‖_F² / rank; with the bound step L = 2‖G‖² and ‖G_S‖² ≤ min(‖G‖², Σ of the K
-        largest ‖g_i‖²) (a row subset, and ‖·‖ ≤ ‖·‖_F).
-        """
+        """An upper bound of c_S over every K-subset S of the N grid rows: c_S ≤ (2/L)‖G_S‖ · ‖H̃_S‖, each
+        factor bounded over S on its own (``worst_case_step``), with ‖H̃_S‖² ≤ min(‖H̃‖², Σ of the K largest
+        ‖h̃_i‖²) (a row subset, and ‖·‖ ≤ ‖·‖_F)."""
         K = self.settings.samples
         Ht = self.H @ P_half_inv
         h2 = np.sort(np.einsum("ij,ij->i", Ht, Ht))[::-1]
-        H_S = np.sqrt(min(_spectral_norm(Ht) ** 2, h2[:K].sum()))
+        step = self.worst_case_step()
+        return float(step * np.sqrt(min(_spectral_norm(Ht) ** 2, h2[:K].sum()))) if np.isfinite(step) else np.inf
+
+    def worst_case_step(self) -> float:
+        """An upper bound of (2/L)‖G_S‖ over every K-subset S.  With the sampled step L = 2‖G_S‖², so it is
+        1/‖G_S‖, and ‖G_S‖ ≥ max(K-th smallest ‖g_i‖, (Σ of the K smallest ‖g_i‖² / min(K, n))^½) because
+        ‖G_S‖² ≥ ‖G_S‖_F² / rank; with the bound step L = 2‖G‖² and ‖G_S‖² ≤ min(‖G‖², Σ of the K largest
+        ‖g_i‖²)."""
+        K = self.settings.samples
+        g2 = np.sort(np.einsum("ij,ij->i", self.G, self.G))
         if self.settings.step == "sampled":
-            g2 = np.sort(np.einsum("ij,ij->i", self.G, self.G))
             G_min = max(np.sqrt(g2[K - 1]), np.sqrt(g2[:K].sum() / min(K, self.n)))
-            return float(H_S / G_min) if G_min > 0 else np.inf
-        g2 = np.sort(np.einsum("ij,ij->i", self.G, self.G))[::-1]
-        G_max = min(_spectral_norm(self.G), np.sqrt(g2[:K].sum()))
-        return float(2.0 / self.L_bound * G_max * H_S)
+            return float(1.0 / G_min) if G_min > 0 else np.inf
+        return float(2.0 / self.L_bound * min(_spectral_norm(self.G), np.sqrt(g2[::-1][:K].sum())))
 
     def dead_zone_radius(self, mu: float | None = None, r_max: float = 0.0) -> float:
         """R: FISTA returns 0 (cold) for every S and every ‖x‖₂ < R while |r(t)| ≤ r_max (module docstring).
@@ -254,7 +279,8 @@ class L1LoopBound:
         free = mu - 2.0 * r_max * self.w * top(np.abs(self.G))
         if free <= 0.0:
             return 0.0
-        return free / (2.0 * worst) if worst > 0 else np.inf
+        # 1 − 1e-9: the sums are rounded, and FISTA's zero test is exact
+        return free / (2.0 * worst) * (1.0 - 1e-9) if worst > 0 else np.inf
 
     def draws(self, periods: int) -> list[np.ndarray]:
         """The sample sets the configuration's run draws, period by period (same generator, same seed)."""
@@ -273,6 +299,8 @@ class L1LoopBound:
         """
         Phi = self.G[S]
         L = self.L(S)
+        if not L > 0:                                 # Φ_S = 0: θ = 0 this period (Controller.l1)
+            return self.A_T, np.zeros_like(self.Gamma), 0.0, 0.0
         Q = (Phi.T @ Phi) * (-2.0 / L)
         Q.flat[:: self.n + 1] += 1.0
         betas, t = [0.0], 1.0                       # β₀ = 0: y₁ = θ₀
@@ -303,7 +331,12 @@ class L1LoopBound:
         """E_k ≥ ‖x[k]‖₂ for the cold-started loop of this configuration (its x(0), reference and draws).
 
         x̄[k+1] = A_k x̄[k] + ΓP_T q_r[k] from x̄[0] = x(0) is the linear part; the thresholds add at most
-        ε̄_k = μ Σ_{j<k} ‖A_{k−1} ⋯ A_{j+1}‖ δ_j, so ‖x[k]‖ ≤ ‖x̄[k]‖ + ε̄_k whatever the thresholds do.
+        ε̄_k = Σ_{j<k} ‖A_{k−1} ⋯ A_{j+1}‖ (μ δ_j + φ_j), so ‖x[k]‖ ≤ ‖x̄[k]‖ + ε̄_k whatever the thresholds do.
+        φ_j is a floating-point allowance: the run computes x[k+1] = A_T x + Γθ as a difference of terms of
+        size ‖A_T‖ E_k and ‖Γθ‖, each rounded (relative ~ε per operation, over the L knots of the DAC and
+        the N·T products of FISTA), so φ_j = ``ROUNDING`` · ε · (L + N(T + 1)) · (‖A_T‖ E_j + ‖ΓP_T B‖ E_j +
+        ‖ΓP_T q_r‖ + μ δ_j).  It is negligible for a well-conditioned plant (≈ 1e-12 relative on the paper's)
+        and what keeps the bound above the run when ‖A_T‖ is large (exact arithmetic would not need it).
         """
         T = iterations or self.settings.iterations
         mu = self.settings.mu if mu is None else mu
@@ -311,32 +344,46 @@ class L1LoopBound:
         if key not in self._draws:
             with np.errstate(over="ignore", invalid="ignore"):      # a diverging linear part: inf, not a bound
                 self._draws[key] = self._envelope(periods, T)
-        rate, nominal, gain = self._draws[key]
-        with np.errstate(over="ignore"):
-            bound = nominal + mu * gain
+        rate, nominal, deltas, trans, scale_x, scale_r = self._draws[key]
+        fp = ROUNDING * np.finfo(float).eps * (self.steps + self.n * (T + 1))
+        bound, gain = np.empty(periods + 1), np.zeros(periods + 1)
+        bound[0] = nominal[0]
+        share = np.zeros(periods)                    # μ δ_j + φ_j, the disturbance of period j
+        with np.errstate(over="ignore", invalid="ignore"):
+            for k in range(periods):
+                share[k] = mu * deltas[k] + fp * (scale_x[k] * bound[k] + scale_r[k] + mu * deltas[k])
+                bound[k + 1] = nominal[k + 1] + trans[k, : k + 1] @ share[: k + 1]
+                gain[k + 1] = trans[k, : k + 1] @ deltas[: k + 1]
+            bound = np.nan_to_num(bound, nan=np.inf)
         return Envelope(rate, bound, nominal, gain, self.divergence_bound)
 
-    def _envelope(self, periods: int, T: int) -> tuple[float, np.ndarray, np.ndarray]:
-        """(rate, ‖x̄[k]‖, ε̄_k / μ) for ``envelope``; NaN from an overflow is read as ∞."""
+    def _envelope(self, periods: int, T: int) -> tuple:
+        """(rate, ‖x̄[k]‖, δ_j, ‖A_k ⋯ A_{j+1}‖ as a lower-triangular [k, j] table, ‖A_T‖ + ‖ΓP_T B‖ and
+        ‖ΓP_T q_r‖ per period) for ``envelope``; NaN from an overflow is read as ∞."""
         self.controller.rng = np.random.default_rng(self.seed)
         nx = self.A_T.shape[0]
+        a_norm = _spectral_norm(self.A_T)
         x = self.x0.copy()
-        nominal, gain = np.zeros(periods + 1), np.zeros(periods + 1)
+        nominal = np.zeros(periods + 1)
         nominal[0] = np.linalg.norm(x)
-        trans = np.zeros((periods, nx, nx))          # trans[j] = A_k ⋯ A_{j+1} after period k
-        deltas = np.zeros(periods)
+        stack = np.zeros((periods, nx, nx))          # stack[j] = A_k ⋯ A_{j+1} after period k
+        trans = np.zeros((periods, periods))
+        deltas, scale_x, scale_r = np.zeros(periods), np.zeros(periods), np.zeros(periods)
         log_rate, prod = 0.0, np.eye(nx)
         for k in range(periods):
             S = self.controller.draw_samples()
             A, gamma_p, deltas[k], L = self.linear_period(S, T)
-            r = self.controller.reference_samples(k)[S]
-            x = A @ x + gamma_p @ ((2.0 / L) * (self.G[S].T @ (self.w * r)))
-            np.matmul(A, trans[:k], out=trans[:k])
-            trans[k] = np.eye(nx)
+            forced = gamma_p @ ((2.0 / L) * (self.G[S].T @ (self.w * self.controller.reference_samples(k)[S]))) \
+                if L > 0 else np.zeros(nx)
+            x = A @ x + forced
+            scale_x[k] = a_norm + _spectral_norm(self.A_T - A)      # ‖A_T‖ + ‖ΓP_T B‖
+            scale_r[k] = np.linalg.norm(forced)
+            np.matmul(A, stack[:k], out=stack[:k])
+            stack[k] = np.eye(nx)
             nominal[k + 1] = np.linalg.norm(x)
-            gain[k + 1] = float(_norms(trans[: k + 1]) @ deltas[: k + 1])
+            trans[k, : k + 1] = _norms(stack[: k + 1])
             prod = A @ prod
-            scale = np.linalg.norm(prod, 2)
+            scale = np.linalg.norm(prod, 2) if np.all(np.isfinite(prod)) else np.inf
             if not np.isfinite(scale):                 # an overflowing period map: no bound
                 log_rate, prod = np.inf, np.eye(nx)
             elif scale == 0.0:                         # the linear part forgot x entirely
@@ -345,8 +392,8 @@ class L1LoopBound:
                 log_rate += np.log(scale)
                 prod /= scale
         rate = float(np.exp(log_rate / periods))
-        return (np.inf if np.isnan(rate) else rate, np.nan_to_num(nominal, nan=np.inf),
-                np.nan_to_num(gain, nan=np.inf))
+        return (np.inf if np.isnan(rate) else rate, np.nan_to_num(nominal, nan=np.inf), deltas,
+                np.nan_to_num(trans, nan=np.inf), scale_x, scale_r)
 
     # -- the certificate --------------------------------------------------------------------------
     def norms(self) -> dict[str, np.ndarray]:
@@ -354,10 +401,14 @@ class L1LoopBound:
         from scipy.linalg import solve_discrete_lyapunov
         nx = self.A_T.shape[0]
         out = {"euclidean": np.eye(nx)}
-        if spectral_radius(self.A_T) < 1.0:
-            P = solve_discrete_lyapunov(self.A_T.T, np.eye(nx))      # A_Tᵀ P A_T − P = −I
+        if spectral_radius(self.A_T) < 1.0 - UNSTABLE_TOL:
+            try:
+                P = solve_discrete_lyapunov(self.A_T.T, np.eye(nx))      # A_Tᵀ P A_T − P = −I
+            except np.linalg.LinAlgError:                             # nearly marginal: the identity serves
+                return out
             w, V = np.linalg.eigh(0.5 * (P + P.T))
-            out["lyapunov"] = (V * np.sqrt(w)) @ V.T
+            if np.all(np.isfinite(w)) and w[0] > 0:
+                out["lyapunov"] = (V * np.sqrt(w)) @ V.T
         return out
 
     def draw_constants(self, periods: int, P_half_inv: np.ndarray) -> list[tuple[float, float]]:
@@ -368,6 +419,35 @@ class L1LoopBound:
             self.controller.rng = np.random.default_rng(self.seed)
             self._draws[key] = [(self.q_norm(S), self.c(S, P_half_inv)) for S in self.draws(periods)]
         return self._draws[key]
+
+    def certified_bound(self, M: np.ndarray, g_alpha: float, gamma: float, Ph: np.ndarray, Pi: np.ndarray,
+                        periods: int) -> float:
+        """X ≥ ‖x[k]‖₂ for k ≤ ``periods`` when ρ(M) < 1: the comparison system from v₀ = (‖x(0)‖_P, 0) driven
+        by b = (γ g_α β, g_α β), β ≥ ‖(2/L) Φ_Sᵀ √w r_S‖ over every S and |r| ≤ r_max (FISTA maps (q, θ₀) = 0
+        to 0, so ‖θ[k]‖ ≤ g_α(c_S ‖x‖_P + β) + g_θ ‖θ[k−1]‖):  v_k ≤ M^k v₀ + (I − M)⁻¹ b."""
+        beta = self.worst_case_step() * self.w * self.r_max * np.sqrt(self.settings.samples)
+        b = np.array([gamma * g_alpha * beta, g_alpha * beta])
+        with np.errstate(over="ignore", invalid="ignore"):
+            steady = np.linalg.solve(np.eye(2) - M, b)[0] if np.all(np.isfinite(b)) else np.inf
+            v, top = np.array([np.linalg.norm(Ph @ self.x0), 0.0]), 0.0
+            for _ in range(periods + 1):
+                top = max(top, v[0])
+                v = M @ v
+        return float(_spectral_norm(Pi) * (top + steady))
+
+    def open_loop_crossing(self, R_ref: float, periods: int) -> int | None:
+        """The period k in which the open loop from x(0) crosses ``sim.divergence_bound`` while it stays in the
+        dead zone ‖x‖ < R_ref (θ = 0 there, so the run is that open loop), or None."""
+        if not (self.settings.mu > 0 and R_ref > 0):
+            return None
+        x = self.x0.copy()
+        for k in range(periods):
+            if not np.linalg.norm(x) < R_ref:
+                return None
+            x = self.A_T @ x
+            if not np.linalg.norm(x) <= self.divergence_bound:
+                return k
+        return None
 
     def certify(self, draws: int | None = None, iterations: int | None = None, start: str | None = None,
                 mu: float | None = None) -> Certificate:
@@ -398,15 +478,26 @@ class L1LoopBound:
         R = self.dead_zone_radius(s.mu)
         R_ref = self.dead_zone_radius(s.mu, self.r_max)
         env = self.envelope(draws, s.iterations, s.mu) if draws and s.start == "cold" else None
+        horizon = draws or self.periods
+        X = self.certified_bound(comparison_matrix(a, gamma, gain.alpha * c, gamma_theta), gain.alpha,
+                                 gamma, Ph, Pi, horizon) if rho < 1.0 else None
+        crossing = self.open_loop_crossing(R_ref, horizon)
         reasons = []
-        if rho < 1.0:
+        if rho < 1.0 and X < self.divergence_bound:
             verdict = "certified"
-            reasons.append(f"ρ(M) = {rho:.4g} < 1 for every sample set: incrementally exponentially stable")
-        elif rho_A >= 1.0 and s.mu > 0 and R_ref >= self.divergence_bound:
+            reasons.append(f"ρ(M) = {rho:.4g} < 1 for every sample set: incrementally exponentially stable, and "
+                           f"‖x[k]‖ ≤ {X:.4g} for every k from this x(0) under every reference with |r| ≤ "
+                           f"{self.r_max:g}")
+        elif rho < 1.0:
+            verdict = "certified beyond the divergence bound"
+            reasons.append(f"ρ(M) = {rho:.4g} < 1 for every sample set: incrementally exponentially stable, but the "
+                           f"bound ‖x[k]‖ ≤ {X:.4g} reaches past sim.divergence_bound = {self.divergence_bound:g}: a "
+                           "run may be stopped as unstable although the loop is stable")
+        elif crossing is not None:
             verdict = "unstable"
-            reasons.append(f"ρ(A_T) = {rho_A:.4g} ≥ 1 and, with this reference (|r| ≤ {self.r_max:g}), FISTA returns "
-                           f"θ = 0 for every ‖x‖ < {R_ref:.3g}, beyond sim.divergence_bound = "
-                           f"{self.divergence_bound:g}: a run from there is the open loop until it is stopped")
+            reasons.append(f"with this reference (|r| ≤ {self.r_max:g}) FISTA returns θ = 0 for every ‖x‖ < "
+                           f"{R_ref:.3g}, so from x(0) the run is the open loop x[k+1] = A_T x[k] and crosses "
+                           f"sim.divergence_bound = {self.divergence_bound:g} in period k = {crossing}")
         elif env is not None and env.bounded:
             verdict = "bounded on its draws"
             reasons.append(f"along seed {self.seed}'s {draws} draws the linear part decays at {env.rate:.4g} per period "
@@ -420,10 +511,14 @@ class L1LoopBound:
                 reasons.append(f"along seed {self.seed}'s draws the linear part changes ‖x‖ by {env.rate:.4g} per "
                                f"period and the envelope reaches {env.bound.max():.4g}: not bounded below "
                                f"sim.divergence_bound = {self.divergence_bound:g}")
-        if rho_A >= 1.0:
-            reasons.append(f"ρ(A_T) = {rho_A:.4g} ≥ 1: no gain bound certifies it (a ≥ ρ(A_T) whatever the controller "
-                           f"does), and with μ > 0 x = 0 is not asymptotically stable: θ = 0 for ‖x‖ < R = {R:.3g} "
-                           "(r = 0), where the loop is the open loop; at best it is practically stable")
+        if rho_A > 1.0 + UNSTABLE_TOL:
+            reasons.append(f"ρ(A_T) = {rho_A:.4g} > 1: no gain bound certifies it (a ≥ ρ(A_T) whatever the controller "
+                           + (f"does), and with μ > 0 x = 0 is not asymptotically stable: θ = 0 for ‖x‖ < R = {R:.3g} "
+                              "(r = 0), where the loop is the open loop; at best it is practically stable"
+                              if s.mu > 0 else "does)"))
+        if self.method != "l1":
+            reasons.append(f"control.method = {self.method!r}: this is the certificate of the ℓ1 law with the same "
+                           "settings; the L2 loop's stability is ρ(F), `cosim stability` without --method l1")
         if s.start == "warm":
             kept = self.n - s.samples - self.A_T.shape[0]
             reasons.append(f"warm start: g_θ = {gain.theta:.4g} ≥ 1 (θ[k−1]'s part in the null space of Φ_S passes "
@@ -507,13 +602,20 @@ def comparison_matrix(a: float, gamma: float, gc: float, g_theta: float) -> np.n
 
 
 def _norms(M: np.ndarray) -> np.ndarray:
-    """Spectral norms of a stack of square matrices (2 × 2 in closed form: the plants of this project)."""
+    """Spectral norms of a stack of square matrices (2 × 2 in closed form: the plants of this project);
+    ∞ for a matrix with a non-finite entry."""
     if M.shape[1:] != (2, 2):
-        return np.linalg.norm(M, 2, axis=(1, 2))
+        finite = np.all(np.isfinite(M), axis=(1, 2))
+        out = np.full(len(M), np.inf)
+        if finite.any():
+            out[finite] = np.linalg.norm(M[finite], 2, axis=(1, 2))
+        return out
     a, b, c, d = M[:, 0, 0], M[:, 0, 1], M[:, 1, 0], M[:, 1, 1]
     f = a * a + b * b + c * c + d * d
     det = a * d - b * c
-    return np.sqrt(0.5 * (f + np.sqrt(np.maximum(f * f - 4.0 * det * det, 0.0))))
+    out = np.sqrt(0.5 * (f + np.sqrt(np.maximum(f * f - 4.0 * det * det, 0.0))))
+    out[~np.all(np.isfinite(M), axis=(1, 2)) | ~np.isfinite(out)] = np.inf
+    return out
 
 
 def product_rate(Ms: list[np.ndarray]) -> float:

@@ -319,13 +319,14 @@ def render(configs: Sequence[dict[str, Any]], l2: dict[str, dict[str, Any]], gai
         "FISTA iterations (from the step 1/L, the momentum sequence and ‖Q‖) combined with x[k+1] = A_T x[k] + Γθ[k] "
         "into a small-gain condition on (x[k], θ[k−1]): incremental exponential stability, hence bounded x for every "
         "bounded reference, for every seed and every μ (no incremental bound can depend on μ: the map is "
-        "positively homogeneous in (α, θ₀, μ));",
+        "positively homogeneous in (α, θ₀, μ)), with a bound on ‖x[k]‖ from x(0) and the reference's amplitude "
+        "that must stay below the divergence bound;",
         "- **bounded on its draws** (cold start): along one seed's own sample draws the thresholds are taken out "
         "exactly as a disturbance of size ≤ μ/L per coordinate, the remaining linear loop keeps the sign of the "
         "feedback, and the envelope E_k ≥ ‖x[k]‖ of that seed's run is computed without running it; bounded when "
         "the linear part's products decay (rate < 1);",
-        "- **unstable** (open-loop unstable plants): μ so large that θ[k] = 0 on a ball around x = 0 reaching past "
-        "the divergence bound — the loop is the open loop there.", "",
+        "- **unstable**: μ so large that θ[k] = 0 along the open loop from x(0) until it crosses the divergence "
+        "bound — a prediction of the run.", "",
         "## Findings", ""]
     for p in plants:
         q = f[p]

@@ -251,3 +251,67 @@ def test_the_envelope_holds_across_plants_dacs_and_laws(over):
         assert np.all(x <= cert.envelope.bound[: len(x)] * (1 + 1e-9) + 1e-12), (over, T)
         if cert.verdict in ("certified", "bounded on its draws"):
             assert result.verdict != "unstable", (over, T)
+
+
+# -- what an adversarial review found: edge configurations get a verdict or a message, never a traceback ------
+@pytest.mark.parametrize("preset, over", [
+    ("unstable", {"control.samples": 1, "control.step": "sampled", "basis.grid": "closed", "sim.seed": 2}),
+    ("paper", {"plant.A": [[0.0, 1.0], [-3.0, 0.0]], "sim.period": 1.0}),        # ρ(A_T) = 1 to rounding
+    ("paper", {"plant.A": [[0, 1, 0], [0, 0, 1], [27, -27, 9]], "plant.b": [0, 0, 1], "plant.c": [1, 0, 0],
+               "plant.x0": [0.1, 0, 0], "control.samples": 2, "control.iterations": 1}),   # overflowing linear part
+], ids=["K=1-sampled", "undamped", "3-state-overflow"])
+def test_edge_configurations_get_a_verdict(preset, over, capsys):
+    cfg = resolve(preset, overrides={**EXACT, "control.start": "cold", **over})
+    with np.errstate(all="ignore"):
+        cert = L1LoopBound(cfg).certify(draws=cfg["sim.periods"])
+    assert cert.verdict in ("certified", "bounded on its draws", "unstable", "not certified")
+    import json
+    args = ["stability", preset, "--method", "l1", "--set"] + [f"{k}={json.dumps(v)}"
+                                                              for k, v in {**EXACT, "control.start": "cold",
+                                                                           **over}.items()]
+    assert cli(args) == 0, capsys.readouterr().err
+
+
+def test_a_plant_the_input_does_not_reach_is_refused(capsys):
+    with pytest.raises(CertificateError, match="does not reach the output"):
+        L1LoopBound(resolve("paper", overrides={"plant.b": [0.0, 0.0]}))
+    assert cli(["stability", "--method", "l1", "--set", "plant.c=[0.0, 0.0]"]) == 2
+    assert "plant.c" in capsys.readouterr().err
+
+
+def test_the_verdicts_say_what_the_runs_do():
+    certified = {**EXACT, "control.iterations": 1, "control.start": "cold", "control.samples": 9, "sim.periods": 150}
+    # certified, but from a state or with a reference so large that the bound passes sim.divergence_bound
+    for over in ({"plant.x0": [1e9, 0.0]}, {"reference.offset": 1e7, "reference.sin": [], "reference.cos": []}):
+        cert = L1LoopBound(resolve("slow", overrides={**certified, **over})).certify(draws=150)
+        assert cert.verdict == "certified beyond the divergence bound", over
+    # "unstable" is a prediction of the run: the period it crosses the bound in, or nothing
+    cfg = resolve("unstable", overrides={**EXACT, "control.mu": 1e9, "control.start": "cold", "sim.periods": 100,
+                                         "plant.x0": [0.01, 0.0]})
+    cert, result = L1LoopBound(cfg).certify(draws=100), run(cfg, keep="scalars")
+    k = int(result.message.split("period k=")[1].split(":")[0])
+    assert cert.verdict == "unstable" and f"in period k = {k}" in " ".join(cert.reasons)
+    for over in ({"plant.x0": [0.0, 0.0]},                                            # x stays at 0
+                 {"plant.A": [[0.0]], "plant.b": [1.0], "plant.c": [1.0], "plant.x0": [0.5]},   # an integrator
+                 {"plant.A": [[0.0, 1.0], [-26.5, 0.0]]}):                            # ρ(A_T) = 1 + rounding
+        cfg = resolve("unstable", overrides={**EXACT, "control.mu": 1e12, "control.start": "cold",
+                                             "sim.periods": 100, **over})
+        assert L1LoopBound(cfg).certify(draws=100).verdict != "unstable", over
+        assert run(cfg, keep="scalars").verdict != "unstable", over
+    # the law the configuration names is said when it is not ℓ1
+    cert = L1LoopBound(resolve("paper", overrides={"control.method": "l2"})).certify()
+    assert any("control.method = 'l2'" in r for r in cert.reasons)
+
+
+def test_the_envelope_holds_when_the_period_map_is_large():
+    """‖A_T‖ = e^20: the run's rounding at that scale is inside the envelope's floating-point allowance."""
+    cfg = resolve("paper", overrides={
+        **EXACT, "plant.A": [[2.0]], "plant.b": [1.0], "plant.c": [1.0], "plant.x0": [0.5], "sim.period": 10.0,
+        "basis.harmonics": 5, "control.samples": 9, "basis.kind": "real", "control.step": "sampled",
+        "control.iterations": 10, "control.mu": 1e-6, "reference.sin": [], "reference.cos": [[1.0, 1.0]],
+        "sim.periods": 40, "dac.kind": "zoh", "sim.steps_per_period": 4, "control.start": "cold"})
+    for seed in range(1, 9):
+        c = cfg.replace(**{"sim.seed": seed})
+        env = L1LoopBound(c).envelope(40)
+        x = np.linalg.norm(np.array(run(c, keep="scalars").x), axis=1)
+        assert np.all(x <= env.bound[: len(x)]), seed
