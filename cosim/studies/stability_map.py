@@ -8,10 +8,11 @@ x(0) = (0.1, 0).  From their rows this module
   ``sim.divergence_bound``), the median and largest growth factor per period of ‖x[k]‖
   (``cosim.sweep.point.state_growth``), the median RMS and largest ‖x[k]‖;
 * adds the certificate of ``cosim.studies.l1_stability``, computed on an engine (``certificates``, one
-  task per plant, K and seed): ρ(M) for the worst sample set (certified when < 1, the same for every
-  seed and μ), and for the cold start how many seeds are bounded along their own draws (the envelope's
-  rate < 1), how many runs went above their envelope (never, or the bound is wrong), and how many seeds
-  the certificate calls unstable (the dead zone reaches past the divergence bound);
+  task per plant, K and seed): ρ(M) for the worst sample set and whether it certifies (ρ(M) < 1 with its
+  bound on ‖x[k]‖ below the divergence bound: the same for every seed and μ), and for the cold start how
+  many seeds are bounded along their own draws (the envelope's rate < 1 and E_k below the divergence
+  bound), how many runs went above their envelope (never, or the bound is wrong), and how many seeds the
+  certificate calls unstable (the run stays in the dead zone until it crosses the divergence bound);
 * computes the exact L2 boundary on the same plants (``cosim.studies.stability``: where ρ(F(μ₂)) crosses 1);
 * writes ``docs/stability.md``, ``docs/stability/summary.csv`` and the figures (``write_all``); the report
   is rendered from the summary as written, so its numbers are the CSV's.
@@ -52,7 +53,8 @@ def seed_certificate(task: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {"worst": {}, "envelope": {}, "unstable": {}}
     for T in task["iterations"]:
         for start in task["starts"]:
-            out["worst"][(T, start)] = bound.certify(iterations=T, start=start).rho_worst
+            cert = bound.certify(iterations=T, start=start)
+            out["worst"][(T, start)] = (cert.rho_worst, cert.verdict == "certified")
         if "cold" in task["starts"]:
             for mu in task["mus"]:
                 env = bound.envelope(periods, T, mu)
@@ -104,7 +106,7 @@ def summarise(plant: str, rows: Sequence[dict[str, Any]], certs: dict[tuple, dic
     for (mu, K, T, start), runs in sorted(groups.items()):
         growth = [g for g in (r["state_growth"] for r in runs) if g is not None and math.isfinite(g)]
         seed_certs = [certs[(plant, K, int(r["sim.seed"]))] for r in runs]
-        rho = seed_certs[0]["worst"][(T, start)]
+        rho, certified = seed_certs[0]["worst"][(T, start)]
         row = {"plant": plant, "control.mu": mu, "control.samples": K, "control.iterations": T,
                "control.start": start, "periods": int(config_of(runs[0])["sim.periods"]),
                "x0": str(tuple(config_of(runs[0])["plant.x0"])), "seeds": len(runs),
@@ -112,7 +114,7 @@ def summarise(plant: str, rows: Sequence[dict[str, Any]], certs: dict[tuple, dic
                "growth_median": _median(growth), "growth_max": max(growth) if growth else None,
                "rms_median": _median([r["rms"] for r in runs if r["rms"] is not None]),
                "max_state_median": _median([r["max_state_norm"] for r in runs if r["max_state_norm"] is not None]),
-               "certified": "yes" if rho < 1.0 else "no", "rho_worst": rho,
+               "certified": "yes" if certified else "no", "rho_worst": rho,
                "bounded_seeds": None, "envelope_rate_median": None, "envelope_max_median": None,
                "above_envelope": None,
                "unstable_seeds": sum(c["unstable"][mu] for c in seed_certs) if start == "cold" else None}
