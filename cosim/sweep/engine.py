@@ -105,6 +105,7 @@ class ProcessPool(Engine):
         self.workers = workers or local_cores()
         self.name = f"local process pool, {self.workers} worker{'s' if self.workers > 1 else ''}"
         self._pool = None
+        self._seen: dict = {}           # the pool's worker processes, kept: a broken pool may drop them first
 
     def _submit(self, fn, item):
         """``fn(item)`` on the pool (started on first use).  The pool starts its processes inside ``submit``:
@@ -116,12 +117,14 @@ class ProcessPool(Engine):
             self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
                                              initializer=init_pool_worker)
         with sigint_ignored():
-            return self._pool.submit(fn, item)
+            future = self._pool.submit(fn, item)
+        self._seen.update(getattr(self._pool, "_processes", None) or {})
+        return future
 
     def _death(self) -> str:
         """How the pool's dead worker ended (its exit code or signal), best effort."""
         import signal
-        procs = list((getattr(self._pool, "_processes", None) or {}).values())
+        procs = list({**self._seen, **(getattr(self._pool, "_processes", None) or {})}.values())
         for p in procs:              # its pipe can close a moment before its exit status is there
             p.join(2.0)
         codes = [p.exitcode for p in procs]
@@ -178,12 +181,14 @@ class ProcessPool(Engine):
                 if broken:
                     self._pool.shutdown(wait=True)
                     self._pool = None
+                    self._seen = {}
         finally:
             for f in inflight:
                 f.cancel()
 
     def close(self, abort: bool = False) -> None:
         pool, self._pool = self._pool, None
+        self._seen = {}
         if pool is None:
             return
         procs = list((getattr(pool, "_processes", None) or {}).values())
