@@ -197,6 +197,7 @@ def plant_findings(configs: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "unstable_verdict_configs": sum(c["unstable_seeds"] > 0 for c in cold),
         "rho_worst_min": min(c["rho_worst"] for c in configs),
         "tightness": tightness(cold),
+        "misses": [c for c in cold if c["diverged"] == 0 and c["bounded_seeds"] != c["seeds"]],
         "diverging": diverging(configs),
         "mu_invariant": len({frozenset(diverging([c for c in configs if c["control.mu"] == mu]).items())
                              for mu in {c["control.mu"] for c in configs}}) == 1,
@@ -385,6 +386,23 @@ def render(configs: Sequence[dict[str, Any]], l2: dict[str, dict[str, Any]], gai
         + ", ".join(f"{t[1]:.2f}× the runs' largest ‖x[k]‖ on `{p}` (median of {t[2]} configurations)"
                     for p in plants if (t := f[p]["tightness"]) is not None)
         + "; it loosens in proportion to μ, the thresholds' share.", ""]
+    for p in plants:
+        miss = f[p]["misses"]
+        if not miss:
+            continue
+        grows = [c for c in miss if c["envelope_rate_median"] is not None and c["envelope_rate_median"] >= 1.0]
+        by_T: dict[int, list] = {}
+        for c in miss:
+            by_T.setdefault(c["control.iterations"], []).append(c["control.mu"])
+        where = "; ".join(f"T = {T} at μ ∈ {{{', '.join(_g(m) for m in sorted(set(mus)))}}}"
+                          for T, mus in sorted(by_T.items()))
+        grown = (f"in {len(grows)} of them the median seed's linear part itself grows along its draws (rate up to "
+                 f"{max(c['envelope_rate_median'] for c in grows):.3g}) and yet no run diverges: there the "
+                 "thresholds, not the fit, keep the loop bounded; " if grows else "")
+        lines += [f"On `{p}` the envelope misses {len(miss)} cold configurations that never diverged ({where}): "
+                  + grown + f"in {'the other ' if grows else ''}{len(miss) - len(grows)} the median seed's linear "
+                  "part decays, and for some seeds E_k (the thresholds' share μ·δ included) passes the divergence "
+                  "bound or their linear part grows.", ""]
     for p in plants:
         lines += [f"![{p}](figures/stability_{p}.png)", ""]
     lines += ["![L2](figures/stability_l2.png)", ""]
