@@ -1,11 +1,12 @@
 """``cosim stability-map``: the ℓ1 loop's empirical stability map beside its certificate and the L2 boundary
-(``cosim.studies.stability_map``), from sweeps it runs (or resumes) itself.
+(``cosim.studies.stability_map``, ``cosim.studies.stability_report``), from sweeps it runs (or resumes) itself.
 
     cosim stability-map docs/stability/paper.toml docs/stability/unstable.toml docs/stability/resonant.toml
                         [--out out/stability] [--docs docs] [--dask ADDRESS | --workers N] [--quiet]
 """
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 
@@ -28,45 +29,52 @@ def register(subparsers) -> None:
 
 
 def cmd_stability_map(args) -> int:
-    from ..studies.stability_map import write_all
-    from ..sweep.runner import run_sweep
+    from ..studies.stability_report import write_all
     from ..sweep.spec import expand, read_spec
-    from ..sweep.table import TableError, read_rows
+    from ..sweep.table import TableError
     specs = [Path(s) for s in args.specs]
     points = {s.stem: expand(read_spec(s)) for s in specs}     # every spec checked before anything runs
+    plant_rows = {}
     try:
-        return _run(args, specs, points, run_sweep, read_rows, write_all)
+        with engine_from_args(args) as engine:
+            for spec in specs:
+                rows = sweep_rows(spec.stem, points[spec.stem], Path(args.out) / spec.stem, engine, args.quiet)
+                if rows is None:
+                    return 130
+                plant_rows[spec.stem] = rows
+            with bar("certificates", "seed", args.quiet) as progress:
+                paths = write_all(plant_rows, Path(args.docs), "cosim stability-map " + " ".join(args.specs),
+                                  engine, progress=progress)
     except TableError as e:
         print(f"cosim stability-map: {e}", file=sys.stderr)
         return 2
-
-
-def _run(args, specs, points, run_sweep, read_rows, write_all) -> int:
-    plant_rows = {}
-    with engine_from_args(args) as engine:
-        for spec in specs:
-            out = Path(args.out) / spec.stem
-            bar = work_progress(f"sweep {spec.stem}", "run", args.quiet)
-            try:
-                outcome = run_sweep(points[spec.stem], out, engine, progress=bar)
-            finally:
-                if bar:
-                    bar.close()
-            if outcome.interrupted:
-                print(f"cosim stability-map: interrupted; {out} keeps its rows: run the same command again to go on",
-                      file=sys.stderr)
-                return 130
-            configs = {p.hash: p.config for p in points[spec.stem]}
-            rows = [r for r in read_rows(out) if r["config_hash"] in configs]
-            plant_rows[spec.stem] = (rows, lambda r, c=configs: c[r["config_hash"]])
-            print(f"cosim stability-map: {spec.stem}: {len(rows)} runs in {out} ({outcome.ran} run now)",
-                  file=sys.stderr)
-        bar = work_progress("certificates", "seed", args.quiet)
-        try:
-            command = "cosim stability-map " + " ".join(args.specs)
-            paths = write_all(plant_rows, Path(args.docs), command, engine, progress=bar)
-        finally:
-            if bar:
-                bar.close()
     print("cosim stability-map: wrote " + ", ".join(str(p) for p in paths.values()))
     return 0
+
+
+def sweep_rows(plant: str, points, out: Path, engine, quiet: bool):
+    """Run (or resume) one plant's sweep into ``out``: its rows and the configuration of a row, or None when
+    Ctrl-C ended it (the table keeps what was done)."""
+    from ..sweep.runner import run_sweep
+    from ..sweep.table import read_rows
+    with bar(f"sweep {plant}", "run", quiet) as progress:
+        outcome = run_sweep(points, out, engine, progress=progress)
+    if outcome.interrupted:
+        print(f"cosim stability-map: interrupted; {out} keeps its rows: run the same command again to go on",
+              file=sys.stderr)
+        return None
+    configs = {p.hash: p.config for p in points}
+    rows = [r for r in read_rows(out) if r["config_hash"] in configs]
+    print(f"cosim stability-map: {plant}: {len(rows)} runs in {out} ({outcome.ran} run now)", file=sys.stderr)
+    return rows, lambda r: configs[r["config_hash"]]
+
+
+@contextlib.contextmanager
+def bar(desc: str, unit: str, quiet: bool):
+    """``work_progress``'s ``progress(done, total)`` (None when quiet), closed on the way out."""
+    progress = work_progress(desc, unit, quiet)
+    try:
+        yield progress
+    finally:
+        if progress:
+            progress.close()

@@ -1,24 +1,9 @@
 """A certified sufficient condition for the stability of the ℓ1 loop (the paper's future work, issue 16).
 
-**The controller as a Lipschitz map.**  In period k the ℓ1 law (``cosim.control.controller``) runs T
-FISTA iterations (``cosim.control.fista``) on Φ = U_S G, α = U_S (r[k] − H x[k]) (weighted by √w), with
-step 1/L, from θ₀ = 0 (cold) or θ₀ = θ[k−1] (warm).  Take two runs with the same sample set S, the same
-L and μ, and inputs (α, θ₀), (α', θ₀').  With δ for their differences, each iteration is
-
-    δθ_j = prox(Q y_j + q) − prox(Q y'_j + q'),   Q = I − (2/L) ΦᵀΦ,   δq = (2/L) Φᵀ δα,
-    δy_{j+1} = (1 + β_j) δθ_j − β_j δθ_{j−1},       β_j = (t_j − 1) / t_{j+1},
-
-and every prox of the law (the soft threshold, the complex pair threshold) is nonexpansive, so
-
-    e_j ≤ ‖Q‖ f_j + ‖δq‖,    f_{j+1} ≤ (1 + β_j) e_j + β_j e_{j−1},    f_1 = e_0 = ‖δθ₀‖,
-
-for bounds e_j ≥ ‖δθ_j‖, f_j ≥ ‖δy_j‖.  The recursion is linear in (‖δq‖, ‖δθ₀‖), so after T iterations
-
-    ‖δθ_T‖ ≤ g_α ‖(2/L) Φᵀ δα‖ + g_θ ‖δθ₀‖          (``fista_gain``)
-
-with g_α, g_θ fixed by T, the momentum sequence t_j and ‖Q‖ (= 1 whenever K < N columns, the paper's
-case: ΦᵀΦ is singular).  Thresholds do not enter: the map is positively homogeneous in (α, θ₀, μ), so no
-incremental bound can depend on μ.
+**The controller as a Lipschitz map** (``cosim.studies.fista_gain``): for a fixed iteration count T,
+FISTA from a given start is Lipschitz, ‖δθ_T‖ ≤ g_α ‖(2/L) Φᵀ δα‖ + g_θ ‖δθ₀‖, with g_α, g_θ fixed by T,
+the momentum sequence and ‖Q‖; thresholds do not enter (the map is positively homogeneous in (α, θ₀, μ),
+so no incremental bound can depend on μ).
 
 **The loop.**  With the exact period map x[k+1] = A_T x[k] + Γ θ[k] (real coordinates, θ̂ = θ) and
 δα = −√w U_S H δx, put c_S = (2/L) w ‖G_Sᵀ H_S P^{-1/2}‖ for a fixed weighted norm ‖x‖_P = ‖P^{1/2} x‖,
@@ -34,20 +19,11 @@ respect to the reference: ‖x[k]‖ stays bounded for every bounded r.  ``certi
 1 − ρ(M) for the worst sample set (rigorous bounds over all C(N, K) sets, ``worst_case_c``) and, as a
 finite-horizon check, the growth rate of the product of M_S along the configuration's own draws.
 
-**The bound along the draws (cold start).**  The thresholds can also be taken out exactly instead of
-bounded by a gain: prox(z) = z − e with |e_i| ≤ μ/L per coordinate (‖e_g‖₂ ≤ √2 μ/L per conjugate
-pair), so T iterations are a linear map of (α, e_1..e_T) and, cold-started,
-
-    x[k+1] = A_lin(S_k) x[k] + ΓP_T q_r[k] − Γ Σ_j W_j e_j,     A_lin(S) = A_T − ΓP_T(Q_S) (2/L) Φ_Sᵀ H_S,
-
-the linear part keeping the sign of the feedback (``linear_period``).  Along the configuration's own draws
-(state-independent: the seeded generator) ``envelope`` bounds every run of that seed and reference,
-whatever the thresholds do: ‖x[k]‖ ≤ E_k = ‖x̄[k]‖ + μ Σ_{j<k} ‖A_lin(S_{k−1}) ⋯ A_lin(S_{j+1})‖ δ_j.
-When the products decay (rate < 1) the loop is input-to-state stable along those draws with the
-thresholds as a disturbance of size μ — practical stability, the only kind an open-loop unstable plant
-can have (below).  This is what certifies loops that need the controller to be stable; it is finite-
-horizon and per seed, and warm start is outside it: with the thresholds out, θ[k−1]'s part that neither
-Γ nor Φ_S sees is kept (eigenvalue 1), so only the thresholds bound it.
+**The bound along the draws (cold start)** (``cosim.studies.l1_envelope``): the thresholds taken out
+exactly as a disturbance of size μ/L, the remaining linear loop keeps the sign of the feedback, and
+``envelope`` bounds ‖x[k]‖ of the run of the configuration's seed, whatever the thresholds do — practical
+stability, the only kind an open-loop unstable plant can have (below); per seed and finite-horizon, cold
+start only.
 
 **The necessary side.**  Cold (or warm from θ[k−1] = 0), FISTA returns exactly 0 while ‖2Φᵀα‖_∞ ≤ μ:
 for r = 0 that holds, whatever S, for every ‖x‖₂ < R = μ / (2 max_j Σ_{K largest i} |G̃_ij| ‖h̃_i‖) (G̃, H̃
@@ -78,34 +54,13 @@ import numpy as np
 
 from ..config import Config, ConfigError
 from ..model.basis import sample_times
+from .fista_gain import FistaGain, fista_gain
+from .l1_envelope import Envelope, envelope, replay
+from .l1_envelope import spectral_norm as _spectral_norm
 
 
 class CertificateError(ConfigError):
     """The configuration is outside what the certificate handles; the message says what and what to do."""
-
-
-@dataclass(frozen=True)
-class FistaGain:
-    """‖δθ_T‖ ≤ alpha ‖(2/L) Φᵀ δα‖ + theta ‖δθ₀‖ for T FISTA iterations (module docstring)."""
-    alpha: float
-    theta: float
-
-
-def fista_gain(iterations: int, q_norm: float = 1.0) -> FistaGain:
-    """The recursion e_j ≤ ‖Q‖ f_j + ‖δq‖, f_{j+1} ≤ (1+β_j) e_j + β_j e_{j−1}, run for each unit source."""
-    if iterations < 1:
-        raise CertificateError(f"control.iterations = {iterations}: the certificate needs at least one iteration")
-    gains = []
-    for dq, e0 in ((1.0, 0.0), (0.0, 1.0)):
-        t, e_prev, f = 1.0, e0, e0
-        for _ in range(iterations):
-            e = q_norm * f + dq
-            t_next = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
-            beta = (t - 1.0) / t_next
-            f = (1.0 + beta) * e + beta * e_prev
-            e_prev, t = e, t_next
-        gains.append(float(e_prev))
-    return FistaGain(*gains)
 
 
 def spectral_radius(M: np.ndarray) -> float:
@@ -115,15 +70,8 @@ def spectral_radius(M: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(M))))
 
 
-#: the envelope's floating-point allowance per period, in units of ε (L + N(T + 1)) (``envelope``); the
-#: largest run above the exact-arithmetic bound had 3e-3 of it (‖A_T‖ = 5e12), 64 leaves a factor > 10
-ROUNDING = 64.0
 #: ρ(A_T) above 1 + this is open-loop unstable (below: rounding of a marginal plant)
 UNSTABLE_TOL = 1e-9
-
-
-def _spectral_norm(M: np.ndarray) -> float:
-    return float(np.linalg.norm(M, 2)) if M.size else 0.0
 
 
 @dataclass
@@ -221,7 +169,8 @@ class L1LoopBound:
         self.seed = cfg["sim.seed"]
         self.steps = cfg["sim.steps_per_period"]
         self.outside = outside_assumptions(cfg)
-        self._draws: dict[tuple, list[tuple[float, float]]] = {}
+        self._drawn: list[np.ndarray] = []
+        self._cache: dict[tuple, object] = {}      # draw constants per norm, replays per iteration count
 
     # -- per sample set ---------------------------------------------------------------------------
     def L(self, S: np.ndarray) -> float:
@@ -234,9 +183,8 @@ class L1LoopBound:
             return 1.0
         Phi = self.G[S]
         lam = np.linalg.eigvalsh(Phi.T @ Phi)
-        lo = lam[0] if len(S) >= self.n else 0.0
         L = self.L(S)
-        return float(max(abs(1.0 - 2.0 * lam[-1] / L), abs(1.0 - 2.0 * lo / L)))
+        return float(max(abs(1.0 - 2.0 * lam[-1] / L), abs(1.0 - 2.0 * lam[0] / L)))
 
     def c(self, S: np.ndarray, P_half_inv: np.ndarray) -> float:
         """c_S = (2/L) ‖Φ_Sᵀ U_S H P^{-1/2}‖: ‖(2/L) Φᵀ δα‖ per unit ‖δx‖_P (0 when Φ_S = 0: the law then
@@ -283,117 +231,21 @@ class L1LoopBound:
         return free / (2.0 * worst) * (1.0 - 1e-9) if worst > 0 else np.inf
 
     def draws(self, periods: int) -> list[np.ndarray]:
-        """The sample sets the configuration's run draws, period by period (same generator, same seed)."""
-        return [self.controller.draw_samples() for _ in range(periods)]
-
-    # -- the input-to-state bound along the draws (cold start) ------------------------------------
-    def linear_period(self, S: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray, float, float]:
-        """(A_lin, ΓP_T, δ, L) of one cold-started period on sample set S (the module docstring's ISS part).
-
-        FISTA with the thresholds taken out is linear: θ_j = z_j − e_j, e_j = z_j − prox(z_j), so
-        θ_T = P_T q − Σ_j W_j e_j for q = (2/L)Φᵀα.  ΓP_T and every ΓW_j come from one adjoint pass of
-        s_j = (θ_j, θ_{j−1}) = M_{j−1} s_{j−1} + (q − e_j, 0), M = [[(1+β)Q, −βQ], [I, 0]], backwards from
-        [Γ, 0].  Each e_j has |e_ji| ≤ μ/L (a real coordinate, the complex θ₀) or ‖e_jg‖₂ ≤ √2 μ/L (a
-        conjugate pair), so ‖Γ Σ_j W_j e_j‖ ≤ μ δ with δ = (1/L) Σ_j Σ_g r_g ‖ΓW_j[:, g]‖_F.
-        With q = (2/L)Φᵀ(√w r_S) − B x, B = (2/L) Φᵀ H_S:  x[k+1] = A_lin x[k] + ΓP_T q_r − Γ Σ W_j e_j.
-        """
-        Phi = self.G[S]
-        L = self.L(S)
-        if not L > 0:                                 # Φ_S = 0: θ = 0 this period (Controller.l1)
-            return self.A_T, np.zeros_like(self.Gamma), 0.0, 0.0
-        Q = (Phi.T @ Phi) * (-2.0 / L)
-        Q.flat[:: self.n + 1] += 1.0
-        betas, t = [0.0], 1.0                       # β₀ = 0: y₁ = θ₀
-        for _ in range(iterations - 1):
-            t_next = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
-            betas.append((t - 1.0) / t_next)
-            t = t_next
-        lam_a, lam_b = self.Gamma.copy(), np.zeros_like(self.Gamma)
-        gamma_p = np.zeros_like(self.Gamma)
-        delta = 0.0
-        for j in range(iterations, 0, -1):           # λ⁽ʲ⁾ is the weight of what enters s_j
-            gamma_p += lam_a
-            delta += self._group_norms(lam_a)
-            beta = betas[j - 1]
-            aq = lam_a @ Q
-            lam_a, lam_b = (1.0 + beta) * aq + lam_b, -beta * aq
-        B = (2.0 / L) * (Phi.T @ self.H[S])
-        return self.A_T - gamma_p @ B, gamma_p, delta / L, L
-
-    def _group_norms(self, W: np.ndarray) -> float:
-        """Σ_g r_g ‖W[:, g]‖_F over the prox's groups (r = 1 for a coordinate or θ₀, √2 for a pair)."""
-        if self.kind == "real":
-            return float(np.sqrt(np.einsum("ij,ij->j", W, W)).sum())
-        pairs = np.sqrt(np.einsum("ij,ij->j", W[:, 1:], W[:, 1:]).reshape(-1, 2).sum(axis=1))
-        return float(np.linalg.norm(W[:, 0]) + np.sqrt(2.0) * pairs.sum())
+        """The sample sets the configuration's run draws in its first ``periods`` periods (the same generator
+        from the same seed), replayed once and kept."""
+        if len(self._drawn) < periods:
+            self.controller.rng = np.random.default_rng(self.seed)
+            self._drawn = [self.controller.draw_samples() for _ in range(periods)]
+        return self._drawn[:periods]
 
     def envelope(self, periods: int, iterations: int | None = None, mu: float | None = None) -> Envelope:
-        """E_k ≥ ‖x[k]‖₂ for the cold-started loop of this configuration (its x(0), reference and draws).
-
-        x̄[k+1] = A_k x̄[k] + ΓP_T q_r[k] from x̄[0] = x(0) is the linear part; the thresholds add at most
-        ε̄_k = Σ_{j<k} ‖A_{k−1} ⋯ A_{j+1}‖ (μ δ_j + φ_j), so ‖x[k]‖ ≤ ‖x̄[k]‖ + ε̄_k whatever the thresholds do.
-        φ_j is a floating-point allowance: the run computes x[k+1] = A_T x + Γθ as a difference of terms of
-        size ‖A_T‖ E_k and ‖Γθ‖, each rounded (relative ~ε per operation, over the L knots of the DAC and
-        the N·T products of FISTA), so φ_j = ``ROUNDING`` · ε · (L + N(T + 1)) · (‖A_T‖ E_j + ‖ΓP_T B‖ E_j +
-        ‖ΓP_T q_r‖ + μ δ_j).  It is negligible for a well-conditioned plant (≈ 1e-12 relative on the paper's)
-        and what keeps the bound above the run when ‖A_T‖ is large (exact arithmetic would not need it).
-        """
+        """E_k ≥ ‖x[k]‖₂ along the first ``periods`` draws, cold start (``cosim.studies.l1_envelope``); each
+        iteration count's replay is kept, so every μ after the first costs one pass over its tables."""
         T = iterations or self.settings.iterations
-        mu = self.settings.mu if mu is None else mu
-        key = ("envelope", periods, T)
-        if key not in self._draws:
-            with np.errstate(over="ignore", invalid="ignore"):      # a diverging linear part: inf, not a bound
-                self._draws[key] = self._envelope(periods, T)
-        rate, nominal, deltas, trans, scale_x, scale_r = self._draws[key]
-        fp = ROUNDING * np.finfo(float).eps * (self.steps + self.n * (T + 1))
-        bound, gain = np.empty(periods + 1), np.zeros(periods + 1)
-        bound[0] = nominal[0]
-        share = np.zeros(periods)                    # μ δ_j + φ_j, the disturbance of period j
-        with np.errstate(over="ignore", invalid="ignore"):
-            for k in range(periods):
-                share[k] = mu * deltas[k] + fp * (scale_x[k] * bound[k] + scale_r[k] + mu * deltas[k])
-                bound[k + 1] = nominal[k + 1] + trans[k, : k + 1] @ share[: k + 1]
-                gain[k + 1] = trans[k, : k + 1] @ deltas[: k + 1]
-            bound = np.nan_to_num(bound, nan=np.inf)
-        return Envelope(rate, bound, nominal, gain, self.divergence_bound)
-
-    def _envelope(self, periods: int, T: int) -> tuple:
-        """(rate, ‖x̄[k]‖, δ_j, ‖A_k ⋯ A_{j+1}‖ as a lower-triangular [k, j] table, ‖A_T‖ + ‖ΓP_T B‖ and
-        ‖ΓP_T q_r‖ per period) for ``envelope``; NaN from an overflow is read as ∞."""
-        self.controller.rng = np.random.default_rng(self.seed)
-        nx = self.A_T.shape[0]
-        a_norm = _spectral_norm(self.A_T)
-        x = self.x0.copy()
-        nominal = np.zeros(periods + 1)
-        nominal[0] = np.linalg.norm(x)
-        stack = np.zeros((periods, nx, nx))          # stack[j] = A_k ⋯ A_{j+1} after period k
-        trans = np.zeros((periods, periods))
-        deltas, scale_x, scale_r = np.zeros(periods), np.zeros(periods), np.zeros(periods)
-        log_rate, prod = 0.0, np.eye(nx)
-        for k in range(periods):
-            S = self.controller.draw_samples()
-            A, gamma_p, deltas[k], L = self.linear_period(S, T)
-            forced = gamma_p @ ((2.0 / L) * (self.G[S].T @ (self.w * self.controller.reference_samples(k)[S]))) \
-                if L > 0 else np.zeros(nx)
-            x = A @ x + forced
-            scale_x[k] = a_norm + _spectral_norm(self.A_T - A)      # ‖A_T‖ + ‖ΓP_T B‖
-            scale_r[k] = np.linalg.norm(forced)
-            np.matmul(A, stack[:k], out=stack[:k])
-            stack[k] = np.eye(nx)
-            nominal[k + 1] = np.linalg.norm(x)
-            trans[k, : k + 1] = _norms(stack[: k + 1])
-            prod = A @ prod
-            scale = np.linalg.norm(prod, 2) if np.all(np.isfinite(prod)) else np.inf
-            if not np.isfinite(scale):                 # an overflowing period map: no bound
-                log_rate, prod = np.inf, np.eye(nx)
-            elif scale == 0.0:                         # the linear part forgot x entirely
-                log_rate, prod = -np.inf, np.eye(nx)
-            else:
-                log_rate += np.log(scale)
-                prod /= scale
-        rate = float(np.exp(log_rate / periods))
-        return (np.inf if np.isnan(rate) else rate, np.nan_to_num(nominal, nan=np.inf), deltas,
-                np.nan_to_num(trans, nan=np.inf), scale_x, scale_r)
+        key = ("replay", periods, T)
+        if key not in self._cache:
+            self._cache[key] = replay(self, periods, T)
+        return envelope(self, self._cache[key], T, self.settings.mu if mu is None else mu)
 
     # -- the certificate --------------------------------------------------------------------------
     def norms(self) -> dict[str, np.ndarray]:
@@ -414,11 +266,10 @@ class L1LoopBound:
     def draw_constants(self, periods: int, P_half_inv: np.ndarray) -> list[tuple[float, float]]:
         """(‖Q_S‖, c_S) for each of the first ``periods`` draws of the configuration's seed (kept: the draws
         do not depend on the iterations or the start, so one replay serves them all)."""
-        key = (periods, P_half_inv.tobytes())
-        if key not in self._draws:
-            self.controller.rng = np.random.default_rng(self.seed)
-            self._draws[key] = [(self.q_norm(S), self.c(S, P_half_inv)) for S in self.draws(periods)]
-        return self._draws[key]
+        key = ("constants", periods, P_half_inv.tobytes())
+        if key not in self._cache:
+            self._cache[key] = [(self.q_norm(S), self.c(S, P_half_inv)) for S in self.draws(periods)]
+        return self._cache[key]
 
     def certified_bound(self, M: np.ndarray, g_alpha: float, gamma: float, Ph: np.ndarray, Pi: np.ndarray,
                         periods: int) -> float:
@@ -438,8 +289,6 @@ class L1LoopBound:
     def open_loop_crossing(self, R_ref: float, periods: int) -> int | None:
         """The period k in which the open loop from x(0) crosses ``sim.divergence_bound`` while it stays in the
         dead zone ‖x‖ < R_ref (θ = 0 there, so the run is that open loop), or None."""
-        if not (self.settings.mu > 0 and R_ref > 0):
-            return None
         x = self.x0.copy()
         for k in range(periods):
             if not np.linalg.norm(x) < R_ref:
@@ -455,6 +304,8 @@ class L1LoopBound:
         ``iterations``, ``start`` and ``mu`` replace the configuration's (the rest of the law is the same)."""
         s = replace(self.settings, iterations=iterations or self.settings.iterations,
                     start=start or self.settings.start, mu=self.settings.mu if mu is None else mu)
+        if s.iterations < 1:
+            raise CertificateError(f"control.iterations = {s.iterations}: the certificate needs at least one iteration")
         gain = fista_gain(s.iterations, 1.0)
         gamma_theta = gain.theta if s.start == "warm" else 0.0
         best = None
@@ -463,10 +314,11 @@ class L1LoopBound:
             a = _spectral_norm(Ph @ self.A_T @ Pi)
             gamma = _spectral_norm(Ph @ self.Gamma)
             c = self.worst_case_c(Pi)
-            rho = spectral_radius(comparison_matrix(a, gamma, gain.alpha * c, gamma_theta))
+            M = comparison_matrix(a, gamma, gain.alpha * c, gamma_theta)
+            rho = spectral_radius(M)
             if best is None or rho < best[0]:
-                best = (rho, name, Ph, Pi, a, gamma, c)
-        rho, name, Ph, Pi, a, gamma, c = best
+                best = (rho, name, Ph, Pi, a, gamma, c, M)
+        rho, name, Ph, Pi, a, gamma, c, M = best
         rho_draws = c_max = None
         if draws:
             constants = self.draw_constants(draws, Pi)
@@ -479,8 +331,7 @@ class L1LoopBound:
         R_ref = self.dead_zone_radius(s.mu, self.r_max)
         env = self.envelope(draws, s.iterations, s.mu) if draws and s.start == "cold" else None
         horizon = draws or self.periods
-        X = self.certified_bound(comparison_matrix(a, gamma, gain.alpha * c, gamma_theta), gain.alpha,
-                                 gamma, Ph, Pi, horizon) if rho < 1.0 else None
+        X = self.certified_bound(M, gain.alpha, gamma, Ph, Pi, horizon) if rho < 1.0 else None
         crossing = self.open_loop_crossing(R_ref, horizon)
         reasons = []
         if rho < 1.0 and X < self.divergence_bound:
@@ -533,49 +384,6 @@ class L1LoopBound:
                            reasons, list(ASSUMPTIONS))
 
 
-@dataclass
-class Envelope:
-    """The input-to-state bound of the cold-started loop along a draw sequence (``L1LoopBound.envelope``)."""
-    rate: float                    # ‖Φ(n, 0)‖^{1/n}: the linear part's growth per period along the draws
-    bound: np.ndarray              # E_k ≥ ‖x[k]‖₂, k = 0..n
-    nominal: np.ndarray            # ‖x̄[k]‖₂: the linear part driven by the reference alone
-    gain_mu: np.ndarray            # ε̄_k / μ: the thresholds' share, per unit μ
-
-    limit: float = np.inf          # sim.divergence_bound
-
-    @property
-    def bounded(self) -> bool:
-        """The linear part decays and the envelope stays below the divergence bound: the run provably never
-        diverges, and stays within ``bound``."""
-        return bool(self.rate < 1.0 and self.bound.max() < self.limit)
-
-
-def observed_gain(bound: L1LoopBound, pairs: int = 2000, seed: int = 0) -> float:
-    """The largest ‖δθ_T‖ / ‖(2/L)Φᵀδα‖ found on ``pairs`` cold-started pairs of the configuration's law
-    (random sample sets and α, half the δα along Φ_S's weakest direction): how far below g_α the map is."""
-    from ..control.fista import fista, lipschitz
-    s = bound.settings
-    rng = np.random.default_rng(seed)
-    N, K = bound.G.shape[0], s.samples
-    worst = 0.0
-    for i in range(pairs):
-        S = np.sort(rng.permutation(N)[:K])
-        Phi = bound.G[S]
-        L = lipschitz(Phi) if s.step == "sampled" else bound.L_bound
-        alpha = rng.normal(size=K) * rng.uniform(0.01, 3.0)
-        if i % 2:
-            U, sv, _ = np.linalg.svd(Phi, full_matrices=False)
-            d = U[:, np.sum(sv > 1e-10 * sv[0]) - 1] * rng.uniform(1e-3, 1.0)
-        else:
-            d = rng.normal(size=K) * rng.uniform(1e-3, 1.0)
-        dq = np.linalg.norm((2.0 / L) * Phi.T @ d)
-        if dq > 0:
-            t1 = fista(Phi, alpha, s.mu, s.iterations, L, groups=bound.kind)
-            t2 = fista(Phi, alpha + d, s.mu, s.iterations, L, groups=bound.kind)
-            worst = max(worst, float(np.linalg.norm(t2 - t1)) / dq)
-    return worst
-
-
 #: channel keys whose non-default value makes θ̂[k] differ from θ[k] (loss, delay, quantisation, a budget)
 _LINK = {"loss": 0.0, "delay_s": 0.0, "jitter_s": 0.0, "burst": None, "reorder": 0.0, "corrupt": 0.0,
          "rate_bps": None, "value_coding": "float32", "budget_bits": None, "state_delay_s": 0.0, "state_loss": 0.0,
@@ -599,23 +407,6 @@ def outside_assumptions(cfg: Config) -> list[str]:
 def comparison_matrix(a: float, gamma: float, gc: float, g_theta: float) -> np.ndarray:
     """M_S of the module docstring from a, γ, g_α c_S and g_θ."""
     return np.array([[a + gamma * gc, gamma * g_theta], [gc, g_theta]])
-
-
-def _norms(M: np.ndarray) -> np.ndarray:
-    """Spectral norms of a stack of square matrices (2 × 2 in closed form: the plants of this project);
-    ∞ for a matrix with a non-finite entry."""
-    if M.shape[1:] != (2, 2):
-        finite = np.all(np.isfinite(M), axis=(1, 2))
-        out = np.full(len(M), np.inf)
-        if finite.any():
-            out[finite] = np.linalg.norm(M[finite], 2, axis=(1, 2))
-        return out
-    a, b, c, d = M[:, 0, 0], M[:, 0, 1], M[:, 1, 0], M[:, 1, 1]
-    f = a * a + b * b + c * c + d * d
-    det = a * d - b * c
-    out = np.sqrt(0.5 * (f + np.sqrt(np.maximum(f * f - 4.0 * det * det, 0.0))))
-    out[~np.all(np.isfinite(M), axis=(1, 2)) | ~np.isfinite(out)] = np.inf
-    return out
 
 
 def product_rate(Ms: list[np.ndarray]) -> float:

@@ -17,7 +17,8 @@ from cosim import resolve, run
 from cosim.cli import main as cli
 from cosim.control.fista import lipschitz
 from cosim.control.native import fista_native
-from cosim.studies.l1_stability import CertificateError, L1LoopBound, fista_gain
+from cosim.studies.fista_gain import fista_gain
+from cosim.studies.l1_stability import CertificateError, L1LoopBound
 
 PAIRS = 10_000
 SETS = 500                       # sample sets per configuration, PAIRS // SETS pairs on each

@@ -9,7 +9,8 @@ import pytest
 
 from cosim import resolve
 from cosim.cli import main as cli
-from cosim.studies.stability_map import PLANTS, l2_boundaries, L2_MUS, momentum_gain, read_summary, render
+from cosim.studies.stability_map import l2_boundaries, L2_MUS, read_summary
+from cosim.studies.stability_report import PLANTS, momentum_gain, render
 from cosim.sweep.point import state_growth
 
 ROOT = Path(__file__).resolve().parents[2]
