@@ -126,7 +126,6 @@ def l1_report(cfg, out: Path | None) -> int:
     for a in c.assumptions:
         print(f"  - {a}")
     if out is not None:
-        import json
         out.mkdir(parents=True, exist_ok=True)
         (out / "stability_l1.json").write_text(json.dumps({"config": cfg.source, **c.as_dict()}, indent=2) + "\n")
         print(f"wrote {out / 'stability_l1.json'}")
