@@ -5,6 +5,8 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/paper
+# one BLAS thread unless the caller asks for more (tools/portability.py runs the suite with 2 as well)
+OPENBLAS_NUM_THREADS ?= 1
 
 .PHONY: run test test-all bench fmu clean
 
@@ -24,11 +26,11 @@ run: fmu
 
 ## the test suite, slow tests included (what CI runs)
 test: fmu
-	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q
+	OPENBLAS_NUM_THREADS=$(OPENBLAS_NUM_THREADS) $(BIN)/python -m pytest -q
 
 ## only the fast tests
 test-fast: fmu
-	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q -m "not slow"
+	OPENBLAS_NUM_THREADS=$(OPENBLAS_NUM_THREADS) $(BIN)/python -m pytest -q -m "not slow"
 
 bench: fmu
 	$(BIN)/python tools/bench.py

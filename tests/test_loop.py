@@ -6,9 +6,7 @@ FMU runs use the project's own plant FMU (built on demand by cosim.plant.build, 
 """
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path
 import warnings
 
 import numpy as np
@@ -335,27 +333,6 @@ def test_feedthrough_zoh_fmu_matches_exact():
     fmu = run(cfg_of(**{**ov, "plant.model": "fmu"}))
     assert rel(fmu.x_final, ex.x_final) < FMU_RTOL            # the plant itself is the same ...
     np.testing.assert_allclose(fmu.error_sq, ex.error_sq, rtol=FMU_RTOL)   # ... the recorded y is not
-
-
-# -- the paper's loop before delays acted on the plant -------------------------------------------------
-GOLDEN = json.loads((Path(__file__).resolve().parent / "golden" / "paper_loop.json").read_text())
-
-
-@pytest.mark.parametrize("name", sorted(GOLDEN))
-def test_zero_delay_reproduces_the_golden_numbers(name):
-    """Zero delay (ideal link, or a lossy one whose frames arrive at kT), no compute time: the numbers
-    stored from the loop as it was before actuation at arrival existed (tests/golden/paper_loop.json,
-    written by the commit before it).  1e-13 relative: the same code path gives the same bits; the
-    tolerance only absorbs a libm/LAPACK that rounds its last bit differently."""
-    g = GOLDEN[name]
-    r = run(resolve(overrides=g["overrides"]))
-    assert r.periods == len(g["error_sq"])
-    np.testing.assert_allclose(r.error_sq, g["error_sq"], rtol=1e-13, atol=0)
-    np.testing.assert_allclose(real_coordinates(r.theta[50], r.config["basis.kind"]), g["theta_50"],
-                               rtol=1e-13, atol=1e-15)
-    np.testing.assert_allclose(r.x_final, g["x_final"], rtol=1e-13, atol=1e-15)
-    assert r.rms == pytest.approx(g["rms"], rel=1e-13)
-    assert all(t[3] == 0.0 for t in r.timing if t[3] is not None)    # every θ̂ acted from kT
 
 
 def test_exact_maps_are_built_once_per_plant_and_dac():

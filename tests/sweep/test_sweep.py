@@ -130,22 +130,32 @@ def test_a_recorded_point_writes_its_run_files(tmp_path):
 @pytest.mark.parametrize("engine", [["--workers", "2"], ["--dask", "local", "--workers", "2"]],
                          ids=["pool", "dask-local"])
 def test_ctrl_c_keeps_every_completed_row_and_leaves_no_worker(tmp_path, engine):
-    spec = write_spec(tmp_path / "s.toml", '[base]\nset = {"plant.model" = "exact", "sim.periods" = 150}\n'
-                                           '[axes]\n"sim.seed" = {range = [1, 40]}\n')
+    """Ctrl-C during a sweep whose unfinished points cannot finish first, by construction: points 0-3 are
+    150-period runs, points 4-39 are 10⁸-period runs (hours each), and the interrupt is sent once the four
+    short rows are in — whatever the machine's speed or load, the sweep is then running long points and
+    has 4 rows.  The spec's long points are then made short, and the sweep goes on from the kept rows."""
+    short, long = [150] * 4, [100_000_000] * 36
+    def spec_of(periods):
+        return write_spec(tmp_path / "s.toml",
+                          '[base]\nset = {"plant.model" = "exact"}\n[[zip]]\n'
+                          f'"sim.seed" = {list(range(1, 41))}\n"sim.periods" = {periods}\n')
+    spec = spec_of(short + long)
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     argv = [sys.executable, "-m", "cosim", "sweep", str(spec), "--out", str(out), *engine]
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)          # its own process group, as a terminal's job
     try:
-        deadline, children = time.monotonic() + 60, set()
-        while time.monotonic() < deadline:
+        # a guard against a hang, not a timing assumption: the four short rows arrive in seconds
+        deadline, children = time.monotonic() + 600, set()
+        while time.monotonic() < deadline and proc.poll() is None:
             children |= {c.pid for c in psutil.Process(proc.pid).children(recursive=True)}
             if (out / "results.csv").exists() and len((out / "results.csv").read_text().splitlines()) > 4:
                 break
             time.sleep(0.05)
-        os.killpg(proc.pid, signal.SIGINT)                   # Ctrl-C: the whole group gets SIGINT
-        _, err = proc.communicate(timeout=60)
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)               # Ctrl-C: the whole group gets SIGINT
+        _, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -153,7 +163,7 @@ def test_ctrl_c_keeps_every_completed_row_and_leaves_no_worker(tmp_path, engine)
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err and "KeyboardInterrupt" not in err
     kept = read_table(out)
-    assert 4 <= len(kept) < 40 and (kept["verdict"] == "ok").all()
+    assert sorted(kept["sim.seed"]) == [1, 2, 3, 4] and (kept["verdict"] == "ok").all()
     assert len(pd.read_csv(out / "results.csv")) == len(kept)
     def alive():
         out = []
@@ -164,10 +174,11 @@ def test_ctrl_c_keeps_every_completed_row_and_leaves_no_worker(tmp_path, engine)
             except psutil.NoSuchProcess:
                 pass
         return out
-    end = time.monotonic() + 15                          # a loaded machine may take a moment to reap them
+    end = time.monotonic() + 120                         # a guard: a loaded machine may take a moment to reap them
     while alive() and time.monotonic() < end:
         time.sleep(0.1)
     assert children and not alive()
+    spec = spec_of(short + [150] * 36)                    # the long points made short: new points, same kept rows
     assert main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 0      # and it goes on from there
     done = read_table(out)
     assert sorted(done["sim.seed"]) == list(range(1, 41))
