@@ -7,6 +7,8 @@ STAMP  := $(VENV)/.installed
 OUT    ?= out/paper
 # one BLAS thread unless the caller asks for more (tools/portability.py runs the suite with 2 as well)
 OPENBLAS_NUM_THREADS ?= 1
+# pytest-xdist workers, a test file each: one more than 2 cores, since the HIL tests mostly wait on the wall clock
+TEST_WORKERS ?= 3
 
 .PHONY: run test test-all bench fmu clean
 
@@ -26,11 +28,11 @@ run: fmu
 
 ## the test suite, slow tests included (what CI runs)
 test: fmu
-	OPENBLAS_NUM_THREADS=$(OPENBLAS_NUM_THREADS) $(BIN)/python -m pytest -q
+	OPENBLAS_NUM_THREADS=$(OPENBLAS_NUM_THREADS) $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 ## only the fast tests
 test-fast: fmu
-	OPENBLAS_NUM_THREADS=$(OPENBLAS_NUM_THREADS) $(BIN)/python -m pytest -q -m "not slow"
+	OPENBLAS_NUM_THREADS=$(OPENBLAS_NUM_THREADS) $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow"
 
 bench: fmu
 	$(BIN)/python tools/bench.py

@@ -90,6 +90,8 @@ class ProcessSink:
             if self._broken is None:
                 try:
                     pipe.write(data)
+                    if self._queue.empty():          # nothing behind it: into the pipe now, not the buffer
+                        pipe.flush()
                 except (BrokenPipeError, OSError) as err:
                     self._broken = f"the writer process stopped reading ({err})"
             with self._room:
@@ -127,6 +129,13 @@ class ProcessSink:
 
     def status(self) -> dict[str, Any]:
         return self._status
+
+    def handed_over(self, timeout_s: float) -> bool:
+        """Wait until every call made so far is in the pipe (what a SIGKILL of this process can no longer
+        lose); False if that takes longer than ``timeout_s`` or the writer stopped reading."""
+        with self._room:
+            return self._room.wait_for(lambda: self._queued == 0 or self._broken is not None, timeout_s) \
+                and self._broken is None
 
     def close(self, timeout_s: float = 120.0) -> None:
         """End the pipe, wait for the writer to close the file; raises ``RecordingError`` if it failed."""

@@ -73,9 +73,12 @@ def overrides(sweep: str, value: float | None, variant: str) -> dict[str, Any]:
 
 
 def one_run(cfg: Config):
-    """(Result, mean actuation delay, periods whose θ̂ never arrived); an error is that run's verdict."""
+    """(Result, mean actuation delay, periods whose θ̂ never arrived); an error is that run's verdict.
+    One BLAS thread (``cosim.blas``), as the sweep engine's workers: the same report everywhere."""
+    from ..blas import single_threaded
     from ..loop import run
     from ..results import Result
+    single_threaded()
     try:
         res = run(cfg)
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as err:

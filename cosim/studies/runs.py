@@ -4,7 +4,8 @@ small ``Record`` the figures and the report need rather than the full ``Result``
 A study lists the runs it reads (its ``requests``) and reads them through ``planned_runs``: on an engine its
 command hands it (``cosim.sweep.engine``, not imported here: the study only calls ``map``) they run first, in
 parallel, with ``run_variant`` in the workers; without one, each runs here when it is first read.  A run is
-the same ``cosim.loop.run`` either way, so the records are bit for bit the same."""
+the same ``cosim.loop.run`` with one BLAS thread either way (``cosim.blas``), so the records are bit for bit
+the same."""
 from __future__ import annotations
 
 import contextlib
@@ -14,6 +15,7 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
+from ..blas import single_threaded
 from ..config import Config
 from ..model.metrics import nonzeros, to_db
 
@@ -87,8 +89,10 @@ def l2_loop(cfg: Config, mu2: float | None = None) -> Config:
 
 def run_variant(task: tuple[Config, str, list[int] | None]) -> Record:
     """One run ``(cfg, variant, schedule)`` → its ``Record``: what ``RunCache`` runs here or hands an engine's
-    workers.  ``schedule``: the ℓ1 run's nonzero groups per period, which ``trunc-history`` follows."""
+    workers.  ``schedule``: the ℓ1 run's nonzero groups per period, which ``trunc-history`` follows.  One
+    BLAS thread wherever it runs (``cosim.blas``): the same bits here as on any engine's workers."""
     from ..loop import run
+    single_threaded()
     cfg, variant, schedule = task
     if variant == "plain":
         return record(run(cfg))

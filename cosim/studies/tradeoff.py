@@ -252,9 +252,11 @@ def overrides(c: dict[str, Any], seed: int) -> dict[str, Any]:
 
 def fmu_check(front: Sequence[dict[str, Any]], seeds: Sequence[int]) -> list[dict[str, Any]]:
     """The front's configurations (those that send bits) on the FMU path: mean RMS over ``seeds`` next to
-    the exact path's."""
+    the exact path's (one BLAS thread, as the sweep's workers: ``cosim.blas``)."""
+    from ..blas import single_threaded
     from ..config import resolve
     from ..loop import run
+    single_threaded()
     out = []
     for c in front:
         if c["payload_bits"] <= 0:

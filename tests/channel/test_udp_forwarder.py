@@ -91,10 +91,10 @@ def send_paced(sock: socket.socket, fwd: UdpForwarder, payload: bytes, n: int, c
 # A flood from another process: a thread of the test process shares the GIL with the forwarder and cannot
 # outpace it, whereas an attacker's process runs on a core of its own. Prints "go" once the flood is on.
 FLOOD = """
-import socket, sys, time
+import select, socket, sys
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-addr, end, junk, n = ("127.0.0.1", int(sys.argv[1])), time.monotonic() + float(sys.argv[2]), bytes(100), 0
-while time.monotonic() < end:
+addr, junk, n = ("127.0.0.1", int(sys.argv[1])), bytes(100), 0
+while not select.select([sys.stdin], [], [], 0)[0]:       # until the test says stop (or closes stdin)
     for _ in range(100):
         s.sendto(junk, addr)
     n += 100
@@ -104,10 +104,11 @@ print(n, flush=True)
 """
 
 
-def start_flood(port: int, seconds: float) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-c", FLOOD, str(port), str(seconds)], stdout=subprocess.PIPE,
-                            text=True)
-    watchdog = threading.Timer(5.0, proc.kill)  # bounds the blocking readline below
+def start_flood(port: int) -> subprocess.Popen:
+    """A flooding process; it runs until ``finish_flood`` stops it."""
+    proc = subprocess.Popen([sys.executable, "-c", FLOOD, str(port)], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    watchdog = threading.Timer(30.0, proc.kill)  # bounds the blocking readline below
     watchdog.start()
     try:
         assert proc.stdout.readline().strip() == "go"
@@ -116,8 +117,11 @@ def start_flood(port: int, seconds: float) -> subprocess.Popen:
     return proc
 
 
-def finish_flood(proc: subprocess.Popen) -> int:
-    out, _ = proc.communicate(timeout=5.0)
+def finish_flood(proc: subprocess.Popen, until, guard_s: float = 120.0) -> int:
+    """Stop the flood once ``until()`` holds — a count the forwarder reached, so the verdict does not depend
+    on how fast this machine floods or reads (``guard_s`` only bounds a hang); returns the datagrams sent."""
+    assert wait_for(until, guard_s), "the flood never reached what the test waits for"
+    out, _ = proc.communicate("stop\n", timeout=30.0)
     assert proc.returncode == 0
     return int(out.split()[-1])
 
@@ -354,12 +358,12 @@ def test_foreign_flood_does_not_delay_genuine(sink):
         genuine.bind((LO, 0))
         sink.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)  # before anything arrives: stamped on arrival
         with UdpForwarder((LO, 0), sink.getsockname(), accept_from=genuine.getsockname()).start() as fwd:
-            flood = start_flood(fwd.address[1], 0.6)
+            flood = start_flood(fwd.address[1])
             sent = 40
             for k in range(sent):  # 0.2 s of genuine traffic, all inside the flood
                 genuine.sendto(struct.pack("<id", k, time.time()), fwd.address)
                 time.sleep(0.005)
-            flooded = finish_flood(flood)
+            flooded = finish_flood(flood, lambda: fwd.stats.foreign > 10_000)
             got = collect(sink, sent, 0.3)  # kernel receive stamps are CLOCK_REALTIME, like time.time()
             s = fwd.stats
     finally:
@@ -379,8 +383,8 @@ def test_flood_interleaves_forwarding():
     (draining the socket first would leave all of them waiting until the flood ends). Unbounded, so that
     every flood datagram costs the whole path through the link rather than a cheap drop."""
     with UdpForwarder((LO, 0), (LO, 9), max_held_bytes=None).start() as fwd:
-        flood = start_flood(fwd.address[1], 0.6)
-        flooded = finish_flood(flood)
+        flood = start_flood(fwd.address[1])
+        flooded = finish_flood(flood, lambda: fwd.stats.read > 10_000)
         assert wait_for(lambda: (s := fwd.stats).forwarded + s.send_errors == s.received, 1.0), fwd.stats
         s = fwd.stats
     assert s.read > 10_000 and flooded > 10_000, (flooded, s)

@@ -89,12 +89,13 @@ def test_agrees_with_single_process_run(tmp_path):
     """A deterministic link (fixed delay, no jitter or loss): the same switch knots, θ, x and error sequence
     as cosim.loop.run, bit for bit.
 
-    The link delay is 2.05 knots (τ = T/40), so θ̂[k] switches at knot 3 in the single-process run; the two
-    processes add their real latency (OS, compute, forwarder: 2–3.5 ms of wall time measured here, spikes
-    past 7 ms on a loaded machine) × time scale on top, and agree as long as that stays under 0.95 knot:
-    0.95 τ / 8 = 19 ms of wall time per period at time scale 8 — the stated tolerance of this test.
+    The link delay is 2.05 knots (τ = T/10), so θ̂[k] switches at knot 3 in the single-process run; the two
+    processes add their real latency (OS, compute, forwarder: about 3 ms of wall time idle, 11 ms with both
+    cores busy, spikes to 51 ms with four busy loops) × time scale on top, and agree as long as that stays
+    under 0.95 knot: 0.95 τ / 8 = 75 ms of wall time per period at time scale 8 — the stated tolerance of this
+    test, 7× the latency measured with two busy-loop processes beside it.
     """
-    L = 40
+    L = 10
     tau = T / L
     n = 12
     cfg = cfg_of(**{"sim.periods": n, "sim.steps_per_period": L, "channel.delay_s": 2.05 * tau})
@@ -104,7 +105,7 @@ def test_agrees_with_single_process_run(tmp_path):
                   stderr=subprocess.DEVNULL)
     assert_children_gone(tmp_path)
     h = res.extra["hil"]
-    assert res.verdict == "ok" and res.periods == n and h["deadline_misses"] == 0, h
+    assert res.verdict == ref.verdict and res.periods == n and h["deadline_misses"] == 0, h   # "poor": a 0.2 T delay
     assert [t[3] for t in res.timing] == [3 * tau] * n, [t[2] for t in res.timing]
     for k in range(n):
         assert np.array_equal(res.theta[k], ref.theta[k]), k
@@ -131,8 +132,8 @@ def test_agrees_with_single_process_run(tmp_path):
 
 
 def test_fmu_plant_two_processes(tmp_path):
-    """The FMU plant in the plant node, delayed switches as above (tolerance 19 ms of wall time)."""
-    L = 40
+    """The FMU plant in the plant node, delayed switches as above (tolerance 75 ms of wall time)."""
+    L = 10
     cfg = resolve(overrides={"plant.model": "fmu", "sim.periods": 8, "sim.steps_per_period": L,
                              "channel.delay_s": 2.05 * T / L})
     ref = run(cfg)
@@ -164,7 +165,11 @@ def test_lossy_link_applies_dropout_policy(tmp_path, policy):
 
 
 def test_controller_restart_is_survived(tmp_path):
-    """Kill the controller mid-run; the plant holds, reports the peer lost, and resumes on its return."""
+    """Kill the controller mid-run; the plant holds, reports the peer lost, and resumes on its return.
+
+    The second controller is started before the first is killed (on the same socket, held behind
+    ``--wait-go``), so its start-up — 0.7 s idle, over 3 s on a loaded machine — is not raced against the
+    plant's remaining periods: it takes over at once when told to, 6 periods after the kill."""
     (tmp_path / "key").write_bytes(os.urandom(32))           # signed, as nodes started by hand must be
     cfg = cfg_of(**{"sim.periods": 70, "channel.signing_key_file": str(tmp_path / "key")})
     (tmp_path / "config.json").write_text(json.dumps(cfg.values))
@@ -189,10 +194,15 @@ def test_controller_restart_is_survived(tmp_path):
                                   "--records", str(tmp_path / "plant.jsonl")], pass_fds=[psock.fileno()],
                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         procs.append(plant)
+        c2 = subprocess.Popen(ctrl_cmd + ["--listen-fd", str(csock.fileno()), "--wait-go"],
+                              pass_fds=[csock.fileno()], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              stderr=subprocess.DEVNULL, text=True)
+        procs.append(c2)
         csock.close()
         psock.close()
         assert c1.stdout.readline().startswith("READY controller")
         assert plant.stdout.readline().startswith("READY plant")
+        assert c2.stdout.readline().startswith("READY controller")
         plant.stdin.write("go\n")
         plant.stdin.flush()
         precs = tmp_path / "plant.jsonl"
@@ -201,10 +211,8 @@ def test_controller_restart_is_survived(tmp_path):
         c1.wait(5)
         k_kill = len(plant_periods(precs))
         assert wait_until(lambda: len(plant_periods(precs)) >= k_kill + 6, 15)
-        c2 = subprocess.Popen(ctrl_cmd + ["--listen", f"{LO}:{cport}"], stdout=subprocess.PIPE,
-                              stderr=subprocess.DEVNULL, text=True)
-        procs.append(c2)
-        assert c2.stdout.readline().startswith("READY controller")
+        c2.stdin.write("go\n")                                 # the restart: ready since before the kill
+        c2.stdin.flush()
         assert plant.wait(30) == 0
         c2.wait(10)
         stderr = plant.stderr.read()
@@ -293,7 +301,8 @@ def test_mavutil_decodes_every_frame(tmp_path):
     try:
         res = run_hil(cfg, tmp_path, settings(cfg, time_scale=100, deadline_s=T / 100), mirror=f"{LO}:{port}",
                       quiet=True, stderr=subprocess.DEVNULL)
-        time.sleep(0.2)
+        sent = 15 + res.extra["hil"]["frames"]["sent"]          # PLANT_STATE per period + SPARSE_CONTROL frames
+        wait_until(lambda: len(got) + len(bad) >= sent, 30)     # the mirror's copies drained (30 s: a guard)
     finally:
         stop.set()
         th.join(2)

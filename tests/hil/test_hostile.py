@@ -137,7 +137,8 @@ def test_node_problems_from_end_records_and_exit_codes():
 # The attacked runs compare θ bit for bit with the single-process run, which holds while the real latency
 # (OS, compute, forwarder) stays under 0.95 knot. With an attacker, four processes share the 2 cores and a
 # node was seen stalled for 39 ms once, so these runs use L = 10 knots per period: 0.95 τ / 8 = 75 ms of
-# wall time at time scale 8 (test_hil.py's unattacked runs use L = 40, 19 ms).
+# wall time at time scale 8 (test_hil.py's unattacked runs use the same), against latency spikes of 15-20 ms
+# measured with two busy-loop processes beside them (51 ms with four).
 KNOTS = 10
 
 

@@ -224,7 +224,7 @@ print(rec.sink.proc.pid, flush=True)
 def hook(k, result):
     rec.period(k, result)
     if k == 24:
-        import time; time.sleep(0.5)          # let the pipe thread hand the batches over
+        assert rec.sink.handed_over(60)       # both batches in the pipe: what the kill cannot take back
         os.kill(os.getpid(), signal.SIGKILL)
 run(cfg, on_period=hook)
 """
