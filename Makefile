@@ -7,7 +7,8 @@ STAMP  := $(VENV)/.installed
 OUT    ?= out/paper
 # one BLAS thread unless the caller asks for more (tools/portability.py runs the suite with 2 as well)
 OPENBLAS_NUM_THREADS ?= 1
-# pytest-xdist workers, a test file each: one more than 2 cores, since the HIL tests mostly wait on the wall clock
+# pytest-xdist workers (tests/conftest.py groups them: a file each, the wall-clock tests one at a time):
+# one more than 2 cores, since the HIL tests mostly wait on the wall clock
 TEST_WORKERS ?= 3
 
 .PHONY: run test test-all bench fmu clean
@@ -28,11 +29,11 @@ run: fmu
 
 ## the test suite, slow tests included (what CI runs)
 test: fmu
-	OPENBLAS_NUM_THREADS=$(OPENBLAS_NUM_THREADS) $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
+	OPENBLAS_NUM_THREADS=$(OPENBLAS_NUM_THREADS) $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
 
 ## only the fast tests
 test-fast: fmu
-	OPENBLAS_NUM_THREADS=$(OPENBLAS_NUM_THREADS) $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow"
+	OPENBLAS_NUM_THREADS=$(OPENBLAS_NUM_THREADS) $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup -m "not slow"
 
 bench: fmu
 	$(BIN)/python tools/bench.py

@@ -311,6 +311,33 @@ class Medium:
         else:
             self._advance_tod(t)
 
+    def next_decision_time(self) -> float | None:
+        """When the medium next decides something a later send cannot change (a frame starts, a collision,
+        a discard), given what is waiting now; None when nothing waits or every frame was decided at its
+        send (shared_fifo, tdma).  The fleet's event loop advances the medium to it in time order."""
+        kind = self.cfg.kind
+        if self._waiting == 0 or kind in ("shared_fifo", "tdma"):
+            return None
+        if kind == "priority":
+            return max(self._free, self._earliest_waiting())
+        if kind == "round_robin":
+            n, ts, st0, tau0 = self.stations, self.cfg.token_s, self._token_station, self._token_t
+            best = math.inf
+            for st, q in enumerate(self._queues):
+                if q:
+                    tau = tau0 + ((st - st0) % n) * ts
+                    if q[0].t > tau:
+                        tau += math.ceil((q[0].t - tau) / (n * ts)) * n * ts
+                    best = min(best, tau)
+            return best
+        slot = self.cfg.slot_s
+        free_slot = math.ceil(self._free / slot - 1e-12) if math.isfinite(self._free) else 0
+        if kind == "csma":
+            ready = min(f.ready if f.ready is not None else max(math.ceil(f.t / slot - 1e-12), 0)
+                        for f in (q[0] for q in self._queues if q))
+            return max(free_slot, ready) * slot
+        return max(free_slot, math.ceil(self._earliest_waiting() / slot - 1e-12)) * slot
+
     def _heads(self, upto: float) -> list[_Frame]:
         """Every waiting frame sent by ``upto``."""
         return [f for q in self._queues for f in q if f.t <= upto]

@@ -75,6 +75,115 @@ def prepare(cfg: Config, truncation_schedule: list[int] | None = None,
                  make_plant(cfg, plant_ss, dac))
 
 
+#: what a loop's period generator waits for (``LoopProcess.periods``): the moment of a send (everything due
+#: before it on a shared medium done first), the moment it collects what arrived, or the arrival of its
+#: state (a time it is answered with: the deadline, or sooner when a frame reaches its state port)
+SEND, COLLECT, AWAIT_STATE = "send", "collect", "await_state"
+
+
+class LoopProcess:
+    """One closed loop as a sequence of timed steps (``periods``), so that one driver runs it alone
+    (``run``: ``cosim run``) and another interleaves many on one medium (``cosim.fleet``) with the same
+    operations in the same order.  Times it yields are its own: offsets from t = 0 of its period k = 0."""
+
+    def __init__(self, cfg: Config, setup: Setup, channel: Channel, result: Result,
+                 on_period: Callable[[int, Result], None] | None = None,
+                 progress: Callable[[int], None] | None = None):
+        self.cfg, self.setup, self.channel, self.result = cfg, setup, channel, result
+        self.on_period, self.progress = on_period, progress
+        self.controller = Controller(setup.model, setup.settings, setup.reference, cfg["sim.seed"],
+                                     truncation_schedule=setup.truncation_schedule)
+        self.last_error_sq = 0.0                   # e_k² of the last period (try-once-discard's priority)
+
+    def periods(self):
+        """The loop, period by period; yields (SEND | COLLECT, t) and (AWAIT_STATE, deadline, port)."""
+        cfg, setup, channel, result = self.cfg, self.setup, self.channel, self.result
+        basis, dac, reference, plant = setup.basis, setup.dac, setup.reference, setup.plant
+        controller = self.controller
+        L, T = dac.steps_per_period, basis.period
+        weights = simpson_weights(L, dac.step)
+        grid = dac.knot_times
+        bound = cfg["sim.divergence_bound"]
+        count = cfg["metrics.nonzero_count"]
+        compute = cfg["control.compute_s"]
+        actuator = Actuator(dac, cfg["channel.dropout"], basis.kind)
+        split = hasattr(channel, "sense_send")     # a network channel: its steps are timed
+        x = plant.state()
+        self.x = x
+        with np.errstate(over="ignore", invalid="ignore"):
+            for k in range(cfg["sim.periods"]):
+                t_k = k * T
+                if split:
+                    yield SEND, t_k                                   # x[k] leaves the sensor at kT
+                    channel.sense_send(k, x)
+                    deadline = channel.sense_deadline(k)
+                    until = yield AWAIT_STATE, deadline, channel.state_link      # alone: the deadline
+                    while (sensed := channel.sense_collect(k, until)) is None:
+                        until = yield AWAIT_STATE, deadline, channel.state_link
+                else:
+                    sensed = channel.sense(k, x)                      # x[k] (or older) at kT + σ_k
+                t0 = time.perf_counter_ns()
+                theta = controller.step(k, sensed.x)
+                controller_us = (time.perf_counter_ns() - t0) / 1e3
+                compute_s = controller_us * 1e-6 if compute == "measured" else compute
+                send_s = sensed.at_s + compute_s
+                if split:
+                    if 0.0 <= send_s < T:                             # else: a compute overrun, nothing sent
+                        yield SEND, t_k + send_s
+                    channel.transfer_send(k, theta, send_s)
+                    yield COLLECT, channel.transfer_deadline(k)
+                    arrival = channel.transfer_collect(k)
+                else:
+                    arrival = channel.transfer(k, theta, send_s)      # sent at kT + σ_k + c_k
+                u = actuator.program(arrival.theta_hat, arrival.at_s)
+                controller.observe_delay(actuator.actuation_delay_s)
+                trace = plant.advance(k, u)
+                x_next = plant.state()
+                e = trace.y - reference(k * T + grid)
+                divergence = diverged(k, x_next, e, bound)
+                if divergence:
+                    result.verdict, result.message = "unstable", divergence
+                    break
+                result.add_vectors(theta, actuator.played, trace)
+                result.timing.append(Timing(sensed.at_s, sensed.at_s + compute_s, arrival.at_s,
+                                            actuator.actuation_delay_s))
+                result.x.append(x)
+                result.controller_us.append(controller_us)
+                result.nonzeros.append(nonzeros(theta, count))
+                result.groups.append(int(np.count_nonzero(group_sizes(real_coordinates(theta, basis.kind),
+                                                                      basis.kind))))
+                self.last_error_sq = float(weights @ (e * e))
+                result.error_sq.append(self.last_error_sq)
+                x = x_next
+                self.x = x
+                if self.on_period:
+                    self.on_period(k, result)
+                if self.progress:
+                    self.progress(k)
+
+
+def drive_alone(steps) -> None:
+    """Run a loop's steps with nothing beside it: every wait is answered with its own deadline."""
+    try:
+        request = next(steps)
+        while True:
+            request = steps.send(request[1] if request[0] == AWAIT_STATE else None)
+    except StopIteration:
+        pass
+
+
+def finish(proc: LoopProcess, t_start: float) -> Result:
+    """The run's end: the plant closed, the verdict judged, the channel's report attached."""
+    result, channel = proc.result, proc.channel
+    result.x_final = proc.x
+    if result.verdict == "ok" and result.periods:
+        judge_run(result)
+    result.wall_s = time.perf_counter() - t_start
+    if hasattr(channel, "summary"):
+        _attach_channel_report(result, channel, proc.setup.basis.period)
+    return result
+
+
 def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], None] | None = None,
         on_period: Callable[[int, Result], None] | None = None,
         truncation_schedule: list[int] | None = None, setup: Setup | None = None,
@@ -93,72 +202,25 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
             result.verdict, result.message = "failed", f"before the first period: {err}"
             result.wall_s = time.perf_counter() - t_start
             return result
-    basis, dac, settings = setup.basis, setup.dac, setup.settings
-    reference, model, truncation_schedule = setup.reference, setup.model, setup.truncation_schedule
-    if getattr(model, "report", None):
-        result.extra["identification"] = model.report
+    if getattr(setup.model, "report", None):
+        result.extra["identification"] = setup.model.report
     plant = setup.plant
     if getattr(plant, "stepping", None):
         result.extra["plant_stepping"] = plant.stepping       # C or Python, and why (FmuPlant)
     try:
-        controller = Controller(model, settings, reference, cfg["sim.seed"],
-                                truncation_schedule=truncation_schedule)
+        proc = LoopProcess(cfg, setup, channel or make_channel(cfg), result, on_period, progress)
     except Exception:
         plant.close()
         raise
-    channel = channel or make_channel(cfg)
-    L, T = dac.steps_per_period, basis.period
-    weights = simpson_weights(L, dac.step)
-    grid = dac.knot_times
-    bound = cfg["sim.divergence_bound"]
-    count = cfg["metrics.nonzero_count"]
-    compute = cfg["control.compute_s"]
-    actuator = Actuator(dac, cfg["channel.dropout"], basis.kind)
+    proc.x = None
     try:
-        x = plant.state()
-        with np.errstate(over="ignore", invalid="ignore"):
-            for k in range(cfg["sim.periods"]):
-                sensed = channel.sense(k, x)                      # x[k] (or older) at kT + σ_k
-                t0 = time.perf_counter_ns()
-                theta = controller.step(k, sensed.x)
-                controller_us = (time.perf_counter_ns() - t0) / 1e3
-                compute_s = controller_us * 1e-6 if compute == "measured" else compute
-                arrival = channel.transfer(k, theta, sensed.at_s + compute_s)   # sent at kT + σ_k + c_k
-                u = actuator.program(arrival.theta_hat, arrival.at_s)
-                controller.observe_delay(actuator.actuation_delay_s)
-                trace = plant.advance(k, u)
-                x_next = plant.state()
-                e = trace.y - reference(k * T + grid)
-                divergence = diverged(k, x_next, e, bound)
-                if divergence:
-                    result.verdict, result.message = "unstable", divergence
-                    break
-                result.add_vectors(theta, actuator.played, trace)
-                result.timing.append(Timing(sensed.at_s, sensed.at_s + compute_s, arrival.at_s,
-                                            actuator.actuation_delay_s))
-                result.x.append(x)
-                result.controller_us.append(controller_us)
-                result.nonzeros.append(nonzeros(theta, count))
-                result.groups.append(int(np.count_nonzero(group_sizes(real_coordinates(theta, basis.kind),
-                                                                      basis.kind))))
-                result.error_sq.append(float(weights @ (e * e)))
-                x = x_next
-                if on_period:
-                    on_period(k, result)
-                if progress:
-                    progress(k)
+        drive_alone(proc.periods())
     except FmuError as err:
         result.verdict = "failed"
         result.message = str(err)
     finally:
         plant.close()
-    result.x_final = x
-    if result.verdict == "ok" and result.periods:
-        judge_run(result)
-    result.wall_s = time.perf_counter() - t_start
-    if hasattr(channel, "summary"):
-        _attach_channel_report(result, channel, T)
-    return result
+    return finish(proc, t_start)
 
 
 def _attach_channel_report(result: Result, channel, period: float) -> None:

@@ -20,3 +20,15 @@ def frozen_heap():
     gc.freeze()
     yield
     gc.unfreeze()
+
+
+#: test files that time real processes and sockets on the wall clock: under ``make test`` (pytest-xdist) they run
+#: one at a time on one worker, so two of them never load the cores against each other; every other file keeps
+#: its tests together on one worker (its module fixtures computed once), as ``--dist loadfile`` would
+WALL_CLOCK = ("tests/hil/", "tests/channel/test_udp_forwarder.py", "tests/channel/test_attack.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        path = item.nodeid.split("::")[0]
+        item.add_marker(pytest.mark.xdist_group("wall-clock" if path.startswith(WALL_CLOCK) else path))

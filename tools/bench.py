@@ -28,6 +28,9 @@
 8. The ℓ1 certificate (``cosim.studies.l1_stability``): the envelope of a 300-period cold-started run along
    its draws (T = 10 and 100 iterations) and the worst-case small-gain margin, against the run it bounds
    (the exact path, θ̂ = θ), interleaved rounds: what proving a run costs next to running it.
+9. The fleet (``cosim.fleet``): 100 paper loops on the exact path, 100 periods each, through one
+   ``shared_fifo`` medium of 1 Mbit/s, against the same 100 loops run one after another on private
+   links, interleaved rounds.  Target: ≤ 1.5× (the medium's scheduling must not dominate).
 """
 from __future__ import annotations
 
@@ -537,6 +540,29 @@ def bench_certificate(rounds: int):
               f"(envelope {env_s / run_s:.1f}× the run); median of {rounds}")
 
 
+def bench_fleet(loops: int, rounds: int):
+    """A fleet on a shared medium against its loops one after another, alone (interleaved rounds)."""
+    from cosim import fleet
+    from cosim.loop import run
+    spec = fleet.parse({"medium": {"kind": "shared_fifo", "rate_bps": 1e6},
+                        "loop": [{"set": {"plant.model": "exact", "sim.seed": s, "sim.periods": 100,
+                                          "sim.open_loop": False}} for s in range(loops)]}, "bench")
+    run(spec.loops[0].config, keep="scalars")                      # the shared period maps built once
+    times: dict[str, list[float]] = {"fleet": [], "alone": []}
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        fr = fleet.run(spec, alone=False)
+        t1 = time.perf_counter()
+        for lp in spec.loops:
+            run(lp.config, keep="scalars")
+        t2 = time.perf_counter()
+        times["fleet"].append(t1 - t0)
+        times["alone"].append(t2 - t1)
+    f, a = (float(np.median(times[k])) for k in ("fleet", "alone"))
+    print(f"fleet, {loops} loops × 100 periods  shared_fifo {f:6.2f} s (utilisation {fr.utilisation():.1%}) → one "
+          f"after another alone {a:6.2f} s: {f / a:.2f}× (target ≤ 1.5×); median of {rounds}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fewer repeats (smoke test)")
@@ -552,6 +578,7 @@ def main():
     bench_sweep(20 if args.quick else 60, 2 if args.quick else 3)
     bench_reproduce(1 if args.quick else 3, quick=args.quick)
     bench_certificate(2 if args.quick else 5)
+    bench_fleet(20 if args.quick else 100, 1 if args.quick else 3)
 
 
 if __name__ == "__main__":

@@ -126,6 +126,8 @@ class NetworkChannel:
         self.state_counts = dict.fromkeys(("sent", "fresh", "stale", "rejected", "duplicate"), 0)
         self.state_rejected: dict[str, int] = {}
         self.state_age: list[int | None] = []          # k − k' of the state used in period k (None: none yet)
+        self._sensing: tuple[np.ndarray, float | None] = (np.zeros(0), None)
+        self._open: tuple[PeriodRecord, np.ndarray] | None = None
 
     # -------------------------------------------------------------------------------- construction
     @classmethod
@@ -167,6 +169,16 @@ class NetworkChannel:
     def transfer(self, k: int, theta: np.ndarray, send_s: float = 0.0) -> Arrival:
         """Send θ[k] at kT + ``send_s``, receive until kT + deadline_s; θ̂[k] and when its last frame arrived
         (``Arrival(None, None)`` when it did not arrive complete within the deadline)."""
+        self.transfer_send(k, theta, send_s)
+        return self.transfer_collect(k)
+
+    def transfer_deadline(self, k: int) -> float:
+        """When period k's θ̂ is decided: kT + deadline_s (min(): with deadline_s = T the horizon must not
+        pass the next send time (k+1)T by rounding)."""
+        return min(k * self.period_s + self.deadline_s, (k + 1) * self.period_s)
+
+    def transfer_send(self, k: int, theta: np.ndarray, send_s: float = 0.0) -> None:
+        """The first half of ``transfer``: θ[k]'s frames handed to the link at kT + ``send_s``."""
         if k <= self._k:
             raise ValueError(f"transfer(k={k}) after period {self._k}: periods must increase")
         self._k = k
@@ -187,8 +199,13 @@ class NetworkChannel:
         if packet is not None:
             self._now = t_k + send_s
             self._send(t_k + send_s, k, packet, theta, rec)
-        # min(): with deadline_s = T the horizon must not pass the next send time (k+1)T by rounding
-        for d in self.link.deliver_until(min(t_k + self.deadline_s, (k + 1) * self.period_s)):
+        self._open = (rec, theta)
+
+    def transfer_collect(self, k: int) -> Arrival:
+        """The second half of ``transfer``: receive until ``transfer_deadline(k)``; θ̂[k] or nothing."""
+        rec, theta = self._open
+        t_k = k * self.period_s
+        for d in self.link.deliver_until(self.transfer_deadline(k)):
             self._now = d.t_arrival
             self._receive(d)
         theta_hat, revised = self._rx.close()
@@ -263,6 +280,14 @@ class NetworkChannel:
         """Send x[k] at kT over the state link; the controller has x[k] when its frame arrives, if by
         kT + state_deadline_s; otherwise, at the deadline, the newest state it received (a stale x[k'] if
         x[k] is lost, late or rejected; zeros if none yet).  Over an ideal link: x[k] at kT."""
+        self.sense_send(k, x)
+        return self.sense_collect(k, self.sense_deadline(k))
+
+    def sense_deadline(self, k: int) -> float:
+        return min(k * self.period_s + self.state_deadline_s, (k + 1) * self.period_s)
+
+    def sense_send(self, k: int, x: np.ndarray) -> None:
+        """The first half of ``sense``: x[k]'s frame handed to the state link at kT."""
         if k <= self._sense_k:
             raise ValueError(f"sense(k={k}) after period {self._sense_k}: periods must increase")
         self._sense_k = k
@@ -275,8 +300,16 @@ class NetworkChannel:
         self._now = t_k
         self.state_link.send(t_k, self._sensor_tx.state_frame(k, x), tag=("state", k))
         self.state_counts["sent"] += 1
-        fresh_at = None
-        for d in self.state_link.deliver_until(min(t_k + self.state_deadline_s, (k + 1) * self.period_s)):
+        self._sensing = (x, None)                      # x[k] as sent, and when its frame arrived
+
+    def sense_collect(self, k: int, until: float) -> Sensed | None:
+        """The second half of ``sense``: what the state link delivers by ``until``.  The state the
+        controller computes from, as soon as x[k] itself arrived or ``until`` reaches the deadline; None
+        before either (a caller that waits on a shared medium asks again later)."""
+        x, fresh_at = self._sensing
+        t_k = k * self.period_s
+        deadline = self.sense_deadline(k)
+        for d in self.state_link.deliver_until(min(until, deadline)):
             self._now = d.t_arrival
             out = self._state_rx.feed(d.data)
             if d.duplicate:
@@ -294,6 +327,9 @@ class NetworkChannel:
                 fresh_at = d.t_arrival - t_k
             if self._x_last_k is None or frame.k > self._x_last_k:
                 self._x_last, self._x_last_k = out.value, frame.k
+        self._sensing = (x, fresh_at)
+        if fresh_at is None and until < deadline:
+            return None
         at = self.state_deadline_s if fresh_at is None else fresh_at
         if self._x_last is None:
             self.state_age.append(None)

@@ -103,14 +103,26 @@ class Table:
             old = old.drop_columns([c for c in old.column_names if c.startswith("__index_level_")])
             old = old.replace_schema_metadata(None)
         self.schema = pa.unify_schemas([old.schema, schema], promote_options="permissive") if old else schema
-        self.table = old.cast(pa.schema([self.schema.field(n) for n in old.column_names])) if old else None
+        # (the rows in the Parquet file, the rows not yet in it): one attribute, replaced whole by ``flush``, so
+        # that a Ctrl-C between two statements cannot leave a row in both (it would be written twice)
+        self._state: tuple[Any, list[dict[str, Any]]] = (
+            old.cast(pa.schema([self.schema.field(n) for n in old.column_names])) if old else None, [])
         self.hashes: set[str] = set(old.column(HASH_COLUMN).to_pylist()) if old and HASH_COLUMN in old.column_names \
             else set()
-        self.pending: list[dict[str, Any]] = []
         self._last_flush = time.monotonic()
         self._sync_csv()
         self._csv = open(self.csv_path, "a", newline="")
         self._writer = csv.writer(self._csv)
+
+    @property
+    def table(self):
+        """The rows written to the Parquet file (a pyarrow Table, or None)."""
+        return self._state[0]
+
+    @property
+    def pending(self) -> list[dict[str, Any]]:
+        """Rows in the CSV, not yet in the Parquet file."""
+        return self._state[1]
 
     @property
     def rows(self) -> int:
@@ -150,13 +162,14 @@ class Table:
         import pyarrow as pa
         import pyarrow.parquet as pq
         self._last_flush = time.monotonic()
-        if not self.pending and self.parquet.exists():
+        written, pending = self._state
+        if not pending and self.parquet.exists():
             return
-        new = pa.Table.from_pylist(self.pending, schema=self.schema)
-        self.table = new if self.table is None else pa.concat_tables([self.table, new], promote_options="permissive")
+        new = pa.Table.from_pylist(pending, schema=self.schema)
+        table = new if written is None else pa.concat_tables([written, new], promote_options="permissive")
         with replacing(self.parquet) as tmp:
-            pq.write_table(self.table, tmp)
-        self.pending = []
+            pq.write_table(table, tmp)
+        self._state = (table, [])          # one store: interrupted before it, the next flush writes them again
 
     def close(self) -> None:
         """Flush and release the directory (safe to call twice)."""

@@ -426,14 +426,19 @@ def test_state_link_from_config_loses_states_and_the_controller_keeps_the_last()
     from cosim.loop import run
     cfg = resolve("paper", overrides={"plant.model": "exact", "sim.periods": 40, "channel.state_loss": 0.3})
     ch = make_channel(cfg)
-    seen = []
-    orig = ch.sense
+    seen, sent_x = [], []
+    send, collect = ch.sense_send, ch.sense_collect
 
-    def spy(k, x):
-        got = orig(k, x)
-        seen.append((x.copy(), got.x.copy()))
+    def spy_send(k, x):
+        sent_x.append(x.copy())
+        return send(k, x)
+
+    def spy_collect(k, until):
+        got = collect(k, until)
+        if got is not None:
+            seen.append((sent_x[k], got.x.copy()))
         return got
-    ch.sense = spy
+    ch.sense_send, ch.sense_collect = spy_send, spy_collect
     res = run(cfg, channel=ch)
     assert res.periods == 40
     stale = sum(not np.array_equal(x, got) for x, got in seen)

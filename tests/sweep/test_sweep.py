@@ -78,7 +78,10 @@ set = {{"plant.model" = "exact", "sim.periods" = 20}}
     assert df["verdict"].tolist() == ["ok", "unstable", "failed", "crashed", "ok"]
     assert df.loc[1, "message"].startswith("diverged in period k=") and df.loc[1, "periods_completed"] < 20
     assert "is not an FMU: it is not a zip archive" in df.loc[2, "message"] and str(notzip) in df.loc[2, "message"]
-    assert "worker process died under this item (signal SIGABRT)" in df.loc[3, "message"]
+    # the signal, when the pool let its exit status be read first (a loaded machine can reap it before)
+    death = df.loc[3, "message"]
+    assert "worker process died under this item (signal SIGABRT)" in death or \
+        death == "the worker process died under this item", death
     assert df.loc[[0, 4], "rms"].notna().all() and pd.isna(df.loc[3, "rms"])
 
 

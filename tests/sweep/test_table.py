@@ -48,6 +48,32 @@ def test_the_parquet_file_is_complete_whenever_it_is_read(tmp_path, monkeypatch)
     assert not list(out.glob(".*.tmp"))
 
 
+@pytest.mark.parametrize("where", ["during the write", "after the file was replaced"])
+def test_a_ctrl_c_inside_a_flush_writes_no_row_twice(tmp_path, monkeypatch, where):
+    """Ctrl-C lands while a flush rewrites the file (seen under load on the Dask engine: rows 2-4 twice):
+    the closing flush writes every row exactly once."""
+    import pyarrow.parquet as pq
+    monkeypatch.setattr(table_mod, "FLUSH_S", 0.0)
+    write, calls = pq.write_table, []
+
+    def interrupted(table, path, *a, **kw):
+        calls.append(1)
+        if len(calls) == 3:
+            if where == "after the file was replaced":
+                write(table, path, *a, **kw)
+            raise KeyboardInterrupt
+        return write(table, path, *a, **kw)
+    monkeypatch.setattr(pq, "write_table", interrupted)
+    out = tmp_path / "out"
+    t = Table(out, SCHEMA)
+    with pytest.raises(KeyboardInterrupt):
+        for i in range(5):
+            t.add(row(i))
+    t.close()
+    assert list(pd.read_parquet(out / "results.parquet")["point"]) == [0, 1, 2]
+    assert [r["point"] for r in csv_rows(out)] == ["0", "1", "2"]
+
+
 def test_reopening_resumes_and_deleted_rows_are_gone_from_both_files(tmp_path):
     out = tmp_path / "out"
     with Table(out, SCHEMA) as t:

@@ -1,0 +1,118 @@
+"""``cosim fleet``: many loops sharing one medium (``cosim.fleet``), a row per loop and the medium's timeline.
+
+    cosim fleet SPEC.toml --out DIR [--no-alone] [--quiet]
+
+Writes DIR/summary.json (the fleet: medium, utilisation, worst and mean RMS relative to each loop alone on
+an ideal link, Jain's fairness; a row per loop), DIR/loops.csv (those rows) and DIR/medium.csv (one row per
+frame on a shared medium: loop, direction, sent, start, end, arrival, queueing, transmission, fate, cause,
+collisions).  Exit 0 when every loop ends ok, 1 otherwise, 2 for a spec that cannot run.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import sys
+from pathlib import Path
+
+from .args import work_progress
+
+EPILOG = """\
+spec (TOML):
+  name = "three paper loops"
+  [medium]
+  kind = "shared_fifo"     # shared_fifo | priority | tdma | round_robin | csma | try_once_discard | private
+  rate_bps = 6000          # the medium's line; delay_s, jitter_s, loss, seed as on a link
+  # priority: policy = "static" (a [[loop]]'s priority, lower first) | "edf"; tdma: slot_s, cycle = [0, 1, ...];
+  # round_robin: token_s; csma: slot_s, max_attempts; try_once_discard: slot_s
+
+  [[loop]]
+  config = "paper"         # a preset, or a config file (relative to the spec)
+  set = {"plant.model" = "exact", "sim.seed" = 1}
+  phase_s = 0.0            # period k of this loop starts at phase_s + kT
+  priority = 0
+
+  [[loop]]
+  set = {"plant.model" = "exact", "control.method" = "l2", "sim.seed" = 2}
+
+Every loop sends real frames; on a shared medium its links are the medium's (a loop's channel.rate_bps,
+channel.loss, ... are refused). medium.kind = "private": each loop on its own links, as `cosim run`.
+"""
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("fleet", help="many loops sharing one medium: a row per loop, the medium's timeline",
+                              description="Run every loop of a fleet spec on one medium, as a discrete-event "
+                                          "simulation in simulated time, and write DIR/summary.json, "
+                                          "DIR/loops.csv and DIR/medium.csv.",
+                              epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("spec", metavar="SPEC.toml", help="the fleet spec")
+    p.add_argument("--out", metavar="DIR", required=True, help="where the files go")
+    p.add_argument("--no-alone", action="store_true", help="skip each loop's run alone on an ideal link (the "
+                   "reference of the relative RMS and the fairness index)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_fleet)
+    return p
+
+
+def _csv(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+    return buf.getvalue()
+
+
+def medium_rows(fr) -> list[dict]:
+    if fr.medium is None:
+        return []
+    return [{"frame": f.id, "loop": f.station, "direction": f.port, "wire_bytes": f.wire_bytes,
+             "sent_s": f.t_sent, "start_s": f.t_start, "end_s": f.t_end, "arrival_s": f.t_arrival,
+             "queueing_s": f.queueing_s, "transmission_s": f.transmission_s, "fate": f.fate, "cause": f.cause,
+             "collisions": len(f.collisions)} for f in fr.medium.timeline()]
+
+
+def cmd_fleet(args) -> int:
+    from .. import fleet
+    from ..atomic import write_text
+    spec = fleet.read_spec(args.spec)           # every check before anything runs (FleetSpecError: exit 2)
+    bar = work_progress("fleet", "period", args.quiet)
+    try:
+        fr = fleet.run(spec, progress=bar, alone=not args.no_alone)
+    finally:
+        if bar is not None:
+            bar.close()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    s = fleet.summary(fr)
+    write_text(out / "summary.json", json.dumps(s, indent=1, default=lambda v: None) + "\n")
+    write_text(out / "loops.csv", _csv(s["loops"]))
+    write_text(out / "medium.csv", _csv(medium_rows(fr)))
+    for line in report_lines(s):
+        print(line)
+    print(f"  wrote {out / 'summary.json'}, {out / 'loops.csv'}, {out / 'medium.csv'}")
+    return 0 if all(row["verdict"] == "ok" for row in s["loops"]) else 1
+
+
+def report_lines(s: dict) -> list[str]:
+    """What ``cosim fleet`` prints: the medium, a line per loop, the fleet's figures."""
+    m = s["medium"]
+    rate = m.get("rate_bps")
+    util = s["utilisation"]
+    head = (f"cosim fleet {s['name']}: {len(s['loops'])} loops on {m['kind']}"
+            + (f" at {rate:g} bit/s" if rate else "") + (f", utilisation {util:.1%}" if util is not None else ""))
+    lines = [head, "  loop  method        verdict   RMS         alone       ×alone  frames sent/delivered/late/lost  "
+                   "delay p95"]
+    for r in s["loops"]:
+        frames = f"{r['sent']}/{r['delivered']}/{r['late']}/{r['lost']}"
+        d95 = r["delay_p95_s"]
+        lines.append(f"  {r['loop']:>4}  {r['method']:<12}  {r['verdict']:<8}  {r['rms']:<10.6g}  "
+                     f"{r['rms_alone']:<10.6g}  {r['relative_rms']:>6.3f}  {frames:<31}  "
+                     + ("-" if math.isnan(d95) else f"{d95:.4g} s"))
+    if s["worst_relative_rms"] is not None:
+        lines.append(f"  worst loop {s['worst_relative_rms']:.3f}× its RMS alone, mean {s['mean_relative_rms']:.3f}×, "
+                     f"Jain's fairness {s['jain_fairness']:.3f}")
+    return lines
