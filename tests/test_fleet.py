@@ -144,6 +144,7 @@ def test_the_command_writes_the_fleet_and_the_medium(tmp_path, capsys):
     assert len(frames) == sum(r["sent"] for r in s["loops"]) + 3 * 20      # control frames + one state each
     assert {f["direction"] for f in frames} == {"state", "control"}
     assert float(loops[0]["rms"]) == s["loops"][0]["rms"]
+    assert (tmp_path / "out" / "medium.png").stat().st_size > 10_000
 
 
 def test_a_bad_spec_is_exit_2_and_writes_nothing(tmp_path, capsys):

@@ -136,3 +136,29 @@ def test_the_report_words_match_its_numbers():
     assert "Under a scaling that treats both laws alike (*cost sum*, *cost integral*) the two claims do not hold " \
            "together." in md
     assert f"over the n = {len(REPORT['seeds'])} seed(s), the population standard deviation (ddof = 0" in md
+
+
+def test_the_fleet_example_prints_what_the_readme_shows(tmp_path):
+    """README's three-loop block is what `cosim fleet docs/fleet/three_loops.toml --out out/fleet` prints."""
+    import contextlib
+    import io
+
+    from cosim.cli import main
+    out = tmp_path / "fleet"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        main(["fleet", str(ROOT / "docs" / "fleet" / "three_loops.toml"), "--out", str(out), "--quiet"])
+    got = buf.getvalue().replace(str(out), "out/fleet").strip().splitlines()
+    readme = (ROOT / "README.md").read_text()
+    block = readme.split("```\ncosim fleet three loops:", 1)[1].split("```", 1)[0]
+    assert got == ("cosim fleet three loops:" + block).strip().splitlines()
+    rel = [float(line.split()[5]) for line in got[2:5]]
+    says(f"which costs each loop {round(100 * (min(rel) - 1))}–{round(100 * (max(rel) - 1))} % of RMS here")
+    import csv
+    frames = list(csv.DictReader((out / "medium.csv").open()))
+    queued = [f for f in frames if float(f["queueing_s"]) > 0]
+    says(f"({len(queued)} of the {len(frames)} frames waited for the line, each of them a later fragment of a θ "
+         "behind its own first)")
+    for f in queued:      # the frame just before it on the line is its loop's, sent at the same instant
+        before = frames[int(f["frame"]) - 1]
+        assert f["direction"] == "control" and (before["loop"], before["sent_s"]) == (f["loop"], f["sent_s"])

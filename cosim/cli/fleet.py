@@ -5,7 +5,8 @@
 Writes DIR/summary.json (the fleet: medium, utilisation, worst and mean RMS relative to each loop alone on
 an ideal link, Jain's fairness; a row per loop), DIR/loops.csv (those rows) and DIR/medium.csv (one row per
 frame on a shared medium: loop, direction, sent, start, end, arrival, queueing, transmission, fate, cause,
-collisions).  Exit 0 when every loop ends ok, 1 otherwise, 2 for a spec that cannot run.
+collisions) and DIR/medium.png (the medium's schedule over the first periods).  Exit 0 when every loop ends
+ok, 1 otherwise, 2 for a spec that cannot run.
 """
 from __future__ import annotations
 
@@ -75,6 +76,43 @@ def medium_rows(fr) -> list[dict]:
              "collisions": len(f.collisions)} for f in fr.medium.timeline()]
 
 
+def schedule_png(fr, path: Path, periods: int = 3) -> None:
+    """The medium's schedule over the first ``periods`` periods of the longest loop: a row per loop, a bar per
+    transmission (state frames light, control frames dark), a cross per collision, a dot per discarded frame."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    loops = fr.spec.loops
+    t_end = periods * max(lp.config["sim.period"] for lp in loops)
+    fig, ax = plt.subplots(figsize=(11, 0.5 + 0.45 * len(loops)))
+    colours = {"state": "#9ecae1", "control": "#08519c"}
+    for f in fr.medium.timeline():
+        if f.t_sent > t_end:
+            break
+        y = f.station
+        if f.t_start is not None:
+            ax.broken_barh([(f.t_start, max(f.t_end - f.t_start, t_end * 2e-4))], (y - 0.35, 0.7),
+                           facecolors=colours.get(f.port, "grey"))
+        for c in f.collisions:
+            ax.plot(c, y, "x", color="#cb181d", ms=6)
+        if f.cause == "discarded":
+            ax.plot(f.t_sent, y, ".", color="grey", ms=5)
+    for lp in loops:
+        T = lp.config["sim.period"]
+        for k in range(int((t_end - lp.phase_s) // T) + 1):
+            ax.plot([lp.phase_s + k * T] * 2, [lp.index - 0.45, lp.index + 0.45], color="black", lw=0.8)
+    ax.set_yticks([lp.index for lp in loops], [lp.name for lp in loops])
+    ax.set_xlim(0, t_end)
+    ax.set_ylim(-0.6, len(loops) - 0.4)
+    ax.invert_yaxis()
+    ax.set_xlabel("time on the medium (s); ticks: each loop's period starts")
+    kind = fr.spec.medium.get("kind", "shared_fifo")
+    ax.set_title(f"{fr.spec.name}: {kind} schedule, state frames light, θ frames dark, collisions ×", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def cmd_fleet(args) -> int:
     from .. import fleet
     from ..atomic import write_text
@@ -91,9 +129,13 @@ def cmd_fleet(args) -> int:
     write_text(out / "summary.json", json.dumps(s, indent=1, default=lambda v: None) + "\n")
     write_text(out / "loops.csv", _csv(s["loops"]))
     write_text(out / "medium.csv", _csv(medium_rows(fr)))
+    wrote = [out / "summary.json", out / "loops.csv", out / "medium.csv"]
+    if fr.medium is not None:
+        schedule_png(fr, out / "medium.png")
+        wrote.append(out / "medium.png")
     for line in report_lines(s):
         print(line)
-    print(f"  wrote {out / 'summary.json'}, {out / 'loops.csv'}, {out / 'medium.csv'}")
+    print(f"  wrote {', '.join(str(p) for p in wrote)}")
     return 0 if all(row["verdict"] == "ok" for row in s["loops"]) else 1
 
 
@@ -104,12 +146,13 @@ def report_lines(s: dict) -> list[str]:
     util = s["utilisation"]
     head = (f"cosim fleet {s['name']}: {len(s['loops'])} loops on {m['kind']}"
             + (f" at {rate:g} bit/s" if rate else "") + (f", utilisation {util:.1%}" if util is not None else ""))
-    lines = [head, "  loop  method        verdict   RMS         alone       ×alone  frames sent/delivered/late/lost  "
-                   "delay p95"]
+    width = max(4, *(len(r["name"]) for r in s["loops"]))
+    lines = [head, f"  {'loop':<{width}}  method        verdict   RMS         alone       ×alone  "
+                   "frames sent/delivered/late/lost  delay p95"]
     for r in s["loops"]:
         frames = f"{r['sent']}/{r['delivered']}/{r['late']}/{r['lost']}"
         d95 = r["delay_p95_s"]
-        lines.append(f"  {r['loop']:>4}  {r['method']:<12}  {r['verdict']:<8}  {r['rms']:<10.6g}  "
+        lines.append(f"  {r['name']:<{width}}  {r['method']:<12}  {r['verdict']:<8}  {r['rms']:<10.6g}  "
                      f"{r['rms_alone']:<10.6g}  {r['relative_rms']:>6.3f}  {frames:<31}  "
                      + ("-" if math.isnan(d95) else f"{d95:.4g} s"))
     if s["worst_relative_rms"] is not None:
