@@ -105,6 +105,8 @@ def test_the_stability_crossings_quoted_are_computed():
     got = {}
     for name, over in (("closed", {"basis.grid": "closed"}), ("open", {}), ("ideal", {"dac.kind": "ideal"})):
         got[name] = critical_mu2(L2LoopMap(resolve("paper", overrides={"plant.model": "exact", **over})))[0]
+    # 1e-9: the bisection's every sign decision has |ρ − 1| ≥ 6e-8 against ~1e-15 of rounding across BLAS
+    # kernels, so another CPU takes the same steps; the quoted 3 digits sit ≥ 1e-3 from a rounding boundary
     assert np.isclose(got["open"], cell("preset", "4")["values"]["crossings"][0], rtol=1e-9)
     says(f"(preset, FOH at L = 800: closed {got['closed']:.3g}, open {got['open']:.3g}; ideal DAC: {got['ideal']:.3g})")
 

@@ -45,6 +45,8 @@ def test_report_tables_are_the_csv():
 @pytest.mark.parametrize("sweep, value, variant", [("rate", "2000", "none"), ("rate", "2000", "action"),
                                                     ("delay", "0.785398", "period")])
 def test_report_cells_are_what_the_code_computes(sweep, value, variant):
+    """1e-7 relative: the CSV keeps 10 digits, and these runs' RMS moves by ~4e-10 for a 1e-10 relative change
+    of their inputs (measured), so last-digit differences between CPUs (~1e-15 here) stay 1e8 below it."""
     from cosim.loop import run
     cells = csv_cells(DOCS / "delays.csv")
     base = resolve("paper")
