@@ -522,9 +522,11 @@ class MediumPort:
         else:
             heapq.heappush(self._events, (local, fr_id, Delivery(fr_id, self._sent_local[fr_id], local, fr.data,
                                                                   False, False, tag)))
+        fr.data = None                # the delivery holds the bytes: what stays per frame is its accounting
 
     def _dropped(self, fr: _Frame, t: float) -> None:
         heapq.heappush(self._events, (self._local_time(fr, t), fr.tag[0], fr.timeline.cause))
+        fr.data = None
 
     def deliver_until(self, t: float) -> list[Delivery]:
         """Copies arriving by ``t`` (this port's time), in arrival order; losses settle at their moment."""

@@ -30,7 +30,7 @@
    (the exact path, θ̂ = θ), interleaved rounds: what proving a run costs next to running it.
 9. The fleet (``cosim.fleet``): 100 paper loops on the exact path, 100 periods each, through one
    ``shared_fifo`` medium of 1 Mbit/s, against the same 100 loops run one after another on private
-   links, interleaved rounds.  Target: ≤ 1.5× (the medium's scheduling must not dominate).
+   links of 1 Mbit/s, interleaved rounds.  Target: ≤ 1.5× (the medium's scheduling must not dominate).
 """
 from __future__ import annotations
 
@@ -547,20 +547,22 @@ def bench_fleet(loops: int, rounds: int):
     spec = fleet.parse({"medium": {"kind": "shared_fifo", "rate_bps": 1e6},
                         "loop": [{"set": {"plant.model": "exact", "sim.seed": s, "sim.periods": 100,
                                           "sim.open_loop": False}} for s in range(loops)]}, "bench")
-    run(spec.loops[0].config, keep="scalars")                      # the shared period maps built once
+    # the baseline: each loop on private links of the same rate, so both sides switch θ̂ after a delay
+    private = [lp.config.replace(**{"channel.rate_bps": 1e6, "channel.state_rate_bps": 1e6}) for lp in spec.loops]
+    run(private[0], keep="scalars")                                # the shared period maps built once
     times: dict[str, list[float]] = {"fleet": [], "alone": []}
     for _ in range(rounds):
         t0 = time.perf_counter()
         fr = fleet.run(spec, alone=False)
         t1 = time.perf_counter()
-        for lp in spec.loops:
-            run(lp.config, keep="scalars")
+        for cfg in private:
+            run(cfg, keep="scalars")
         t2 = time.perf_counter()
         times["fleet"].append(t1 - t0)
         times["alone"].append(t2 - t1)
     f, a = (float(np.median(times[k])) for k in ("fleet", "alone"))
     print(f"fleet, {loops} loops × 100 periods  shared_fifo {f:6.2f} s (utilisation {fr.utilisation():.1%}) → one "
-          f"after another alone {a:6.2f} s: {f / a:.2f}× (target ≤ 1.5×); median of {rounds}")
+          f"after another on private 1 Mbit/s links {a:6.2f} s: {f / a:.2f}× (target ≤ 1.5×); median of {rounds}")
 
 
 def main():
