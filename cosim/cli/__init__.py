@@ -13,6 +13,7 @@
     cosim probe FILE.fmu [--identify]                  an FMU's interface (and identified model)
     cosim sweep SPEC.toml --out DIR [--dask ADDR|local]  many runs: one row each in DIR/results.parquet
     cosim fleet SPEC.toml --out DIR                     many loops sharing one medium
+    cosim capacity [--out docs]                        how many loops one medium carries (docs/fleet.md)
     cosim tradeoff DIR [DIR ...]                        the bits-versus-control study from sweep tables
     cosim keys          every configuration key with its default and meaning
 
@@ -32,12 +33,12 @@ import warnings
 from typing import Iterator
 
 from ..config import ConfigError
-from . import (delays, figures, fleet, frame, hil, keys, node, probe, reproduce, run, stability, stability_map,
+from . import (capacity, delays, figures, fleet, frame, hil, keys, node, probe, reproduce, run, stability, stability_map,
                sweep, tradeoff, view)
 
 #: the order of ``cosim --help``
 COMMANDS = (run, view, stability, stability_map, frame, keys, probe, figures, reproduce, delays, sweep, fleet,
-            tradeoff, node, hil)
+            capacity, tradeoff, node, hil)
 
 
 def build_parser() -> argparse.ArgumentParser:
