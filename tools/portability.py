@@ -100,8 +100,10 @@ def main(argv: list[str] | None = None) -> int:
                 tag = f" [{i + 1}/{args.repeat}]" if args.repeat > 1 else ""
                 print(f"{'ok  ' if ok else 'FAIL'} {name}{tag}: {summary(done.stdout)} ({wall:.0f} s wall)",
                       flush=True)
-                if not ok:
-                    print("\n".join(ln for ln in done.stdout.splitlines() if ln.startswith(("FAILED", "ERROR"))))
+                if not ok:            # what failed, and the first lines of why
+                    lines = done.stdout.splitlines()
+                    print("\n".join(ln for ln in lines if ln.startswith(("FAILED", "ERROR"))))
+                    print("\n".join([ln for ln in lines if ln.startswith("E ")][:12]))
     finally:
         for p in loaders:
             p.terminate()
