@@ -46,7 +46,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["Delivery", "Fate", "Link", "LinkConfig", "LinkStats", "LOSS_CAUSES"]
+__all__ = ["Delivery", "Fate", "FateLedger", "Link", "LinkConfig", "LinkStats", "LOSS_CAUSES"]
 
 LOSS_CAUSES = ("random", "burst", "queue")
 
@@ -173,17 +173,65 @@ class _Event:
         self.held = held
 
 
-class Link:
+def checked_send_time(t: float, last_send: float, horizon: float, who: str) -> float:
+    """``t`` as a float, or ValueError: a send time is finite, not before the previous send (``who`` must
+    send in time order) and not before the ``deliver_until`` horizon, so that nothing arrives in a past
+    that was already reported."""
+    t = float(t)
+    if not math.isfinite(t):
+        raise ValueError(f"send time must be finite, got {t!r}")
+    if t < last_send:
+        raise ValueError(f"send time {t!r} is before the previous send at {last_send!r}: {who} in time order")
+    if t < horizon:
+        raise ValueError(f"send time {t!r} is before deliver_until's horizon {horizon!r}: "
+                         "send everything due at a time before asking for deliveries past it")
+    return t
+
+
+class FateLedger:
+    """Where each datagram handed to a link stands, by id: its fate, the cause of a loss, the running counters
+    that ``stats`` reports, and the heap of pending arrivals.  ``Link`` and a shared medium's ports
+    (``channel.medium.MediumPort``) keep the same ledger, so a ``NetworkChannel`` reads either alike."""
+
+    def __init__(self) -> None:
+        self._events: list[tuple] = []  # heap keyed by arrival time first
+        self._fates: list[str] = []  # indexed by id
+        self._causes: dict[int, str] = {}
+        self._counts = dict.fromkeys(
+            ("sent", "delivered", "lost_random", "lost_burst", "lost_queue", "duplicated", "reordered",
+             "corrupted", "bytes_on_wire", "in_flight"), 0)
+
+    def next_event_time(self) -> float | None:
+        """Earliest pending arrival (or loss settlement) time, or None if nothing is in flight."""
+        return self._events[0][0] if self._events else None
+
+    def fate(self, id_: int) -> Fate:
+        """Current fate of datagram ``id_`` as of the deliver_until horizon."""
+        if not 0 <= id_ < len(self._fates):
+            raise KeyError(f"no datagram with id {id_} (ids 0..{len(self._fates) - 1} were sent)")
+        return Fate(self._fates[id_], self._causes.get(id_))
+
+    @property
+    def stats(self) -> LinkStats:
+        return LinkStats(bits_on_wire=8 * self._counts["bytes_on_wire"], **self._counts)
+
+    def ledger(self) -> dict[str, int]:
+        """Fates tallied id by id (independently of the running counters in ``stats``)."""
+        tally = dict.fromkeys(("delivered", "lost", "in_flight"), 0)
+        for state in self._fates:
+            tally[state] += 1
+        return tally
+
+
+class Link(FateLedger):
     """Seeded, deterministic one-direction link; see the module docstring for the timing equations."""
 
     def __init__(self, cfg: LinkConfig | None = None):
+        super().__init__()  # its event heap is keyed (t_arrival, id, copy)
         self.cfg = cfg if cfg is not None else LinkConfig()
         self._rng = np.random.default_rng(self.cfg.seed)
         self._uniforms: list[list[float]] = []
         self._u_next = 0
-        self._events: list[tuple[float, int, int, _Event]] = []  # heap keyed (t_arrival, id, copy)
-        self._fates: list[str] = []  # indexed by id
-        self._causes: dict[int, str] = {}
         self._t_last_send = -math.inf
         self._horizon = -math.inf
         # Line state: busy period anchor, integer bits sent since it, and when the line frees up.
@@ -194,9 +242,6 @@ class Link:
         self._waiting_bytes = 0
         self._fifo_floor = -math.inf
         self._bad_state = False
-        self._counts = dict.fromkeys(
-            ("sent", "delivered", "lost_random", "lost_burst", "lost_queue", "duplicated", "reordered",
-             "corrupted", "bytes_on_wire", "in_flight"), 0)
 
     @classmethod
     def ideal(cls, seed: int = 0) -> Link:
@@ -218,16 +263,7 @@ class Link:
         Send times must be non-decreasing and not before the latest ``deliver_until`` horizon, so that
         nothing can arrive in a past that was already reported.
         """
-        t = float(t)
-        if not math.isfinite(t):
-            raise ValueError(f"send time must be finite, got {t!r}")
-        if t < self._t_last_send:
-            raise ValueError(f"send time {t!r} is before the previous send at {self._t_last_send!r}: "
-                             "send in time order")
-        if t < self._horizon:
-            raise ValueError(f"send time {t!r} is before deliver_until's horizon {self._horizon!r}: "
-                             "send everything due at a time before asking for deliveries past it")
-        self._t_last_send = t
+        t = self._t_last_send = checked_send_time(t, self._t_last_send, self._horizon, "send")
         data = bytes(datagram)
         cfg = self.cfg
         u = self._draw()
@@ -322,24 +358,3 @@ class Link:
             self._counts["reordered"] += ev.held
             self._counts["corrupted"] += ev.delivery.corrupted
         return out
-
-    def next_event_time(self) -> float | None:
-        """Earliest pending arrival (or loss settlement) time, or None if nothing is in flight."""
-        return self._events[0][0] if self._events else None
-
-    def fate(self, id_: int) -> Fate:
-        """Current fate of datagram ``id_`` as of the deliver_until horizon."""
-        if not 0 <= id_ < len(self._fates):
-            raise KeyError(f"no datagram with id {id_} (ids 0..{len(self._fates) - 1} were sent)")
-        return Fate(self._fates[id_], self._causes.get(id_))
-
-    @property
-    def stats(self) -> LinkStats:
-        return LinkStats(bits_on_wire=8 * self._counts["bytes_on_wire"], **self._counts)
-
-    def ledger(self) -> dict[str, int]:
-        """Fates tallied id by id (independently of the running counters in ``stats``)."""
-        tally = dict.fromkeys(("delivered", "lost", "in_flight"), 0)
-        for state in self._fates:
-            tally[state] += 1
-        return tally

@@ -60,7 +60,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .link import Delivery, Fate, LinkStats
+from .link import Delivery, FateLedger, checked_send_time
 
 __all__ = ["KINDS", "Medium", "MediumConfig", "MediumPort", "FrameTimeline"]
 
@@ -213,16 +213,8 @@ class Medium:
 
     def send(self, port: "MediumPort", t: float, data: bytes, tag: object) -> _Frame:
         """``data`` from ``port`` at medium time ``t``; ``tag`` is the port's (its id, the sender's tag)."""
-        t = float(t)
-        if not math.isfinite(t):
-            raise ValueError(f"send time must be finite, got {t!r}")
-        if t < self._t_last_send:
-            raise ValueError(f"send at {t!r} is before the medium's previous send at {self._t_last_send!r}: "
-                             "the stations' sends must come in time order")
-        if t < self._horizon:
-            raise ValueError(f"send at {t!r} is before the medium's horizon {self._horizon!r}: send everything "
-                             "due before asking for deliveries past it")
-        self._t_last_send = t
+        t = self._t_last_send = checked_send_time(t, self._t_last_send, self._horizon,
+                                                  "the medium's stations (all of them) must send")
         u = self._draw()
         wire = len(data) + self.cfg.overhead_bytes
         tl = FrameTimeline(len(self._frames), port.station, port.name, t, wire)
@@ -476,34 +468,30 @@ class _Cfg:
         self.overhead_bytes = overhead_bytes
 
 
-class MediumPort:
+class MediumPort(FateLedger):
     """One station's one direction on the medium, in the station's own time (medium time − phase), with the
-    interface of ``channel.link.Link`` that ``NetworkChannel`` uses.  ``error`` (try_once_discard) and
-    ``deadline_s`` (priority/edf) are set by the fleet; ids count this port's frames from 0."""
+    interface of ``channel.link.Link`` that ``NetworkChannel`` uses (the same ``FateLedger``; a frame the
+    medium dropped, by a collision or a discard, is counted as ``lost_queue``).  ``error``
+    (try_once_discard) and ``deadline_s`` (priority/edf) are set by the fleet; ids count this port's frames
+    from 0."""
 
     def __init__(self, medium: Medium, station: int, name: str, phase_s: float):
+        super().__init__()                             # its event heap: (arrival, id, Delivery | cause)
         self.medium, self.station, self.name, self.phase_s = medium, station, name, phase_s
         self.cfg = _Cfg(medium.cfg.overhead_bytes)
         self.error = 0.0
         self.deadline_s: float | None = None
         self._local: list[_Frame] = []                 # by port id
         self._sent_local: list[float] = []
-        self._fates: list[str] = []
-        self._causes: dict[int, str] = {}
-        self._events: list[tuple[float, int, object]] = []   # (arrival, id, Delivery | cause)
         self._floor = -math.inf
-        self._counts = dict.fromkeys(("sent", "delivered", "lost_random", "lost_burst", "lost_queue",
-                                      "duplicated", "reordered", "corrupted", "bytes_on_wire", "in_flight"), 0)
-        self.lost_by_cause: dict[str, int] = {}
 
     def send(self, t: float, datagram: bytes, tag: object = None) -> int:
         fr_id = len(self._local)
-        self._sent_local.append(float(t))
+        self._sent_local.append(float(t))              # before the medium decides: _arrive reads it
         self._fates.append("in_flight")
         self._counts["sent"] += 1
         self._counts["in_flight"] += 1
-        self._local.append(None)
-        self._local[fr_id] = self.medium.send(self, self.phase_s + float(t), datagram, (fr_id, tag))
+        self._local.append(self.medium.send(self, self.phase_s + float(t), datagram, (fr_id, tag)))
         return fr_id
 
     def _local_time(self, fr: _Frame, t_medium: float) -> float:
@@ -543,21 +531,5 @@ class MediumPort:
             else:
                 self._fates[id_], self._causes[id_] = "lost", ev
                 self._local[id_].timeline.fate, self._local[id_].timeline.cause = "lost", ev
-                self._counts["lost_random"] += ev == "random"
-                self.lost_by_cause[ev] = self.lost_by_cause.get(ev, 0) + 1
+                self._counts["lost_random" if ev == "random" else "lost_queue"] += 1
         return out
-
-    def next_event_time(self) -> float | None:
-        return self._events[0][0] if self._events else None
-
-    def fate(self, id_: int) -> Fate:
-        if not 0 <= id_ < len(self._fates):
-            raise KeyError(f"no datagram with id {id_} (ids 0..{len(self._fates) - 1} were sent)")
-        return Fate(self._fates[id_], self._causes.get(id_))
-
-    @property
-    def stats(self) -> LinkStats:
-        c = dict(self._counts)
-        # a frame the medium dropped (collision, discarded) is counted as lost on the queue's account
-        c["lost_queue"] = sum(v for k, v in self.lost_by_cause.items() if k != "random")
-        return LinkStats(bits_on_wire=8 * c["bytes_on_wire"], **c)

@@ -191,7 +191,7 @@ class _Scheduler:
     def __init__(self, procs: list[LoopProcess], phases: list[float], medium: Medium | None):
         self.procs, self.phases, self.medium = procs, phases, medium
         self.steps = [p.periods() for p in procs]
-        self.heap: list[tuple[float, int, int, int, float]] = []
+        self.heap: list[tuple[float, int, int, int, float, int]] = []  # (t, order, seq, loop, t_local, version)
         self.version = [0] * len(procs)
         self.awaiting: dict[int, tuple[float, Any, float]] = {}   # loop → (deadline, port, wake pushed)
         self.seq = 0
@@ -287,8 +287,6 @@ def run(spec: FleetSpec, progress: Callable[[int, int], None] | None = None, alo
                 channel.link.deadline_s, channel.state_link.deadline_s = channel.deadline_s, channel.state_deadline_s
             procs.append(LoopProcess(cfg, setup, channel, result, progress=tick))
             results.append(result)
-        for p in procs:
-            p.x = None
         _Scheduler(procs, [lp.phase_s for lp in spec.loops], medium).run()
     finally:
         for s in setups:

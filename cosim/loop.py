@@ -94,6 +94,7 @@ class LoopProcess:
         self.controller = Controller(setup.model, setup.settings, setup.reference, cfg["sim.seed"],
                                      truncation_schedule=setup.truncation_schedule)
         self.last_error_sq = 0.0                   # e_k² of the last period (try-once-discard's priority)
+        self.x: np.ndarray | None = None            # the state of the period about to run (x_final at the end)
 
     def periods(self):
         """The loop, period by period; yields (SEND | COLLECT, t) and (AWAIT_STATE, deadline, port)."""
@@ -212,7 +213,6 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
     except Exception:
         plant.close()
         raise
-    proc.x = None
     try:
         drive_alone(proc.periods())
     except FmuError as err:

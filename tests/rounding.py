@@ -43,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cosim.control.controller import Controller, l2_gain  # noqa: F401  (l2_gain: the law the bound is for)
+from cosim.control.controller import Controller
 from cosim.loop import prepare, run
 from cosim.model.basis import complex_to_real, real_coordinates, real_to_complex
 
