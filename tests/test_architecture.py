@@ -167,12 +167,18 @@ def test_the_walker_sees_lazy_and_relative_imports():
     assert "cosim.entry" in g["cosim.__main__"] and "cosim.cli" in g["cosim.entry"]
     assert {"cosim.channel", "channel"} & set(g) == {"channel"}   # channel/ is one package at the bottom
     assert "channel.codec" in g["cosim.network.channel"]
+    # relative imports one package deeper: the studies' sub-packages (stability/, reproduce/)
+    assert "cosim.studies.summary_csv" in g["cosim.studies.stability.map"]          # from .. import summary_csv
+    assert "cosim.studies.stability.l2" in g["cosim.studies.reproduce.claims"]      # from ..stability.l2 import
+    assert "cosim.config" in g["cosim.studies.stability.l2"]                        # from ...config import
 
 
 @pytest.mark.parametrize("edge, message", [
     (("cosim.model.basis", "cosim.loop"), "imports go down only"),
     (("cosim.control.controller", "cosim.plant.fmu"), "independent"),
     (("cosim.studies.figures", "cosim.hil.nodes"), "independent"),
+    (("cosim.studies.stability.map", "cosim.sweep.runner"), "independent"),   # a study's sub-package is a study
+    (("cosim.studies.reproduce.claims", "cosim.cli.args"), "imports go down only"),
     (("channel.codec", "cosim.model.basis"), "free of cosim"),
 ])
 def test_the_rule_rejects_a_wrong_import(edge, message):

@@ -1,5 +1,5 @@
 """The closed loop (cosim/loop.py) end to end: FMU paths against the exact path, the divergent L2
-run, the Simpson period error against a finer grid, and the L2 stability map (cosim/studies/stability.py)
+run, the Simpson period error against a finer grid, and the L2 stability map (cosim/studies/stability/l2.py)
 against a brute-force scan and against simulation.
 
 FMU runs use the project's own plant FMU (built on demand by cosim.plant.build, cached in build/).
@@ -19,7 +19,7 @@ from cosim.model.dac import Dac
 from cosim.assemble import reference_function
 from cosim.loop import run
 from cosim.model.lti import PeriodModel, StateSpace
-from cosim.studies.stability import L2LoopMap, critical_mu2
+from cosim.studies.stability.l2 import L2LoopMap, critical_mu2
 
 
 def cfg_of(**overrides):

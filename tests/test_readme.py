@@ -101,7 +101,7 @@ def test_the_reproduction_paragraph_quotes_the_report():
 
 def test_the_stability_crossings_quoted_are_computed():
     from cosim.config import resolve
-    from cosim.studies.stability import L2LoopMap, critical_mu2
+    from cosim.studies.stability.l2 import L2LoopMap, critical_mu2
     got = {}
     for name, over in (("closed", {"basis.grid": "closed"}), ("open", {}), ("ideal", {"dac.kind": "ideal"})):
         got[name] = critical_mu2(L2LoopMap(resolve("paper", overrides={"plant.model": "exact", **over})))[0]

@@ -48,7 +48,7 @@ def test_a_controller_that_sends_nothing_is_poor():
 def test_an_error_that_grows_within_the_bound_is_poor():
     """The L2 loop at μ₂ = 0.0003 is unstable (ρ(F(μ₂)) > 1; it crosses 1 at μ₂ ≈ 0.00049 on the open grid,
     `cosim stability`); with the divergence bound out of reach its error grows for the whole run."""
-    from cosim.studies.stability import L2LoopMap
+    from cosim.studies.stability.l2 import L2LoopMap
     cfg = resolve(overrides={**EXACT, "control.method": "l2", "control.mu2": 0.0003,
                              "sim.divergence_bound": 1e300, "sim.periods": 30})
     assert L2LoopMap(cfg).spectral_radius(0.0003) > 1.0

@@ -25,7 +25,7 @@
    Target: ≥ 1.7× the 1-worker rate on 2 cores.
 7. ``cosim reproduce --out <tmp>`` as a whole process on the default engine (a local pool over every core)
    against ``--workers 1``, interleaved rounds; the two reports must be identical.  Target: ≤ 45 s on 2 cores.
-8. The ℓ1 certificate (``cosim.studies.l1_stability``): the envelope of a 300-period cold-started run along
+8. The ℓ1 certificate (``cosim.studies.stability.l1``): the envelope of a 300-period cold-started run along
    its draws (T = 10 and 100 iterations) and the worst-case small-gain margin, against the run it bounds
    (the exact path, θ̂ = θ), interleaved rounds: what proving a run costs next to running it.
 9. The fleet (``cosim.fleet``): 100 paper loops on the exact path, 100 periods each, through one
@@ -516,7 +516,7 @@ def _extra_values(theta) -> int:
 def bench_certificate(rounds: int):
     """The envelope along the draws and the worst-case margin against the 300-period run they bound."""
     from cosim import resolve, run
-    from cosim.studies.l1_stability import L1LoopBound
+    from cosim.studies.stability.l1 import L1LoopBound
     for T in (10, 100):
         cfg = resolve("unstable", overrides={"plant.model": "exact", "channel.enabled": False, "sim.open_loop": False,
                                              "control.start": "cold", "control.iterations": T, "sim.periods": 300})

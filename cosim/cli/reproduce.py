@@ -16,8 +16,8 @@ import time
 from pathlib import Path
 
 from ..studies.figures import BASE_SETTINGS
-from ..studies.reproduce import DEFAULT_OUT, DEFAULT_SEEDS, PAPER, build_report
-from ..studies.reproduce_report import render
+from ..studies.reproduce.claims import DEFAULT_OUT, DEFAULT_SEEDS, PAPER, build_report
+from ..studies.reproduce.report import render
 from .args import add_config_args, add_engine_args, config_from_args, engine_from_args
 
 

@@ -1,5 +1,5 @@
 """``cosim stability``: the spectral radius of the L2 loop against μ₂ on both grids, and where it crosses 1;
-with ``--method l1`` the certified sufficient condition of the ℓ1 loop (``cosim.studies.l1_stability``).
+with ``--method l1`` the certified sufficient condition of the ℓ1 loop (``cosim.studies.stability.l1``).
 
     cosim stability [PRESET | FILE.toml] [--set ...] [--out DIR] [--method l2 | l1] [--delay]
 """
@@ -29,7 +29,7 @@ def register(subparsers) -> None:
 
 def cmd_stability(args) -> int:
     import numpy as np
-    from ..studies.stability import L2LoopMap, critical_mu2, plot_radius, radius_curve
+    from ..studies.stability.l2 import L2LoopMap, critical_mu2, plot_radius, radius_curve
     cfg = config_from_args(args)
     if args.method == "l1":
         if args.delay:
@@ -60,10 +60,10 @@ def cmd_stability(args) -> int:
 
 
 def delay_report(cfg, out: Path | None) -> dict:
-    """ρ(F(μ₂, d)) of ``cosim.studies.delay_stability``: the curve at control.mu2 and a μ₂ × d grid."""
+    """ρ(F(μ₂, d)) of ``cosim.studies.stability.delay``: the curve at control.mu2 and a μ₂ × d grid."""
     import csv
     import numpy as np
-    from ..studies.delay_stability import (DelayedL2LoopMap, largest_stable_delay, plot_radius_vs_delay,
+    from ..studies.stability.delay import (DelayedL2LoopMap, largest_stable_delay, plot_radius_vs_delay,
                                            radius_vs_delay)
     loop = DelayedL2LoopMap(cfg)
     L = cfg["sim.steps_per_period"]
@@ -98,8 +98,8 @@ def delay_report(cfg, out: Path | None) -> dict:
 
 
 def l1_report(cfg, out: Path | None) -> int:
-    """The ℓ1 certificate of ``cosim.studies.l1_stability`` for ``cfg``, printed (and DIR/stability_l1.json)."""
-    from ..studies.l1_stability import L1LoopBound
+    """The ℓ1 certificate of ``cosim.studies.stability.l1`` for ``cfg``, printed (and DIR/stability_l1.json)."""
+    from ..studies.stability.l1 import L1LoopBound
     bound = L1LoopBound(cfg)
     periods = cfg["sim.periods"]
     c = bound.certify(draws=periods)

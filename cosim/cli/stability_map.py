@@ -1,5 +1,5 @@
 """``cosim stability-map``: the ℓ1 loop's empirical stability map beside its certificate and the L2 boundary
-(``cosim.studies.stability_map``, ``cosim.studies.stability_report``), from sweeps it runs (or resumes) itself.
+(``cosim.studies.stability.map``, ``cosim.studies.stability.report``), from sweeps it runs (or resumes) itself.
 
     cosim stability-map docs/stability/paper.toml docs/stability/unstable.toml docs/stability/resonant.toml
                         [--out out/stability] [--docs docs] [--dask ADDRESS | --workers N] [--quiet]
@@ -29,7 +29,7 @@ def register(subparsers) -> None:
 
 
 def cmd_stability_map(args) -> int:
-    from ..studies.stability_report import write_all
+    from ..studies.stability.report import write_all
     from ..sweep.spec import expand, read_spec
     from ..sweep.table import TableError
     specs = [Path(s) for s in args.specs]

@@ -7,7 +7,7 @@ Every figure is written as ``DIR/figN.png`` together with the CSV table(s) it wa
 * **Fig. 2** (``fig2_l1.csv``, ``fig2_l2.csv``): RMS(e) and average sparsity ‖θ‖₀ against μ for the
   ℓ1 controller, one row per (μ, seed), drawn as the mean over seeds with a min–max band; RMS(e)
   against μ₂ for the L2-optimal controller, with the spectral radius ρ(F(μ₂)) of the L2 loop
-  (``cosim.studies.stability``) in every row; the region ρ(F) ≥ 1 is shaded and runs that diverged are
+  (``cosim.studies.stability.l2``) in every row; the region ρ(F) ≥ 1 is shaded and runs that diverged are
   marked.  The L2 controller uses all N grid points, so it does not depend on the sampling seed and
   is run once per μ₂.
 * **Fig. 3** (``fig3.csv``): |θ_m[50]| over m = −M..M for ℓ1 (μ = ``control.mu``) and for L2
@@ -65,7 +65,7 @@ def fig2_l1_rows(cache: RunCache, cfg: Config, mus: Sequence[float], seeds: Sequ
 
 
 def fig2_l2_rows(cache: RunCache, cfg: Config, mu2s: Sequence[float]) -> list[dict]:
-    from .stability import L2LoopMap
+    from .stability.l2 import L2LoopMap
     loop = L2LoopMap(cfg)
     rows = []
     for mu2 in mu2s:
@@ -76,7 +76,7 @@ def fig2_l2_rows(cache: RunCache, cfg: Config, mu2s: Sequence[float]) -> list[di
 
 
 def rho_curve(cfg: Config, lo: float, hi: float, n: int = 200) -> tuple[np.ndarray, np.ndarray, list[float]]:
-    from .stability import L2LoopMap, critical_mu2
+    from .stability.l2 import L2LoopMap, critical_mu2
     loop = L2LoopMap(cfg)
     mus = np.logspace(np.log10(lo), np.log10(hi), n)
     return mus, np.array([loop.spectral_radius(m) for m in mus]), critical_mu2(loop)

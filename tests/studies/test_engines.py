@@ -7,8 +7,9 @@ import pytest
 
 from cosim import resolve
 from cosim.cli import main as cli  # the command as a user types it
-from cosim.studies import figures, reproduce
-from cosim.studies.reproduce_report import render
+from cosim.studies import figures
+from cosim.studies.reproduce import claims
+from cosim.studies.reproduce.report import render
 from cosim.studies.runs import Record, RunCache, l1_loop, run_variant
 from cosim.sweep.engine import ProcessPool
 
@@ -38,7 +39,7 @@ class InProcess:
 
 
 def quick_report(engine=None):
-    rep = reproduce.build_report(resolve("paper", overrides=BASE), resolve("paper-step", overrides=BASE),
+    rep = claims.build_report(resolve("paper", overrides=BASE), resolve("paper-step", overrides=BASE),
                                  quick=True, quiet=True, engine=engine)
     return render(rep), json.dumps(rep.to_json(), ensure_ascii=False), rep
 
@@ -71,7 +72,7 @@ def test_every_run_the_report_reads_is_planned(sequential):
 def test_the_full_plan_has_the_committed_reports_runs():
     """The full report's plan, deduplicated, is the runs the committed docs/reproduction.json counted."""
     committed = json.loads((ROOT / "docs" / "reproduction.json").read_text())
-    plan = reproduce.plan_report(resolve("paper", overrides=BASE), resolve("paper-step", overrides=BASE))
+    plan = claims.plan_report(resolve("paper", overrides=BASE), resolve("paper-step", overrides=BASE))
     assert len(RunCache().pending(plan.requests)) == committed["runs"]
 
 

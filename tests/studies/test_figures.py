@@ -6,7 +6,7 @@ import pytest
 from cosim.cli import main as cli  # the command as a user types it
 from cosim import resolve, run
 from cosim.studies import figures
-from cosim.studies.stability import L2LoopMap
+from cosim.studies.stability.l2 import L2LoopMap
 
 FILES = ["fig2.png", "fig3.png", "fig4.png", "fig2_l1.csv", "fig2_l2.csv", "fig3.csv", "fig4.csv"]
 

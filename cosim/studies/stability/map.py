@@ -7,14 +7,14 @@ x(0) = (0.1, 0).  From their rows this module
 * aggregates each configuration over its seeds (``summarise``): how many runs diverged (crossed
   ``sim.divergence_bound``), the median and largest growth factor per period of ‖x[k]‖
   (``cosim.sweep.point.state_growth``), the median RMS and largest ‖x[k]‖;
-* adds the certificate of ``cosim.studies.l1_stability``, computed on an engine (``certificates``, one
+* adds the certificate of ``cosim.studies.stability.l1``, computed on an engine (``certificates``, one
   task per plant, K and seed): ρ(M) for the worst sample set and whether it certifies (ρ(M) < 1 with its
   bound on ‖x[k]‖ below the divergence bound: the same for every seed and μ), and for the cold start how
   many seeds are bounded along their own draws (the envelope's rate < 1 and E_k below the divergence
   bound), how many runs went above their envelope (never, or the bound is wrong), and how many seeds the
   certificate calls unstable (the run stays in the dead zone until it crosses the divergence bound);
-* computes the exact L2 boundary on the same plants (``cosim.studies.stability``: where ρ(F(μ₂)) crosses 1);
-* and ``cosim.studies.stability_report.write_all`` writes ``docs/stability/summary.csv``, the report
+* computes the exact L2 boundary on the same plants (``cosim.studies.stability.l2``: where ρ(F(μ₂)) crosses 1);
+* and ``cosim.studies.stability.report.write_all`` writes ``docs/stability/summary.csv``, the report
   ``docs/stability.md`` rendered from that summary as written (so its numbers are the CSV's) and the figures.
 """
 from __future__ import annotations
@@ -25,7 +25,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from . import summary_csv
+from .. import summary_csv
 
 #: the configuration keys of a map (the sweep's axes besides the seed)
 KEYS = ("control.mu", "control.samples", "control.iterations", "control.start")
@@ -40,8 +40,8 @@ def seed_certificate(task: dict[str, Any]) -> dict[str, Any]:
     """Everything the map needs from the certificate for one (plant, K, seed): a module-level function, so
     an engine's workers can run it.  ``task``: the configuration's values, the horizon, the iteration
     counts, the starts and the μ values of the sweep."""
-    from ..config import resolve
-    from .l1_stability import L1LoopBound
+    from ...config import resolve
+    from .l1 import L1LoopBound
     bound = L1LoopBound(resolve(None, overrides=task["values"]))
     periods = task["periods"]
     out: dict[str, Any] = {"worst": {}, "envelope": {}, "crossing": {}}
@@ -146,7 +146,7 @@ L2_MUS = np.logspace(-7, 4, 221)
 def l2_boundaries(configs: dict[str, Any], mus: np.ndarray) -> dict[str, dict[str, Any]]:
     """plant → {"crossings": μ₂ in ``L2_RANGE`` where ρ(F) crosses 1, "rho": ρ(F(μ₂)) on ``mus``, "stable_low":
     whether the loop is stable at the range's low end}."""
-    from .stability import L2LoopMap, critical_mu2, radius_curve
+    from .l2 import L2LoopMap, critical_mu2, radius_curve
     out = {}
     for plant, cfg in configs.items():
         loop = L2LoopMap(cfg)

@@ -5,9 +5,9 @@ import pytest
 
 from cosim.cli import main as cli  # the command as a user types it
 from cosim import resolve, run
-from cosim.studies import reproduce
+from cosim.studies.reproduce import claims
 from cosim.assemble import reference_function
-from cosim.studies.stability import L2LoopMap, critical_mu2
+from cosim.studies.stability.l2 import L2LoopMap, critical_mu2
 
 BASE = {"plant.model": "exact", "channel.enabled": False}
 
@@ -27,8 +27,8 @@ def row(text, claim):
 
 
 def test_plus_minus_is_the_population_standard_deviation():
-    assert reproduce.pm([1.0, 2.0, 3.0]) == f"2 ± {np.std([1.0, 2.0, 3.0], ddof=0):.2g}" == "2 ± 0.82"
-    assert reproduce.pm([5.0]) == "5"
+    assert claims.pm([1.0, 2.0, 3.0]) == f"2 ± {np.std([1.0, 2.0, 3.0], ddof=0):.2g}" == "2 ± 0.82"
+    assert claims.pm([5.0]) == "5"
 
 
 def test_the_json_beside_the_report_holds_its_cells(report, tmp_path_factory):
@@ -45,8 +45,8 @@ def test_the_json_beside_the_report_holds_its_cells(report, tmp_path_factory):
 def test_table_has_every_claim_and_the_quick_readings(report):
     header = next(ln for ln in report.splitlines() if ln.startswith("| # |"))
     assert "preset" in header and "grid closed" in header
-    for key in reproduce.PAPER:
-        assert len(row(report, key)) == 3 + len(reproduce.QUICK_READINGS) + 1
+    for key in claims.PAPER:
+        assert len(row(report, key)) == 3 + len(claims.QUICK_READINGS) + 1
     assert "cosim reproduce" in report and "figures/fig2.png" in report
 
 
@@ -74,7 +74,7 @@ def test_reference_sparsity_matches_an_fft():
     tol = 1e-9 * np.abs(X).max()
     parts = int(np.sum(np.abs(X.real) > tol) + np.sum(np.abs(X.imag) > tol))
     entries = int(np.sum(np.abs(X) > tol))
-    c = reproduce.reference_coefficients(cfg)
+    c = claims.reference_coefficients(cfg)
     assert np.count_nonzero(c.real) + np.count_nonzero(c.imag) == parts
     assert np.count_nonzero(c) == entries
 
@@ -82,7 +82,7 @@ def test_reference_sparsity_matches_an_fft():
 def test_report_values_match_direct_computation():
     base = resolve("paper", overrides=BASE)
     step = resolve("paper-step", overrides=BASE)
-    rep = reproduce.build_report(base, step, quick=True, quiet=True)
+    rep = claims.build_report(base, step, quick=True, quiet=True)
     v = rep.cells["preset"]
     res = run(base.replace(**{"control.mu": 0.002}))
     assert v["2"].values["nonzeros_k50"] == [res.nonzeros[50]]
@@ -96,7 +96,7 @@ def test_report_values_match_direct_computation():
 
 def test_l2_optimum_matches_direct_computation():
     base = resolve("paper", overrides=BASE)
-    rep = reproduce.build_report(base, resolve("paper-step", overrides=BASE), quick=True, quiet=True)
+    rep = claims.build_report(base, resolve("paper-step", overrides=BASE), quick=True, quiet=True)
     loop = L2LoopMap(base)
     rms = {}
     for mu2 in rep.mus:

@@ -1,8 +1,8 @@
 """The stability map's report: its findings, tables and figures (``docs/stability.md``), rendered from the
-per-configuration summary of ``cosim.studies.stability_map`` as written to its CSV, and the L2 boundaries.
+per-configuration summary of ``cosim.studies.stability.map`` as written to its CSV, and the L2 boundaries.
 
 ``render`` says, for each plant, how many runs diverged and where (by start, iterations and K), what the
-certificate covers (``cosim.studies.l1_stability``: the worst-case small-gain condition, the envelope along
+certificate covers (``cosim.studies.stability.l1``: the worst-case small-gain condition, the envelope along
 the draws, the dead zone), how conservative it is (``momentum_gain``: the momentum bound against sampled
 pairs; how far above the runs the envelope is; which never-diverging configurations it misses and why), how
 K trades against μ, and where the L2 loop is stable; ``plot_map`` and ``plot_l2`` draw the map and ρ(F(μ₂));
@@ -15,7 +15,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .stability_map import KEYS, L2_MUS, L2_RANGE, certificates, l2_boundaries, read_summary, summarise, write_summary
+from .map import KEYS, L2_MUS, L2_RANGE, certificates, l2_boundaries, read_summary, summarise, write_summary
 
 PLANTS = {"paper": "the paper's plant (poles −5, −10)",
           "unstable": "open-loop unstable (poles +0.1, −5)",
@@ -136,9 +136,9 @@ def _fraction(group: list[dict]) -> str:
 def momentum_gain(iterations: int = 10, pairs: int = 2000) -> dict[str, float]:
     """g_α of ``iterations`` FISTA iterations against the largest ratio found on sampled pairs of the paper's
     law (cold start): the report's measure of the momentum bound's slack."""
-    from ..config import resolve
+    from ...config import resolve
     from .fista_gain import fista_gain, observed_gain
-    from .l1_stability import L1LoopBound
+    from .l1 import L1LoopBound
     bound = L1LoopBound(resolve("paper", overrides={"control.start": "cold", "control.iterations": iterations}))
     return {"iterations": iterations, "bound": fista_gain(iterations).alpha, "pairs": pairs,
             "observed": observed_gain(bound, pairs)}
@@ -172,7 +172,7 @@ def render(configs: Sequence[dict[str, Any]], l2: dict[str, dict[str, Any]], gai
         + ", ".join(str(t) for t in axes["control.iterations"]) + "} FISTA iterations, cold and warm start, "
         f"{'/'.join(str(s) for s in seeds)} seeds (the sample draws) each. A run **diverged** when ‖x[k]‖ crossed "
         "`sim.divergence_bound` = 1e6 (it then stops). The per-configuration table is `docs/stability/summary.csv`; "
-        "the method is `cosim/studies/l1_stability.py` and `cosim stability --method l1` prints it for one "
+        "the method is `cosim/studies/stability/l1.py` and `cosim stability --method l1` prints it for one "
         "configuration.", "",
         "What the certificate says, strongest first:", "",
         "- **certified**: ρ(M) < 1 for every one of the C(N, K) sample sets — the one-period Lipschitz bound of T "
@@ -294,7 +294,7 @@ def render(configs: Sequence[dict[str, Any]], l2: dict[str, dict[str, Any]], gai
 # -- figures ---------------------------------------------------------------------------------------
 def plot_map(configs: Sequence[dict[str, Any]], plant: str, path: Path) -> Path:
     """One panel per (start, μ): the diverged fraction over K × iterations, the certificate marked."""
-    from .figures import _plt
+    from ..figures import _plt
     plt = _plt()
     mus = sorted({c["control.mu"] for c in configs})
     Ks = sorted({c["control.samples"] for c in configs})
@@ -344,7 +344,7 @@ def plot_map(configs: Sequence[dict[str, Any]], plant: str, path: Path) -> Path:
 
 def plot_l2(l2: dict[str, dict[str, Any]], mus: np.ndarray, path: Path) -> Path:
     """ρ(F(μ₂)) of the L2 loop on each plant, its crossings of 1 dotted."""
-    from .figures import _plt, _save
+    from ..figures import _plt, _save
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for plant, b in l2.items():

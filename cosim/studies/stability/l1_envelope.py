@@ -11,7 +11,7 @@ the linear part keeping the sign of the feedback (``linear_period``).  Along the
 whatever the thresholds do: ‖x[k]‖ ≤ E_k = ‖x̄[k]‖ + Σ_{j<k} ‖A_lin(S_{k−1}) ⋯ A_lin(S_{j+1})‖ (μ δ_j + φ_j),
 φ_j a floating-point allowance.  When the products decay (rate < 1) the loop is input-to-state stable along
 those draws with the thresholds as a disturbance of size μ — practical stability, the only kind an
-open-loop unstable plant can have (``cosim.studies.l1_stability``'s dead zone).  This is what certifies
+open-loop unstable plant can have (``cosim.studies.stability.l1``'s dead zone).  This is what certifies
 loops that need the controller to be stable; it is finite-horizon and per seed, and warm start is outside
 it: with the thresholds out, θ[k−1]'s part that neither Γ nor Φ_S sees is kept (eigenvalue 1), so only the
 thresholds bound it.

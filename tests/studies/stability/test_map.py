@@ -1,4 +1,4 @@
-"""The stability map (cosim/studies/stability_map.py, ``cosim stability-map``): from sweep specs to the report,
+"""The stability map (cosim/studies/stability/map.py, ``cosim stability-map``): from sweep specs to the report,
 the committed report against its committed summary, and the growth measure of the sweep rows."""
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ import pytest
 
 from cosim import resolve
 from cosim.cli import main as cli
-from cosim.studies.stability_map import l2_boundaries, L2_MUS, read_summary
-from cosim.studies.stability_report import PLANTS, momentum_gain, render
+from cosim.studies.stability.map import l2_boundaries, L2_MUS, read_summary
+from cosim.studies.stability.report import PLANTS, momentum_gain, render
 from cosim.sweep.point import state_growth
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 SPEC = """name = "tiny"
 [base]

@@ -1,4 +1,4 @@
-"""The delayed L2 loop map (cosim/studies/delay_stability.py) against brute-force simulation.
+"""The delayed L2 loop map (cosim/studies/stability/delay.py) against brute-force simulation.
 
 The simulation is the real loop (cosim.loop.run on the exact plant) with the delay made by the
 controller's compute time over the ideal channel (θ̂ = θ exactly, no codec), a zero reference and a
@@ -13,8 +13,8 @@ import pytest
 
 from cosim import resolve, run
 from cosim.cli import main as cli
-from cosim.studies.delay_stability import DelayedL2LoopMap, largest_stable_delay
-from cosim.studies.stability import L2LoopMap
+from cosim.studies.stability.delay import DelayedL2LoopMap, largest_stable_delay
+from cosim.studies.stability.l2 import L2LoopMap
 
 T = 2 * math.pi
 L = 800

@@ -16,17 +16,17 @@ from pathlib import Path
 
 import numpy as np
 
-from ..model.basis import sample_times
-from ..config import Config
-from ..control.controller import data_weights, l2_gain
-from ..model.lti import PeriodModel
+from ...model.basis import sample_times
+from ...config import Config
+from ...control.controller import data_weights, l2_gain
+from ...model.lti import PeriodModel
 
 
 class L2LoopMap:
     """F(μ₂) for a configuration (its plant, basis, grid, DAC and cost scaling)."""
 
     def __init__(self, cfg: Config, grid: str | None = None):
-        from ..assemble import build_plant_model
+        from ...assemble import build_plant_model
         plant, basis, dac = build_plant_model(cfg)
         model = PeriodModel(plant, replace(dac, basis=replace(basis, kind="real")))
         times = sample_times(basis.period, basis.n_coeffs, grid or cfg["basis.grid"])

@@ -1,6 +1,6 @@
 """A certified sufficient condition for the stability of the ℓ1 loop (the paper's future work, issue 16).
 
-**The controller as a Lipschitz map** (``cosim.studies.fista_gain``): for a fixed iteration count T,
+**The controller as a Lipschitz map** (``cosim.studies.stability.fista_gain``): for a fixed iteration count T,
 FISTA from a given start is Lipschitz, ‖δθ_T‖ ≤ g_α ‖(2/L) Φᵀ δα‖ + g_θ ‖δθ₀‖, with g_α, g_θ fixed by T,
 the momentum sequence and ‖Q‖; thresholds do not enter (the map is positively homogeneous in (α, θ₀, μ),
 so no incremental bound can depend on μ).
@@ -19,7 +19,7 @@ respect to the reference: ‖x[k]‖ stays bounded for every bounded r.  ``certi
 1 − ρ(M) for the worst sample set (rigorous bounds over all C(N, K) sets, ``worst_case_c``) and, as a
 finite-horizon check, the growth rate of the product of M_S along the configuration's own draws.
 
-**The bound along the draws (cold start)** (``cosim.studies.l1_envelope``): the thresholds taken out
+**The bound along the draws (cold start)** (``cosim.studies.stability.l1_envelope``): the thresholds taken out
 exactly as a disturbance of size μ/L, the remaining linear loop keeps the sign of the feedback, and
 ``envelope`` bounds ‖x[k]‖ of the run of the configuration's seed, whatever the thresholds do — practical
 stability, the only kind an open-loop unstable plant can have (below); per seed and finite-horizon, cold
@@ -52,8 +52,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..config import Config, ConfigError
-from ..model.basis import sample_times
+from ...config import Config, ConfigError
+from ...model.basis import sample_times
 from .fista_gain import FistaGain, fista_gain
 from .l1_envelope import Envelope, envelope, replay
 from .l1_envelope import spectral_norm as _spectral_norm
@@ -118,9 +118,9 @@ class L1LoopBound:
     """The controller's rows and the period map of a configuration, and the certificate's constants."""
 
     def __init__(self, cfg: Config):
-        from ..assemble import build_plant_model, control_settings
-        from ..control.controller import Controller
-        from ..model.lti import PeriodModel
+        from ...assemble import build_plant_model, control_settings
+        from ...control.controller import Controller
+        from ...model.lti import PeriodModel
         s = control_settings(cfg)
         self.method = s.method
         if s.method != "l1":
@@ -148,7 +148,7 @@ class L1LoopBound:
                         f"{np.linalg.norm(plant.A, 2) * basis.period:.3g}). The certificate needs finite A_T, Γ, G "
                         "and H: check plant.A and sim.period")
         self.settings = s
-        from ..assemble import reference_function
+        from ...assemble import reference_function
         self.controller = Controller(model, s, reference_function(cfg), cfg["sim.seed"])
         ctl = self.controller
         self.w = ctl.w_l1
@@ -174,7 +174,7 @@ class L1LoopBound:
 
     # -- per sample set ---------------------------------------------------------------------------
     def L(self, S: np.ndarray) -> float:
-        from ..control.fista import lipschitz
+        from ...control.fista import lipschitz
         return lipschitz(self.G[S]) if self.settings.step == "sampled" else self.L_bound
 
     def q_norm(self, S: np.ndarray) -> float:
@@ -239,8 +239,8 @@ class L1LoopBound:
         return self._drawn[:periods]
 
     def envelope(self, periods: int, iterations: int | None = None, mu: float | None = None) -> Envelope:
-        """E_k ≥ ‖x[k]‖₂ along the first ``periods`` draws, cold start (``cosim.studies.l1_envelope``); each
-        iteration count's replay is kept, so every μ after the first costs one pass over its tables."""
+        """E_k ≥ ‖x[k]‖₂ along the first ``periods`` draws, cold start (``l1_envelope``); each iteration
+        count's replay is kept, so every μ after the first costs one pass over its tables."""
         T = iterations or self.settings.iterations
         key = ("replay", periods, T)
         if key not in self._cache:

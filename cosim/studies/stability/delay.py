@@ -23,17 +23,17 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import Config
-from ..control.controller import DelayCompensation, data_weights, l2_gain
-from ..model.basis import sample_times
-from ..model.lti import PeriodModel
+from ...config import Config
+from ...control.controller import DelayCompensation, data_weights, l2_gain
+from ...model.basis import sample_times
+from ...model.lti import PeriodModel
 
 
 class DelayedL2LoopMap:
     """F(μ₂, d) of the module docstring for a configuration (plant, basis, grid, DAC, cost scale, rule)."""
 
     def __init__(self, cfg: Config, window: str | None = None):
-        from ..assemble import build_plant_model, control_settings
+        from ...assemble import build_plant_model, control_settings
         plant, basis, dac = build_plant_model(cfg)
         self.dac = replace(dac, basis=replace(basis, kind="real"))
         self.model = PeriodModel(plant, self.dac)

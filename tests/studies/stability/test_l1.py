@@ -1,4 +1,4 @@
-"""The ℓ1 loop's certificate (cosim/studies/l1_stability.py) against sampled worst cases and real runs.
+"""The ℓ1 loop's certificate (cosim/studies/stability/l1.py) against sampled worst cases and real runs.
 
 * The FISTA gain bound and the one-period comparison system hold on 10 000 sampled pairs per
   configuration (random and adversarial sample sets, α pairs along Φ's weakest direction, warm starts),
@@ -17,8 +17,8 @@ from cosim import resolve, run
 from cosim.cli import main as cli
 from cosim.control.fista import lipschitz
 from cosim.control.native import fista_native
-from cosim.studies.fista_gain import fista_gain
-from cosim.studies.l1_stability import CertificateError, L1LoopBound
+from cosim.studies.stability.fista_gain import fista_gain
+from cosim.studies.stability.l1 import CertificateError, L1LoopBound
 
 PAIRS = 10_000
 SETS = 500                       # sample sets per configuration, PAIRS // SETS pairs on each
@@ -223,7 +223,7 @@ def test_the_presets_are_the_plants_their_comments_claim():
 
 
 def test_what_the_configuration_does_beyond_the_assumptions_is_named():
-    from cosim.studies.l1_stability import outside_assumptions
+    from cosim.studies.stability.l1 import outside_assumptions
     assert outside_assumptions(resolve("paper", overrides=EXACT)) == []
     named = outside_assumptions(resolve("paper", overrides={"channel.loss": 0.2, "channel.value_coding": "uniform",
                                                             "control.compute_s": 0.1}))

@@ -1,5 +1,5 @@
 """The reproduction report as Markdown (``docs/reproduction.md``): the claims table under every reading,
-what holds where, and the findings in words — generated from a ``Report`` of ``cosim.studies.reproduce``,
+what holds where, and the findings in words — generated from a ``Report`` of ``cosim.studies.reproduce.claims``,
 so every number in the text is the number computed."""
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from ..config import Config
-from .reproduce import PAPER, PRODUCT, SPARSE_MEDIAN, Report, pm
+from ...config import Config
+from .claims import PAPER, PRODUCT, SPARSE_MEDIAN, Report, pm
 
 
 def _reading_desc(name: str, cfg: Config) -> str:

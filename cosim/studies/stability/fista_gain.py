@@ -65,7 +65,7 @@ def observed_gain(bound, pairs: int = 2000, seed: int = 0) -> float:
     """The largest ‖δθ_T‖ / ‖(2/L)Φᵀδα‖ found on ``pairs`` cold-started pairs of the law of ``bound`` (an
     ``L1LoopBound``: random sample sets and α, half the δα along Φ_S's weakest direction): how far below
     g_α the map is."""
-    from ..control.fista import fista
+    from ...control.fista import fista
     s = bound.settings
     rng = np.random.default_rng(seed)
     N, K = bound.G.shape[0], s.samples

@@ -25,7 +25,7 @@ The claims (paper's value → what is computed):
 1b. optimal μ₂ ≈ 0.0005         → argmin over the same sweep of RMS(e) of the (stable) L2 loop
 2. 8 of 101 nonzeros at k = 50  → ‖θ[50]‖₀ of the ℓ1 loop at μ = ``control.mu``
 3. ‖r_k‖₀ = 8                   → nonzero coefficients of r projected onto the basis (exact inner products)
-4. L2 unstable for μ₂ < 0.0005  → where ρ(F(μ₂)) crosses 1 (``cosim.studies.stability``), and L2 runs at
+4. L2 unstable for μ₂ < 0.0005  → where ρ(F(μ₂)) crosses 1 (``cosim.studies.stability.l2``), and L2 runs at
                                   μ₂ = 0.0004 and 0.0005
 5. ‖θ₂[k]‖₀ = 101 for all k     → min–max over k of ‖θ₂[k]‖₀ of the L2 loop at μ₂ = ``control.mu2``
 6. ℓ1 beats truncated L2        → RMS(e) and mean over k of ‖e_k‖₂ (dB), ℓ1 vs truncated L2 with the
@@ -40,11 +40,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..model.basis import Basis
-from ..config import Config
-from .figures import QUICK_SWEEP, SWEEP
-from .runs import K_COEF, RunCache, l1_loop, l2_loop, planned_runs
-from ..model.metrics import nonzeros
+from ...model.basis import Basis
+from ...config import Config
+from ..figures import QUICK_SWEEP, SWEEP
+from ..runs import K_COEF, RunCache, l1_loop, l2_loop, planned_runs
+from ...model.metrics import nonzeros
 
 READINGS: list[tuple[str, dict[str, Any]]] = [
     ("preset", {}),
@@ -108,7 +108,7 @@ def slots(cfg: Config) -> int:
 
 def reference_coefficients(cfg: Config, n_quad: int = 4096) -> np.ndarray:
     """⟨r, ψ_m⟩ for the configured basis: exact for r ∈ V_M (rectangle rule on n_quad > 2M points)."""
-    from ..assemble import reference_function
+    from ...assemble import reference_function
     T = cfg["sim.period"]
     basis = Basis(T, cfg["basis.harmonics"], cfg["basis.kind"])
     t = np.arange(n_quad) * (T / n_quad)
@@ -121,7 +121,7 @@ def reference_coefficients(cfg: Config, n_quad: int = 4096) -> np.ndarray:
 
 def crossing(cfg: Config) -> tuple[list[float], float, float]:
     """(crossings of ρ(F) = 1, ρ at 0.0004, ρ at 0.0005) for the configuration's grid and scaling."""
-    from .stability import L2LoopMap, critical_mu2
+    from ..stability.l2 import L2LoopMap, critical_mu2
     loop = L2LoopMap(cfg)
     return critical_mu2(loop), loop.spectral_radius(MU2_UNSTABLE_PROBE), loop.spectral_radius(MU2_PAPER)
 
@@ -165,7 +165,7 @@ def evaluate(cache: RunCache, cfg: Config, step_cfg: Config, seeds: Sequence[int
 
     # 1b. optimal μ₂ of the L2 loop (deterministic: no random sampling)
     l2s = [cache.get(l2_loop(cfg, m)) for m in mus]
-    from .stability import L2LoopMap
+    from ..stability.l2 import L2LoopMap
     loop = L2LoopMap(cfg)
     stable = [r.completed and loop.spectral_radius(float(m)) < 1.0 for m, r in zip(mus, l2s)]
     rms2 = np.array([r.rms if st else np.inf for r, st in zip(l2s, stable)])
