@@ -258,9 +258,11 @@ class _Scheduler:
 
 
 def run(spec: FleetSpec, progress: Callable[[int, int], None] | None = None, alone: bool = True,
-        keep: str = "scalars") -> FleetResult:
+        keep: str = "scalars", hook: Callable[[LoopSpec, Any], Callable[[int, Result], None]] | None = None
+        ) -> FleetResult:
     """Run every loop of ``spec`` on its medium (module docstring); ``alone``: also each loop by itself on
-    an ideal link, the reference of its relative RMS.  ``progress(done, total)`` counts loop periods."""
+    an ideal link, the reference of its relative RMS.  ``progress(done, total)`` counts loop periods;
+    ``hook(loop, channel)`` gives a loop's ``on_period(k, result)`` (``cosim.record.fleet.FleetRecorder.hook``)."""
     t_start = time.perf_counter()
     medium = Medium(spec.medium_config(), len(spec.loops)) if spec.shared else None
     procs, results, setups = [], [], []
@@ -285,7 +287,8 @@ def run(spec: FleetSpec, progress: Callable[[int, int], None] | None = None, alo
                 channel.link = medium.port(lp.index, "control", lp.phase_s)
                 channel.state_link = medium.port(lp.index, "state", lp.phase_s)
                 channel.link.deadline_s, channel.state_link.deadline_s = channel.deadline_s, channel.state_deadline_s
-            procs.append(LoopProcess(cfg, setup, channel, result, progress=tick))
+            procs.append(LoopProcess(cfg, setup, channel, result, on_period=hook(lp, channel) if hook else None,
+                                     progress=tick))
             results.append(result)
         _Scheduler(procs, [lp.phase_s for lp in spec.loops], medium).run()
     finally:
@@ -332,3 +335,25 @@ def summary(fr: FleetResult) -> dict[str, Any]:
             "jain_fairness": fr.jain, "verdicts": {v: sum(r["verdict"] == v for r in rows) for v in
                                                    sorted({r["verdict"] for r in rows})},
             "wall_s": fr.wall_s}
+
+
+def report_lines(s: dict[str, Any]) -> list[str]:
+    """What ``cosim fleet`` prints of a ``summary``: the medium, a line per loop, the fleet's figures."""
+    m = s["medium"]
+    rate = m.get("rate_bps")
+    util = s["utilisation"]
+    head = (f"cosim fleet {s['name']}: {len(s['loops'])} loops on {m['kind']}"
+            + (f" at {rate:g} bit/s" if rate else "") + (f", utilisation {util:.1%}" if util is not None else ""))
+    width = max(4, *(len(r["name"]) for r in s["loops"]))
+    lines = [head, f"  {'loop':<{width}}  method        verdict   RMS         alone       ×alone  "
+                   "frames sent/delivered/late/lost  delay p95"]
+    for r in s["loops"]:
+        frames = f"{r['sent']}/{r['delivered']}/{r['late']}/{r['lost']}"
+        d95 = r["delay_p95_s"]
+        lines.append(f"  {r['name']:<{width}}  {r['method']:<12}  {r['verdict']:<8}  {r['rms']:<10.6g}  "
+                     f"{r['rms_alone']:<10.6g}  {r['relative_rms']:>6.3f}  {frames:<31}  "
+                     + ("-" if math.isnan(d95) else f"{d95:.4g} s"))
+    if s["worst_relative_rms"] is not None:
+        lines.append(f"  worst loop {s['worst_relative_rms']:.3f}× its RMS alone, mean {s['mean_relative_rms']:.3f}×, "
+                     f"Jain's fairness {s['jain_fairness']:.3f}")
+    return lines

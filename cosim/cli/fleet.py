@@ -1,12 +1,13 @@
 """``cosim fleet``: many loops sharing one medium (``cosim.fleet``), a row per loop and the medium's timeline.
 
-    cosim fleet SPEC.toml --out DIR [--no-alone] [--quiet]
+    cosim fleet SPEC.toml --out DIR [--no-alone] [--no-rerun] [--quiet]
 
 Writes DIR/summary.json (the fleet: medium, utilisation, worst and mean RMS relative to each loop alone on
 an ideal link, Jain's fairness; a row per loop), DIR/loops.csv (those rows) and DIR/medium.csv (one row per
 frame on a shared medium: loop, direction, sent, start, end, arrival, queueing, transmission, fate, cause,
-collisions) and DIR/medium.png (the medium's schedule over the first periods).  Exit 0 when every loop ends
-ok, 1 otherwise, 2 for a spec that cannot run.
+collisions), DIR/medium.png (the medium's schedule over the first periods) and DIR/fleet.rrd (a rerun
+recording: an entity tree per loop and the medium's timeline, ``cosim.record.fleet``).  Exit 0 when every
+loop ends ok, 1 otherwise, 2 for a spec that cannot run.
 """
 from __future__ import annotations
 
@@ -14,7 +15,6 @@ import argparse
 import csv
 import io
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -47,12 +47,15 @@ def register(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("fleet", help="many loops sharing one medium: a row per loop, the medium's timeline",
                               description="Run every loop of a fleet spec on one medium, as a discrete-event "
                                           "simulation in simulated time, and write DIR/summary.json, "
-                                          "DIR/loops.csv and DIR/medium.csv.",
+                                          "DIR/loops.csv, DIR/medium.csv, DIR/medium.png and the rerun "
+                                          "recording DIR/fleet.rrd.",
                               epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("spec", metavar="SPEC.toml", help="the fleet spec")
     p.add_argument("--out", metavar="DIR", required=True, help="where the files go")
     p.add_argument("--no-alone", action="store_true", help="skip each loop's run alone on an ideal link (the "
                    "reference of the relative RMS and the fairness index)")
+    p.add_argument("--no-rerun", action="store_true", help="do not write the rerun recording fleet.rrd")
+    p.add_argument("--view", action="store_true", help="open the rerun viewer on the recording afterwards")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_fleet)
     return p
@@ -116,15 +119,33 @@ def schedule_png(fr, path: Path, periods: int = 3) -> None:
 def cmd_fleet(args) -> int:
     from .. import fleet
     from ..atomic import write_text
+    from ..record.writer import RecordingError
     spec = fleet.read_spec(args.spec)           # every check before anything runs (FleetSpecError: exit 2)
-    bar = work_progress("fleet", "period", args.quiet)
-    try:
-        fr = fleet.run(spec, progress=bar, alone=not args.no_alone)
-    finally:
-        if bar is not None:
-            bar.close()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    bar = work_progress("fleet", "period", args.quiet)
+    recorder, recording_failed = None, None
+    if not args.no_rerun:
+        from ..record.fleet import FleetRecorder
+        recorder = FleetRecorder(out / "fleet.rrd", spec)
+    try:
+        fr = fleet.run(spec, progress=bar, alone=not args.no_alone, hook=recorder.hook if recorder else None)
+        if recorder:
+            recorder.finish(fr)
+    except RecordingError as err:       # the fleet ran; only its recording could not be written
+        recording_failed = err
+    except BaseException as err:        # the file keeps every period the loops completed, and why it stopped
+        if recorder:
+            recorder.stopped(err)
+        raise
+    finally:
+        if recorder:
+            try:
+                recorder.close()
+            except RecordingError as err:
+                recording_failed = err
+        if bar is not None:
+            bar.close()
     s = fleet.summary(fr)
     write_text(out / "summary.json", json.dumps(s, indent=1, default=lambda v: None) + "\n")
     write_text(out / "loops.csv", _csv(s["loops"]))
@@ -133,29 +154,14 @@ def cmd_fleet(args) -> int:
     if fr.medium is not None:
         schedule_png(fr, out / "medium.png")
         wrote.append(out / "medium.png")
-    for line in report_lines(s):
+    if recorder and not recording_failed:
+        wrote.append(out / "fleet.rrd")
+    for line in fleet.report_lines(s):
         print(line)
+    if recording_failed:
+        print(f"  warning: {recording_failed}", file=sys.stderr)
     print(f"  wrote {', '.join(str(p) for p in wrote)}")
+    if args.view and recorder and not recording_failed:
+        from ..record.viewer import view
+        view(out / "fleet.rrd")
     return 0 if all(row["verdict"] == "ok" for row in s["loops"]) else 1
-
-
-def report_lines(s: dict) -> list[str]:
-    """What ``cosim fleet`` prints: the medium, a line per loop, the fleet's figures."""
-    m = s["medium"]
-    rate = m.get("rate_bps")
-    util = s["utilisation"]
-    head = (f"cosim fleet {s['name']}: {len(s['loops'])} loops on {m['kind']}"
-            + (f" at {rate:g} bit/s" if rate else "") + (f", utilisation {util:.1%}" if util is not None else ""))
-    width = max(4, *(len(r["name"]) for r in s["loops"]))
-    lines = [head, f"  {'loop':<{width}}  method        verdict   RMS         alone       ×alone  "
-                   "frames sent/delivered/late/lost  delay p95"]
-    for r in s["loops"]:
-        frames = f"{r['sent']}/{r['delivered']}/{r['late']}/{r['lost']}"
-        d95 = r["delay_p95_s"]
-        lines.append(f"  {r['name']:<{width}}  {r['method']:<12}  {r['verdict']:<8}  {r['rms']:<10.6g}  "
-                     f"{r['rms_alone']:<10.6g}  {r['relative_rms']:>6.3f}  {frames:<31}  "
-                     + ("-" if math.isnan(d95) else f"{d95:.4g} s"))
-    if s["worst_relative_rms"] is not None:
-        lines.append(f"  worst loop {s['worst_relative_rms']:.3f}× its RMS alone, mean {s['mean_relative_rms']:.3f}×, "
-                     f"Jain's fairness {s['jain_fairness']:.3f}")
-    return lines

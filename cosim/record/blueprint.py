@@ -1,5 +1,6 @@
 """The layout a recording opens on (stored in the ``.rrd`` by ``Recorder``): signals on the left;
-coefficients, per-period metrics and texts on the right; the time panel on ``sim_time``."""
+coefficients, per-period metrics and texts on the right; the time panel on ``sim_time``.  A fleet's file
+(``cosim.record.fleet``) opens on ``fleet_blueprint``: the medium's lanes above every loop's y and r."""
 from __future__ import annotations
 
 import math
@@ -54,6 +55,40 @@ def blueprint(period: float = 2 * math.pi, window_periods: float = 3.0) -> rrb.B
     right = rrb.Vertical(coefficients, metrics, texts, row_shares=[2, 2, 2])
     return rrb.Blueprint(
         rrb.Horizontal(signals, right, column_shares=[3, 2]),
+        time_panel(),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+    )
+
+
+def fleet_blueprint(head: dict, window_periods: float = 3.0) -> rrb.Blueprint:
+    """A fleet's layout: left, the medium's lanes (who transmits when, × collisions) above a y/r view per loop
+    (a grid up to nine loops, tabs beyond); right, the frames' delays, the medium's and the loops' event logs,
+    the fleet summary and spec."""
+    period = float(head["T"])
+    rng = rrb.TimeRange(start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window_periods * period),
+                        end=rrb.TimeRangeBoundary.cursor_relative(seconds=period))
+    window = rrb.TimeAxis(view_range=rng)
+    loops = head["loops"]
+    views = [rrb.TimeSeriesView(name=f"{lp['label']}: y, r (× link events)", origin=f"/{lp['scope']}/signals",
+                                contents=[f"/{lp['scope']}/signals/{s}" for s in ("y", "r", "events")], axis_x=window)
+             for lp in loops]
+    per_loop = rrb.Grid(*views) if len(views) <= 9 else rrb.Tabs(*views)
+    lanes = rrb.TimeSeriesView(name="medium: a lane per loop, high while its frame is on the wire (× collision)",
+                               origin="/medium", contents=["/medium/lanes/**", "/medium/collisions",
+                                                           "/medium/discarded"], axis_x=window)
+    right = rrb.Vertical(
+        rrb.TimeSeriesView(name="frame delay: arrival − sent [s]", origin="/medium/delay",
+                           contents=["/medium/delay/**"]),
+        rrb.Tabs(rrb.TextLogView(name="medium frames", origin="/medium/frames"),
+                 rrb.TextLogView(name="loops' link events", origin="/",
+                                 contents=[f"/{lp['scope']}/link/events" for lp in loops]
+                                 + [f"/{lp['scope']}/run/log" for lp in loops] + ["/fleet/log"])),
+        rrb.Tabs(rrb.TextDocumentView(name="fleet summary", origin="/fleet/summary"),
+                 rrb.TextDocumentView(name="spec", origin="/fleet/spec")),
+        row_shares=[2, 2, 2])
+    return rrb.Blueprint(
+        rrb.Horizontal(rrb.Vertical(lanes, per_loop, row_shares=[1, 2]), right, column_shares=[3, 2]),
         time_panel(),
         rrb.SelectionPanel(state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),

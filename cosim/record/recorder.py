@@ -91,12 +91,14 @@ class Recorder:
     dropping data).  ``channel`` (or the ``channel`` argument of :meth:`period`) is the run's channel; with
     a ``NetworkChannel`` the link metrics and events are logged as the periods complete, otherwise
     :meth:`finish` logs them from the result.  ``process``: write through a writer process (default) or
-    in this one.
+    in this one.  ``sink``: write into a sink the caller holds instead of opening ``path`` (a fleet's
+    loop: ``cosim.record.fleet.Scope``); closing the recorder then closes only what the sink's ``close``
+    does.
     """
 
     def __init__(self, path: str | Path, cfg: Config, application_id: str = "cosim-ncs", strict: bool = False,
                  channel: Any = None, flush_every: int = 50, recording_id: str | None = None,
-                 process: bool = True) -> None:
+                 process: bool = True, sink: Any = None) -> None:
         t0 = time.perf_counter()
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -112,7 +114,9 @@ class Recorder:
         from ..assemble import reference_function
         self.reference = reference_function(cfg)
         head = recording_head(cfg, self.recording_id)
-        if process:
+        if sink is not None:
+            self.sink = sink
+        elif process:
             from .writer import ProcessSink
             self.sink = ProcessSink(self.path, head, self.recording_id, strict=strict, application_id=application_id)
         else:

@@ -4,6 +4,12 @@ while a run records, and it runs either in the run's process or in a writer proc
 (``cosim.record.writer``), so what it takes — the run's ``head`` (``cosim.record.metadata.recording_head``) and the batches —
 are plain picklable values, and it imports none of the configuration or model code.
 
+A fleet (``cosim.record.fleet``) writes one file with a scope per loop: its ``head`` lists the loops'
+heads (``head["loops"]``, each with its ``scope`` — the entity prefix ``loops/<name>`` — and its
+``phase_s``), every call takes ``scope=`` and lands under that prefix, and a loop's times are its own
+(period k starts at kT) shifted onto the fleet's clock: ``sim_time`` = phase_s + kT.  ``medium`` logs the
+shared medium's timeline (``cosim.record.fleet`` lists the entities).
+
 The file is opened with ``RecordingStream.save(path, default_blueprint=...)``, so the layout of
 ``cosim.record.blueprint.blueprint`` is stored in it and ``rerun run.rrd`` opens on it.  The entities and
 timelines are listed in ``cosim.record.recorder``.
@@ -57,13 +63,26 @@ class RerunSink:
         self.recording_id = recording_id
         self.bulk_bars = True
         self._closed = False
+        loops = head.get("loops")
+        #: scope → (T, phase_s): the loop's period and where its time 0 sits on the file's sim_time
+        self._scopes: dict[str, tuple[float, float]] = {"": (self.T, 0.0)}
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id)
-        self.rec.save(self.path, default_blueprint=blueprint(self.T))
-        self._log_static()
+        if loops is None:
+            self.rec.save(self.path, default_blueprint=blueprint(self.T))
+            self._log_static(head)
+        else:
+            from .blueprint import fleet_blueprint
+            self.rec.save(self.path, default_blueprint=fleet_blueprint(head))
+            for loop in loops:
+                self._scopes[loop["scope"]] = (float(loop["T"]), float(loop["phase_s"]))
+                self._log_static(loop, loop["scope"] + "/")
+            self._log_medium_static(head)
+        rr.send_recording_name(head["name"], recording=self.rec)
 
     # -- static content
-    def _log_static(self) -> None:
-        log, head = self._log, self.head
+    def _log_static(self, head: dict[str, Any], prefix: str = "") -> None:
+        def log(path: str, *args: Any, static: bool = False) -> None:
+            self._log(prefix + path, *args, static=static)
         for s in SIGNALS:
             log(f"signals/{s}", rr.SeriesLines(colors=COLORS[s], names=s), static=True)
         # bar chart x axis (m = −M..M, or real-basis positions) and colour, static; values per period
@@ -90,40 +109,59 @@ class RerunSink:
         md += [f"| {k} | {v} |" for k, v in meta["versions"].items()]
         md += ["", "```json", json.dumps(jsonable(meta), indent=2), "```"]
         log("run/metadata", rr.TextDocument("\n".join(md), media_type=rr.MediaType.MARKDOWN), static=True)
-        rr.send_recording_name(head["name"], recording=self.rec)
+
+    def _log_medium_static(self, head: dict[str, Any]) -> None:
+        """The fleet's spec and the medium's series styles: a lane per loop, collision and discard markers."""
+        for loop in head["loops"]:
+            self._log(f"medium/lanes/{loop['label']}", rr.SeriesLines(names=loop["label"]), static=True)
+            self._log(f"medium/delay/{loop['label']}", rr.SeriesPoints(names=loop["label"], marker_sizes=3.0),
+                      static=True)
+        self._log("medium/collisions", rr.SeriesPoints(colors=COLORS["events"], names="collision",
+                                                       markers="cross", marker_sizes=8.0), static=True)
+        self._log("medium/discarded", rr.SeriesPoints(colors=[128, 128, 128], names="discarded",
+                                                      markers="circle", marker_sizes=4.0), static=True)
+        self._log("fleet/spec", rr.TextDocument(head["spec_text"], media_type="text/plain"), static=True)
 
     # -- helpers
     def _log(self, path: str, *args: Any, static: bool = False) -> None:
         self.rec.log(path, *args, static=static, strict=self.strict or None)
 
-    def _at(self, k: int, t_s: float | None = None) -> None:
+    @staticmethod
+    def _in(scope: str, path: str) -> str:
+        return f"{scope}/{path}" if scope else path
+
+    def _at(self, k: int, t_s: float | None = None, scope: str = "") -> None:
+        T, phase = self._scopes[scope]
         self.rec.set_time("period", sequence=int(k))
-        self.rec.set_time("sim_time", duration=k * self.T if t_s is None else t_s)
+        self.rec.set_time("sim_time", duration=phase + (k * T if t_s is None else t_s))
 
-    def _period_index(self, ks: np.ndarray) -> list:
-        return [rr.TimeColumn("period", sequence=ks), rr.TimeColumn("sim_time", duration=ks * self.T)]
+    def _period_index(self, ks: np.ndarray, scope: str = "") -> list:
+        T, phase = self._scopes[scope]
+        return [rr.TimeColumn("period", sequence=ks), rr.TimeColumn("sim_time", duration=phase + ks * T)]
 
-    # -- batches
-    def signals(self, t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray) -> None:
-        """y, r and u at the absolute times t (s), and e = y − r."""
-        idx = [rr.TimeColumn("sim_time", duration=t)]
+    # -- batches (``scope``: a fleet's loop, see the module docstring; times are the loop's own)
+    def signals(self, t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray, scope: str = "") -> None:
+        """y, r and u at the times t (s), and e = y − r."""
+        idx = [rr.TimeColumn("sim_time", duration=self._scopes[scope][1] + np.asarray(t, dtype=np.float64))]
         for name, v in (("y", y), ("r", r), ("u", u), ("e", y - r)):
-            self.rec.send_columns(f"signals/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=v),
-                                  strict=self.strict or None)
+            self.rec.send_columns(self._in(scope, f"signals/{name}"), indexes=idx,
+                                  columns=rr.Scalars.columns(scalars=v), strict=self.strict or None)
 
-    def scalars(self, path: str, ks: np.ndarray, values: np.ndarray) -> None:
+    def scalars(self, path: str, ks: np.ndarray, values: np.ndarray, scope: str = "") -> None:
         """One value per period k on ``path`` (timelines period and sim_time = kT)."""
-        self.rec.send_columns(path, indexes=self._period_index(np.asarray(ks, dtype=np.int64)),
+        self.rec.send_columns(self._in(scope, path),
+                              indexes=self._period_index(np.asarray(ks, dtype=np.int64), scope),
                               columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)),
                               strict=self.strict or None)
 
-    def bars(self, path: str, ks: np.ndarray, rows: np.ndarray) -> None:
+    def bars(self, path: str, ks: np.ndarray, rows: np.ndarray, scope: str = "") -> None:
         """Bar charts of several periods: one ``send_columns`` with a hand-built TensorData column
         (the SDK's ``BarChart`` converter refuses batches); per-period ``log`` if that is refused."""
         ks = np.asarray(ks, dtype=np.int64)
+        path = self._in(scope, path)
         if self.bulk_bars:
             try:
-                self.rec.send_columns(path, indexes=self._period_index(ks), columns=[tensor_column(rows)],
+                self.rec.send_columns(path, indexes=self._period_index(ks, scope), columns=[tensor_column(rows)],
                                       strict=True)
                 return
             except Exception:            # SDK internals changed: fall back to the documented path
@@ -131,22 +169,44 @@ class RerunSink:
                     raise
                 self.bulk_bars = False
         for k, row in zip(ks, rows):
-            self._at(int(k))
+            self._at(int(k), scope=scope)
             self._log(path, rr.BarChart(row))
 
-    def text(self, path: str, k: int, text: str, level: str, t_s: float | None = None) -> None:
+    def text(self, path: str, k: int, text: str, level: str, t_s: float | None = None, scope: str = "") -> None:
         """A TextLog line at period k (sim_time kT, or ``t_s``)."""
-        self._at(k, t_s)
-        self._log(path, rr.TextLog(text, level=level if level in LEVELS else "INFO"))
+        self._at(k, t_s, scope)
+        self._log(self._in(scope, path), rr.TextLog(text, level=level if level in LEVELS else "INFO"))
 
-    def point(self, path: str, k: int, value: float, t_s: float | None = None) -> None:
+    def point(self, path: str, k: int, value: float, t_s: float | None = None, scope: str = "") -> None:
         """A series point (link event or switch marker) at period k."""
-        self._at(k, t_s)
-        self._log(path, rr.Scalars(float(value)))
+        self._at(k, t_s, scope)
+        self._log(self._in(scope, path), rr.Scalars(float(value)))
 
-    def document(self, path: str, text: str, markdown: bool = True) -> None:
-        self._log(path, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN if markdown else "text/plain"),
-                  static=True)
+    def document(self, path: str, text: str, markdown: bool = True, scope: str = "") -> None:
+        self._log(self._in(scope, path),
+                  rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN if markdown else "text/plain"), static=True)
+
+    def medium(self, lanes: dict[str, tuple[np.ndarray, np.ndarray]], delays: dict[str, tuple[np.ndarray, np.ndarray]],
+               collisions: tuple[np.ndarray, np.ndarray], discarded: tuple[np.ndarray, np.ndarray],
+               log: tuple[np.ndarray, list[str], list[str]]) -> None:
+        """The medium's timeline on the fleet's sim_time (times in s): per loop label a lane (t, level) and
+        the frames' delays (t_sent, arrival − sent); the collision and discard markers (t, lane); a TextLog
+        line per frame (t_sent, text, level)."""
+        def col(path: str, t: np.ndarray, v: np.ndarray) -> None:
+            if len(t):
+                self.rec.send_columns(path, indexes=[rr.TimeColumn("sim_time", duration=np.asarray(t, np.float64))],
+                                      columns=rr.Scalars.columns(scalars=np.asarray(v, np.float64)),
+                                      strict=self.strict or None)
+        for label, (t, v) in lanes.items():
+            col(f"medium/lanes/{label}", t, v)
+        for label, (t, v) in delays.items():
+            col(f"medium/delay/{label}", t, v)
+        col("medium/collisions", *collisions)
+        col("medium/discarded", *discarded)
+        t, texts, levels = log
+        if len(t):
+            self.rec.send_columns("medium/frames", indexes=[rr.TimeColumn("sim_time", duration=np.asarray(t, np.float64))],
+                                  columns=rr.TextLog.columns(text=texts, level=levels), strict=self.strict or None)
 
     def flush(self, blocking: bool = False) -> None:
         self.rec.flush(timeout_sec=1e38 if blocking else 0.0)

@@ -26,7 +26,7 @@ from typing import Any
 
 _QUEUE_BYTES = 32 << 20      # pickled batches waiting for the pipe (≈ 1600 paper periods) before the run waits
 _START = "cosim-ncs recording writer"
-_CALLS = frozenset({"signals", "scalars", "bars", "text", "point", "document", "flush"})
+_CALLS = frozenset({"signals", "scalars", "bars", "text", "point", "document", "medium", "flush"})
 
 
 class RecordingError(RuntimeError):
@@ -102,27 +102,14 @@ class ProcessSink:
         except OSError:
             pass
 
-    def _call(self, name: str, *args: Any) -> None:
-        self._put((name, *args))
+    def _call(self, name: str, *args: Any, **kw: Any) -> None:
+        self._put((name, args, kw))
 
-    # -- RerunSink's interface
-    def signals(self, *args: Any) -> None:
-        self._call("signals", *args)
-
-    def scalars(self, *args: Any) -> None:
-        self._call("scalars", *args)
-
-    def bars(self, *args: Any) -> None:
-        self._call("bars", *args)
-
-    def text(self, *args: Any, **kw: Any) -> None:
-        self._call("text", *args, kw.get("t_s"))
-
-    def point(self, *args: Any, **kw: Any) -> None:
-        self._call("point", *args, kw.get("t_s"))
-
-    def document(self, *args: Any) -> None:
-        self._call("document", *args)
+    # -- RerunSink's interface: every call of ``_CALLS`` goes down the pipe as (name, args, kwargs)
+    def __getattr__(self, name: str) -> Any:
+        if name not in _CALLS or name == "flush":
+            raise AttributeError(name)
+        return lambda *args, **kw: self._call(name, *args, **kw)
 
     def flush(self, blocking: bool = False) -> None:
         self._call("flush", False)        # the writer streams on its own; waiting here would stall the loop
@@ -203,10 +190,10 @@ def main() -> int:
             if isinstance(msg, Exception):
                 raise RecordingError(f"the pipe broke mid-message ({type(msg).__name__}); the file keeps what "
                                      "came before")
-            name, *args = msg
+            name, args, kw = msg
             if name not in _CALLS:
                 raise RecordingError(f"unknown call {name!r} on the pipe")
-            getattr(sink, name)(*args)
+            getattr(sink, name)(*args, **kw)
             n += 1
     except Exception as err:          # report it, keep what was written
         error = f"{type(err).__name__}: {err}"
