@@ -64,3 +64,29 @@ def test_a_quick_study_writes_its_files_and_its_findings_follow_from_its_numbers
     assert all(0 <= r["capacity"] <= r["limit"] for r in rows)
     with (tmp_path / "fleet.csv").open() as f:
         assert next(csv.reader(f)) == list(cap.COLUMNS)
+
+
+def test_a_quick_study_gives_the_same_csv_on_the_local_pool_and_on_dask(tmp_path, monkeypatch, capsys):
+    """``cosim capacity --quick`` on the local pool (``--workers 2``) and on a Dask ``LocalCluster`` of two worker
+    processes (``--dask local --workers 2``): the same fleet.csv, byte for byte, and the same report."""
+    from cosim.sweep import engine as engine_mod
+    made, make = [], engine_mod.make_engine
+
+    def recording(*args, **kwargs):             # which engine the command made (the rows do not say)
+        engine = make(*args, **kwargs)
+        made.append((type(engine).__name__, engine.name))
+        return engine
+
+    monkeypatch.setattr(engine_mod, "make_engine", recording)
+    for name, flags in (("pool", ["--workers", "2"]), ("dask", ["--dask", "local", "--workers", "2"])):
+        assert cli(["capacity", "--quick", "--quiet", *flags, "--out", str(tmp_path / name)]) == 0
+        assert capsys.readouterr().out.startswith("cosim capacity: 8 searches in ")
+    assert made == [("ProcessPool", "local process pool, 2 workers"), ("DaskEngine", "LocalCluster, 2 worker threads")]
+    pool, dask = (tmp_path / "pool" / "fleet.csv").read_bytes(), (tmp_path / "dask" / "fleet.csv").read_bytes()
+    assert dask == pool
+    rows = summary_csv.read(tmp_path / "dask" / "fleet.csv", cap.COLUMNS, cap.TEXT, cap.INTEGERS)
+    assert len(rows) == 8 and any(r["capacity"] > 0 for r in rows)
+    assert len({r["capacity"] for r in rows}) > 1          # the searches differ: not one value everywhere
+    md = {name: (tmp_path / name / "fleet.md").read_text().replace(str(tmp_path / name), "OUT")
+          for name in ("pool", "dask")}                 # the command line in the report names its --out
+    assert md["pool"] == md["dask"]
