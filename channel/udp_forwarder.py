@@ -55,7 +55,7 @@ from channel.address import loopback, parse_address
 from channel.link import Link, LinkConfig, LinkStats
 
 __all__ = ["DEFAULT_MAX_HELD_BYTES", "HELD_OVERHEAD_BYTES", "MAX_BATCH", "ForwarderStats", "PortInUseError",
-           "UdpForwarder", "main", "parse_address"]
+           "UdpForwarder", "bind_listen", "main", "parse_address"]
 
 POLL_S = 0.05  # longest selector wait: bounds how late a stop request is noticed
 MAX_DATAGRAM = 65535
@@ -100,6 +100,29 @@ def _loopback(host: str, what: str) -> str:
     return loopback(host, what, "the forwarder")
 
 
+def bind_listen(listen: tuple[str, int], what: str | None = None, blocking: bool = False) -> socket.socket:
+    """A UDP socket bound to ``listen`` (non-blocking unless ``blocking``); a port in use raises
+    ``PortInUseError`` saying what to do, any other failure an OSError; both name ``what`` (the key or
+    role the address is for) when given."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    who = f"{what}: " if what else ""
+    try:
+        sock.bind(listen)
+    except OSError as exc:
+        sock.close()
+        if exc.errno == errno.EADDRINUSE:
+            raise PortInUseError(
+                errno.EADDRINUSE,
+                f"{who}UDP port {listen[1]} on {listen[0]} is already in use: stop the program holding it "
+                "(another cosim node, forwarder, mavproxy or ground station), choose another port, or pass "
+                "port 0 for an ephemeral one") from None
+        if what is None:
+            raise
+        raise OSError(exc.errno, f"{who}cannot bind UDP {listen[0]}:{listen[1]}: {exc.strerror}") from None
+    sock.setblocking(blocking)
+    return sock
+
+
 class UdpForwarder:
     """Receive on ``listen``, pass through a Link run in wall-clock time, forward to ``to``.
 
@@ -127,19 +150,7 @@ class UdpForwarder:
         self._to = (_loopback(to[0], "destination"), to[1])
         self.time_scale = float(time_scale)
         self.link = Link(cfg)
-        self._rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self._rx.bind(listen)
-        except OSError as exc:
-            self._rx.close()
-            if exc.errno == errno.EADDRINUSE:
-                raise PortInUseError(
-                    errno.EADDRINUSE,
-                    f"UDP port {listen[1]} on {listen[0]} is already in use: stop the program holding it "
-                    "(another forwarder, mavproxy, a ground station), choose another port, or pass port 0 "
-                    "for an ephemeral one") from None
-            raise
-        self._rx.setblocking(False)
+        self._rx = bind_listen(listen)
         self._tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._tx.bind((self._to[0], 0))  # a fixed source address, so the receiver can accept only it
         self._lock = threading.Lock()  # the link and counters are shared with stats readers

@@ -306,7 +306,8 @@ def loop_rows(fr: FleetResult) -> list[dict[str, Any]]:
     rows = []
     timeline = fr.medium.timeline() if fr.medium is not None else []
     for lp, r, rel in zip(fr.spec.loops, fr.results, fr.relative_rms or [math.nan] * len(fr.results)):
-        frames = r.extra.get("channel", {}).get("frames", {})
+        # a loop run here has its channel's accounts; a HIL loop (cosim.hil.fleet) its nodes' frame accounts
+        frames = r.extra.get("channel", {}).get("frames") or r.extra.get("hil", {}).get("frames", {})
         delays = [t[3] for t in r.timing if t[3] is not None]
         mine = [f for f in timeline if f.station == lp.index]
         rows.append({

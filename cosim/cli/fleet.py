@@ -116,9 +116,24 @@ def schedule_png(fr, path: Path, periods: int = 3) -> None:
     plt.close(fig)
 
 
-def cmd_fleet(args) -> int:
+def write_fleet(fr, out: Path, extra: dict | None = None) -> tuple[dict, list[Path]]:
+    """DIR/summary.json (``cosim.fleet.summary``, with ``extra`` merged in), loops.csv, medium.csv and, on a
+    shared medium, medium.png; returns the summary and the paths written."""
     from .. import fleet
     from ..atomic import write_text
+    s = {**fleet.summary(fr), **(extra or {})}
+    write_text(out / "summary.json", json.dumps(s, indent=1, default=lambda v: None) + "\n")
+    write_text(out / "loops.csv", _csv(s["loops"]))
+    write_text(out / "medium.csv", _csv(medium_rows(fr)))
+    wrote = [out / "summary.json", out / "loops.csv", out / "medium.csv"]
+    if fr.medium is not None:
+        schedule_png(fr, out / "medium.png")
+        wrote.append(out / "medium.png")
+    return s, wrote
+
+
+def cmd_fleet(args) -> int:
+    from .. import fleet
     from ..record.writer import RecordingError
     spec = fleet.read_spec(args.spec)           # every check before anything runs (FleetSpecError: exit 2)
     out = Path(args.out)
@@ -146,14 +161,7 @@ def cmd_fleet(args) -> int:
                 recording_failed = err
         if bar is not None:
             bar.close()
-    s = fleet.summary(fr)
-    write_text(out / "summary.json", json.dumps(s, indent=1, default=lambda v: None) + "\n")
-    write_text(out / "loops.csv", _csv(s["loops"]))
-    write_text(out / "medium.csv", _csv(medium_rows(fr)))
-    wrote = [out / "summary.json", out / "loops.csv", out / "medium.csv"]
-    if fr.medium is not None:
-        schedule_png(fr, out / "medium.png")
-        wrote.append(out / "medium.png")
+    s, wrote = write_fleet(fr, out)
     if recorder and not recording_failed:
         wrote.append(out / "fleet.rrd")
     for line in fleet.report_lines(s):

@@ -1,6 +1,10 @@
 """``cosim hil``: controller and plant as separate processes over a UDP link (``cosim.hil.orchestrator``).
 
     cosim hil [CONFIG] [--set ...] [--time-scale S] [--deadline S] [--out DIR] [--mirror HOST:PORT] [--insecure]
+    cosim hil --fleet SPEC.toml [--time-scale S] [--deadline S] [--out DIR] [--no-alone] [--insecure]
+
+``--fleet``: every loop of a fleet spec (``cosim fleet``) as its own plant and controller processes, all
+frames through one forwarder applying the spec's medium (``cosim.hil.fleet``).
 
 Frames are signed with a fresh per-run key unless ``--insecure``; exit code 0 only for verdict ok with
 every period run, 130 when interrupted, 1 otherwise (failed, degraded, unstable — the reason is printed).
@@ -28,6 +32,10 @@ def register(subparsers) -> None:
     h.add_argument("--link-port", type=int, default=None, help="hil.link_port (the forwarder)")
     h.add_argument("--state-link", choices=["direct", "forwarder"], default=None, help="hil.state_link")
     h.add_argument("--mirror", metavar="HOST:PORT", help="copy every frame to a watcher (pymavlink.mavutil)")
+    h.add_argument("--fleet", metavar="SPEC.toml", help="run a fleet spec (see `cosim fleet --help`): a plant and a "
+                   "controller process per loop, every frame through one forwarder applying the spec's medium")
+    h.add_argument("--no-alone", action="store_true", help="--fleet: skip each loop's run alone on an ideal link "
+                   "(the reference of the relative RMS)")
     h.add_argument("--out", metavar="DIR", help="run directory (default ./hil-YYYYmmdd-HHMMSS)")
     h.add_argument("--no-rerun", action="store_true", help="do not write the rerun recording run.rrd")
     h.add_argument("--insecure", action="store_true", help="send unsigned frames (default: signed with a fresh "
@@ -41,6 +49,8 @@ def _raise_interrupt(signum, frame):
 
 
 def cmd_hil(args) -> int:
+    if args.fleet:
+        return cmd_hil_fleet(args)
     try:
         cfg = config_from_args(args)
         hs = hil_settings(cfg, {"hil.time_scale": args.time_scale, "hil.deadline_s": args.deadline,
@@ -81,3 +91,53 @@ def cmd_hil(args) -> int:
         return 130
     # 'poor' is a finding about the controller, not about the HIL run: exit 0 as for cosim run
     return 0 if result.verdict in ("ok", "poor") and h["periods"] == cfg["sim.periods"] else 1
+
+
+def cmd_hil_fleet(args) -> int:
+    from ..fleet import read_spec, report_lines
+    from ..hil.fleet import exit_code, hil_rows, run_hil_fleet
+    from .fleet import write_fleet
+    flags = {"hil.time_scale": args.time_scale, "hil.deadline_s": args.deadline}
+    given = [f for f, v in (("CONFIG", args.config), ("--set", args.set), ("--mirror", args.mirror),
+                            ("--plant-port", args.plant_port), ("--controller-port", args.controller_port),
+                            ("--link-port", args.link_port), ("--state-link", args.state_link)) if v]
+    try:
+        if given:
+            raise ConfigError(f"--fleet takes its loops from the spec: {', '.join(given)} cannot be given with it "
+                              "(set a loop's keys in its [[loop]] table; ports are ephemeral)")
+        spec = read_spec(args.fleet)
+        settings = []
+        for lp in spec.loops:
+            hs = hil_settings(lp.config, flags)
+            hs["insecure"] = args.insecure
+            if args.insecure and lp.config["channel.signing_key_file"]:
+                raise ConfigError(f"[[loop]] {lp.index}: --insecure contradicts its channel.signing_key_file")
+            settings.append(hs)
+        out = Path(args.out) if args.out else Path(time.strftime("hil-fleet-%Y%m%d-%H%M%S"))
+        out.mkdir(parents=True, exist_ok=True)
+        signal.signal(signal.SIGTERM, _raise_interrupt)
+        fr = run_hil_fleet(spec, out, settings, quiet=args.quiet, alone=not args.no_alone)
+    except ConfigError as e:                    # a FleetSpecError too
+        print(f"cosim: configuration error: {e}", file=sys.stderr)
+        return 2
+    except HilError as e:
+        print(f"cosim hil --fleet: error: {e}", file=sys.stderr)
+        return 2
+    s, wrote = write_fleet(fr, out, {"hil": hil_rows(fr)})
+    if not args.no_rerun:
+        from ..record.fleet import replay
+        from ..record.writer import RecordingError
+        try:
+            replay(fr, out / "fleet.rrd")
+            wrote.append(out / "fleet.rrd")
+        except RecordingError as err:
+            print(f"  warning: {err}", file=sys.stderr)
+    for line in report_lines(s):
+        print(line)
+    for row in s["hil"]:
+        lat = row["latency_median_s"]
+        print(f"  {row['name']}: {row['deadline_misses']} deadline misses of {row['periods']} periods, round trip "
+              f"median {'n/a' if lat is None else f'{lat * 1e3:.3g} ms'}, {'signed' if row['signed'] else 'UNSIGNED'}"
+              + "".join(f"; problem: {p.splitlines()[0]}" for p in row["problems"]))
+    print(f"  wrote {', '.join(str(p) for p in wrote)} (each loop's run directory under {out / 'loops'})")
+    return exit_code(fr)

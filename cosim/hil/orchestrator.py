@@ -110,6 +110,65 @@ def _stop(procs: list[subprocess.Popen], grace: float = 3.0) -> None:
             p.wait()
 
 
+def signing_key(cfg: Config, insecure: bool) -> bytes | None:
+    """The run's key: ``channel.signing_key_file``'s, else a fresh random one; None when ``insecure``."""
+    if insecure:
+        return None
+    from ..network.settings import load_signing_key
+    return load_signing_key(cfg["channel.signing_key_file"]) if cfg["channel.signing_key_file"] else os.urandom(32)
+
+
+def node_arguments(config_json: Path, hs: dict[str, Any]) -> list[str]:
+    """What every node of a run is started with (its configuration, time scale, allowance, release on go)."""
+    return ["--config-json", str(config_json), "--time-scale", repr(hs["time_scale"]), "--exit-with-parent",
+            "--set", f"hil.peer_lost_periods={hs['peer_lost_periods']}", "--wait-go",
+            "--deadline", repr(hs["deadline_s"])]
+
+
+def start_node(role: str, sock, common: list[str], args: list[str], key: bytes | None, stderr=None
+               ) -> subprocess.Popen:
+    """``cosim node ROLE`` on the bound ``sock`` (inherited), its key through an inherited pipe (never on
+    disk or a command line), or ``--insecure`` without one."""
+    fds = [sock.fileno()]
+    if key is None:
+        args = args + ["--insecure"]
+    else:
+        r, w = os.pipe()
+        os.write(w, key)
+        os.close(w)
+        fds.append(r)
+        args = args + ["--signing-key-fd", str(r)]
+    try:
+        return subprocess.Popen([sys.executable, "-m", "cosim", "node", role, *common, "--listen-fd",
+                                 str(sock.fileno()), *args], pass_fds=fds, stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, stderr=stderr, text=True,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"}, start_new_session=True)
+    finally:
+        for fd in fds[1:]:
+            os.close(fd)
+
+
+def release(procs: list[subprocess.Popen], t0: float) -> None:
+    """Start the nodes' periods: the plant's clock origin ``t0`` (time.monotonic), known to both nodes."""
+    for p in procs:
+        p.stdin.write(f"go {t0!r}\n")
+        p.stdin.flush()
+
+
+def stop_all(procs: list[subprocess.Popen]) -> None:
+    """Stop every node (a second Ctrl-C kills at once) and close their pipes."""
+    try:
+        _stop(procs)
+    except KeyboardInterrupt:
+        for p in procs:
+            p.kill()
+            p.wait()
+    for p in procs:
+        for stream in (p.stdin, p.stdout):
+            if stream:
+                stream.close()
+
+
 def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = None, quiet: bool = False,
             stderr=None, record: bool = True) -> Result:
     """Run the two-node loop; returns the assembled Result (also written to ``out``, with run.rrd
@@ -126,12 +185,7 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
     link_cfg = NetworkChannel.from_config(section, cfg.n_coeffs, cfg["basis.kind"], cfg["sim.period"],
                                           cfg["sim.seed"]).link.cfg
     scale = hs["time_scale"]
-    insecure = bool(hs.get("insecure"))
-    key = None
-    if not insecure:
-        from ..network.settings import load_signing_key
-        key = (load_signing_key(cfg["channel.signing_key_file"]) if cfg["channel.signing_key_file"]
-               else os.urandom(32))
+    key = signing_key(cfg, bool(hs.get("insecure")))
     socks, procs, fwds = [], [], []
     interrupted = frozen = False
     t_start = time.perf_counter()
@@ -156,38 +210,15 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
             raise HilError(e.strerror) from None
         info.update(plant=f"{HOST}:{plant_sock.getsockname()[1]}", controller=f"{HOST}:{ctrl_sock.getsockname()[1]}",
                     link=f"{HOST}:{fwd.address[1]}")
-        base = [sys.executable, "-m", "cosim", "node"]
-        common = ["--config-json", str(out / "config.json"), "--time-scale", repr(scale), "--exit-with-parent",
-                  "--set", f"hil.peer_lost_periods={hs['peer_lost_periods']}", "--wait-go",
-                  "--deadline", repr(hs["deadline_s"])]
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-
-        def start(role: str, sock, args: list[str]) -> subprocess.Popen:
-            fds = [sock.fileno()]
-            if key is None:
-                args = args + ["--insecure"]
-            else:                        # the key travels through a pipe the child inherits
-                r, w = os.pipe()
-                os.write(w, key)
-                os.close(w)
-                fds.append(r)
-                args = args + ["--signing-key-fd", str(r)]
-            try:
-                return subprocess.Popen(base + [role, *common, "--listen-fd", str(sock.fileno()), *args],
-                                        pass_fds=fds, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=stderr,
-                                        text=True, env=env, start_new_session=True)
-            finally:
-                for fd in fds[1:]:
-                    os.close(fd)
-
-        ctrl = start("controller", ctrl_sock, ["--control-to", f"{HOST}:{fwd.address[1]}",
-                                               "--peer", f"{state_from[0]}:{state_from[1]}",
-                                               "--records", str(out / "controller.jsonl")])
+        common = node_arguments(out / "config.json", hs)
+        ctrl = start_node("controller", ctrl_sock, common, ["--control-to", f"{HOST}:{fwd.address[1]}",
+                                                            "--peer", f"{state_from[0]}:{state_from[1]}",
+                                                            "--records", str(out / "controller.jsonl")], key, stderr)
         procs.append(ctrl)
-        plant = start("plant", plant_sock, ["--state-to", f"{state_to[0]}:{state_to[1]}",
-                                            "--peer", f"{HOST}:{fwd.source_address[1]}",
-                                            "--records", str(out / "plant.jsonl")]
-                      + (["--mirror", mirror] if mirror else []))
+        plant = start_node("plant", plant_sock, common, ["--state-to", f"{state_to[0]}:{state_to[1]}",
+                                                         "--peer", f"{HOST}:{fwd.source_address[1]}",
+                                                         "--records", str(out / "plant.jsonl")]
+                           + (["--mirror", mirror] if mirror else []), key, stderr)
         procs.append(plant)
         info["signed"] = key is not None
         info["pids"] = {"controller": ctrl.pid, "plant": plant.pid}
@@ -204,10 +235,7 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
         frozen = True
         for f in fwds:
             f.start()
-        t0 = time.monotonic() + 0.02          # the plant's clock origin, known to both nodes
-        for p in (ctrl, plant):
-            p.stdin.write(f"go {t0!r}\n")
-            p.stdin.flush()
+        release([ctrl, plant], time.monotonic() + 0.02)
         if not quiet:
             print(f"cosim hil: plant {info['plant']}, controller {info['controller']}, link {info['link']}, "
                   f"time scale {scale:g} ({cfg['sim.periods']} periods ≈ "
@@ -220,12 +248,7 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        try:
-            _stop(procs)
-        except KeyboardInterrupt:          # a second Ctrl-C: kill at once
-            for p in procs:
-                p.kill()
-                p.wait()
+        stop_all(procs)
         for s in socks:
             s.close()
         for f in fwds:
@@ -234,10 +257,6 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
                 f.close()
             except TimeoutError:
                 pass
-        for p in procs:
-            for stream in (p.stdin, p.stdout):
-                if stream:
-                    stream.close()
         if len(procs) == 2:
             info["exit_codes"] = {"controller": procs[0].returncode, "plant": procs[1].returncode}
         if frozen:

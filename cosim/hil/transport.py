@@ -2,7 +2,6 @@
 (signals, a vanished parent), and the append-only JSON-lines records each node writes per period."""
 from __future__ import annotations
 
-import errno
 import json
 import os
 import signal
@@ -13,25 +12,15 @@ from typing import Any
 import numpy as np
 
 from channel.address import parse_address  # noqa: F401  (re-exported: the nodes' CLI parses with it)
-from channel.udp_forwarder import PortInUseError
+from channel.udp_forwarder import bind_listen
 
 POLL_S = 0.05          # longest wait between checks of the stop flag
 MAX_DATAGRAM = 65535
 
 
 def bind_udp(addr: tuple[str, int], what: str) -> socket.socket:
-    """A bound UDP socket; a port in use raises PortInUseError naming ``what`` and the address."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(addr)
-    except OSError as exc:
-        s.close()
-        if exc.errno == errno.EADDRINUSE:
-            raise PortInUseError(errno.EADDRINUSE, f"{what}: UDP port {addr[1]} on {addr[0]} is already in use "
-                                 "(another cosim node, forwarder or ground station?): stop it, choose another "
-                                 "port, or use port 0 for an ephemeral one") from None
-        raise OSError(exc.errno, f"{what}: cannot bind UDP {addr[0]}:{addr[1]}: {exc.strerror}") from None
-    return s
+    """A bound (blocking) UDP socket; a port in use raises PortInUseError naming ``what`` and the address."""
+    return bind_listen(addr, what, blocking=True)
 
 
 def vec(theta: np.ndarray) -> dict[str, list[float]] | list[float]:

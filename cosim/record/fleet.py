@@ -7,6 +7,8 @@ Usage (the fleet's per-loop ``hook``, see ``cosim.fleet.run``)::
         fr = cosim.fleet.run(spec, hook=rec.hook)
         rec.finish(fr)
 
+or, for a fleet that ran as separate processes, ``replay(fr, out / "fleet.rrd")``.
+
 Every loop is recorded by its own ``cosim.record.recorder.Recorder`` — the same content as a single run
 (``signals``, ``coefficients``, ``metrics``, ``link``, ``run``) — under ``loops/<label>/`` (the loop's name
 with characters other than letters, digits, ``_`` and ``-`` replaced by ``_``; ``_<index>`` appended where
@@ -161,6 +163,17 @@ class FleetRecorder:
         if exc is not None:
             self.stopped(exc)
         self.close()
+
+
+def replay(fr: Any, path: str | Path, **kw: Any) -> None:
+    """The recording of a fleet that ran elsewhere (``cosim hil --fleet``: the nodes' records assembled into
+    ``fr``), period by period, as ``cosim fleet`` records it live."""
+    with FleetRecorder(path, fr.spec, **kw) as rec:
+        for lp, result in zip(fr.spec.loops, fr.results):
+            on_period = rec.hook(lp, None)
+            for k in range(result.periods):
+                on_period(k, result)
+        rec.finish(fr)
 
 
 def medium_columns(timeline: list, labels: list[str]) -> tuple:
