@@ -229,9 +229,10 @@ def findings(rows: Sequence[dict[str, Any]], state_bits: int) -> list[str]:
             wins = [m for m in media if np.mean(c[(mix, l1, m)]) > np.mean(c[(mix, "l2", m)])]
             ties = [m for m in media if np.mean(c[(mix, l1, m)]) == np.mean(c[(mix, "l2", m)])]
             losses = [m for m in media if m not in wins and m not in ties]
-            out.append(f"**{mix}: {l1} against dense L2:** more loops on {', '.join(wins) or 'no medium'}"
-                       + (f"; as many on {', '.join(ties)}" if ties else "")
-                       + (f"; fewer on {', '.join(losses)}" if losses else "") + " (mean capacity over the seeds).")
+            on = lambda ms: "every medium" if len(ms) == len(media) else ", ".join(ms)  # noqa: E731
+            parts = [f"{what} on {on(ms)}" for what, ms in (("more loops", wins), ("as many loops", ties),
+                                                              ("fewer loops", losses)) if ms]
+            out.append(f"**{mix}: {l1} against dense L2:** " + "; ".join(parts) + " (mean capacity over the seeds).")
         alone = {v: float(np.mean([r["rms_alone"] for r in rows if r["mix"] == mix and r["variant"] == v]))
                  for v in variants}
         at = {v: float(np.nanmean([r["max_rms_at_capacity"] for r in rows if r["mix"] == mix and r["variant"] == v]))
