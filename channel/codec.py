@@ -38,6 +38,11 @@ minimising the estimated squared error  sum_dropped w_j |theta_j|^2 + sum_kept w
 wins (w_j = entries of theta represented: 1, or 2 for a complex pair m > 0; n_j values; ties -> larger s').
 The packet reports the dropped array positions and the final b; if nothing fits, ValueError.
 
+Plans (packetized predictive control): a 2-D theta of H rows (``encode``), each a vector as above, is sent as
+one packet whose index space is the H rows' halves end to end (n_plan = H n, index j = h n + j_h); a complex
+row's m = 0 (every j ≡ 0 mod n) carries one value.  ``EncodedPacket.horizon`` = H, ``n_coeffs`` stays the
+row's N, and ``decode`` returns the H × N plan.  H = 1 is the one-vector packet above.
+
 Decoding treats the packet as untrusted: any inconsistency raises CodecError naming the field.
 """
 from __future__ import annotations
@@ -103,13 +108,14 @@ class EncodedPacket:
     data: bytes              # packed bits, zero-padded to whole bytes
     data_bits: int           # meaningful bits in data = index bits + values bits
     dropped: tuple[int, ...] = ()  # array positions dropped by the budget (nothing else is ever dropped)
+    horizon: int = 1         # rows of a plan (a plan's dropped positions are h·N + position in row h)
 
     def __init__(self, n_coeffs, basis, index_coding, value_coding, value_bits, scale, n_support, data, data_bits,
-                 dropped=()) -> None:
+                 dropped=(), horizon=1) -> None:
         # the fields at once (the generated __init__ of a frozen dataclass sets them one by one, twice as slow)
         self.__dict__.update(n_coeffs=n_coeffs, basis=basis, index_coding=index_coding, value_coding=value_coding,
                              value_bits=value_bits, scale=scale, n_support=n_support, data=data,
-                             data_bits=data_bits, dropped=dropped)
+                             data_bits=data_bits, dropped=dropped, horizon=horizon)
 
 
 def index_space(n_coeffs: int, basis: str) -> int:
@@ -152,13 +158,16 @@ def _half(theta: np.ndarray, basis: str) -> np.ndarray:
     return theta[m:]
 
 
-def _values(half: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """Values sent for the indices idx (increasing): theta_j, or Re/Im pairs with Im of m=0 omitted."""
+def _values(half: np.ndarray, idx: np.ndarray, per: int | None = None) -> np.ndarray:
+    """Values sent for the indices idx (increasing): theta_j, or Re/Im pairs with Im of m=0 omitted (every
+    j ≡ 0 mod ``per`` of a plan's rows; one vector: j = 0)."""
     if not np.iscomplexobj(half):
         return half[idx]
     c = half[idx]
     vals = np.column_stack([c.real, c.imag]).ravel()
-    return np.delete(vals, 1) if idx.size and idx[0] == 0 else vals   # drop Im of m=0
+    if per is None:
+        return np.delete(vals, 1) if idx.size and idx[0] == 0 else vals   # drop Im of m=0
+    return np.delete(vals, 2 * np.flatnonzero(idx % per == 0) + 1)
 
 
 def _scale(vals: np.ndarray) -> np.float32:
@@ -190,18 +199,37 @@ def encode(theta: np.ndarray, basis: str, cfg: CodecConfig) -> EncodedPacket:
     path (``_encode_fast``: Python ints, one numpy gather); anything else, and every case the fast path
     declines, takes the general numpy path below, which is also the reference the tests compare against.
     """
+    if np.ndim(theta) == 2:
+        return _encode_plan(np.asarray(theta), basis, cfg)
     fast = _encode_fast(theta, basis, cfg)
     if fast is not None:
         return fast
     half = _half(theta, basis)
+    return _encode_half(half, half.size, int(np.asarray(theta).size), 1, basis, cfg)
+
+
+def _encode_plan(plan: np.ndarray, basis: str, cfg: CodecConfig) -> EncodedPacket:
+    """A plan's rows end to end (module docstring), through the general path."""
+    H = plan.shape[0]
+    if not 1 <= H <= 255:
+        raise ValueError(f"theta: a plan has 1..255 rows, got {H}")
+    halves = [_half(row, basis) for row in plan]
+    return _encode_half(np.concatenate(halves), halves[0].size, plan.shape[1], H, basis, cfg)
+
+
+def _encode_half(half: np.ndarray, per: int, n_coeffs: int, horizon: int, basis: str, cfg: CodecConfig
+                 ) -> EncodedPacket:
+    """Pack the sent half (``per`` indices per row, ``horizon`` rows of N = ``n_coeffs``)."""
     n = half.size
     support = np.flatnonzero(half)
-    _check_representable(_values(half, support), cfg.value_coding)
+    by = None if horizon == 1 else per
+    _check_representable(_values(half, support, by), cfg.value_coding)
 
     mag = np.abs(half[support])
     keep_order = support[np.lexsort((support, -mag))]   # largest first; equal -> lower position first
-    weight = np.where(keep_order == 0, 1.0, 2.0) if basis == "complex" else np.ones(keep_order.size)
-    n_vals = np.where(keep_order == 0, 1, 2) if basis == "complex" else np.ones(keep_order.size, int)
+    zero_m = keep_order % per == 0                        # m = 0 of a row: one value (complex)
+    weight = np.where(zero_m, 1.0, 2.0) if basis == "complex" else np.ones(keep_order.size)
+    n_vals = np.where(zero_m, 1, 2) if basis == "complex" else np.ones(keep_order.size, int)
     b_max = cfg.value_bits if cfg.value_coding == "uniform" else _FLOAT_BITS[cfg.value_coding]
 
     def coding_for(s: int) -> str:
@@ -210,11 +238,11 @@ def encode(theta: np.ndarray, basis: str, cfg: CodecConfig) -> EncodedPacket:
     s_kept, b = keep_order.size, b_max
     bits = index_bits(coding_for(s_kept), n, s_kept) + int(n_vals.sum()) * b
     if cfg.budget_bits is not None and bits > cfg.budget_bits:
-        s_kept, b = _fit_budget(half, keep_order, weight, n_vals, b_max, cfg, coding_for)
+        s_kept, b = _fit_budget(half, keep_order, weight, n_vals, b_max, cfg, coding_for, by)
 
     idx = np.sort(keep_order[:s_kept])
     coding = coding_for(s_kept)
-    vals = _values(half, idx)
+    vals = _values(half, idx, by)
     w = BitWriter()
     w.write(index_code(coding, n, idx), index_bits(coding, n, idx.size))
     scale = 0.0
@@ -232,14 +260,15 @@ def encode(theta: np.ndarray, basis: str, cfg: CodecConfig) -> EncodedPacket:
 
     dropped = np.sort(keep_order[s_kept:])
     if basis == "complex":
-        m = half.size - 1                               # M: half holds m = 0..M
-        dropped = np.unique(np.concatenate([m + dropped, m - dropped]))
-    return EncodedPacket(n_coeffs=int(np.asarray(theta).size), basis=basis, index_coding=coding,
+        m = per - 1                                     # M: a row's half holds m = 0..M
+        row, j = dropped // per, dropped % per
+        dropped = np.unique(np.concatenate([row * n_coeffs + m + j, row * n_coeffs + m - j]))
+    return EncodedPacket(n_coeffs=n_coeffs, basis=basis, index_coding=coding,
                          value_coding=cfg.value_coding, value_bits=b, scale=scale, n_support=int(s_kept),
-                         data=w.bytes(), data_bits=w.n_bits, dropped=tuple(int(p) for p in dropped))
+                         data=w.bytes(), data_bits=w.n_bits, dropped=tuple(int(p) for p in dropped), horizon=horizon)
 
 
-def _fit_budget(half, keep_order, weight, n_vals, b_max, cfg, coding_for) -> tuple[int, int]:
+def _fit_budget(half, keep_order, weight, n_vals, b_max, cfg, coding_for, by=None) -> tuple[int, int]:
     """(s', b') under budget_bits per the module docstring's rule; ValueError if nothing fits."""
     n = half.size
     energy = weight * np.abs(half[keep_order]) ** 2
@@ -259,7 +288,7 @@ def _fit_budget(half, keep_order, weight, n_vals, b_max, cfg, coding_for) -> tup
             continue
         err = float(energy[s:].sum())
         if v:
-            peak = float(np.max(np.abs(_values(half, np.sort(keep_order[:s])))))
+            peak = float(np.max(np.abs(_values(half, np.sort(keep_order[:s]), by))))
             step = peak / ((1 << (b - 1)) - 1)
             err += float((weight[:s] * n_vals[:s]).sum()) * step * step / 12
         if err < best_err:
@@ -348,7 +377,7 @@ def _encode_fast(theta, basis: str, cfg: CodecConfig) -> EncodedPacket | None:
 
 # ----------------------------------------------------------------------------------------------- decode
 
-def header_error(p, n_coeffs: int, basis: str, cfg: CodecConfig) -> CodecError | None:
+def header_error(p, n_coeffs: int, basis: str, cfg: CodecConfig, horizon: int = 1) -> CodecError | None:
     """The first header field of packet ``p`` that ``encode(·, basis, cfg)`` of an N = ``n_coeffs`` vector could
     not have produced (a CodecError naming it), or None.
 
@@ -356,7 +385,11 @@ def header_error(p, n_coeffs: int, basis: str, cfg: CodecConfig) -> CodecError |
     codings, value width (uniform: 2..cfg.value_bits, the budget may lower it), n_support <= n, the exact
     ``data_bits`` = index bits + V values (real V = s; complex V = 2s or 2s - 1) and the budget. Costs
     O(1) (plus one binomial of our own n), so a receiver spends nothing on a packet that cannot be ours.
+    ``horizon``: the plan length this receiver takes (a packet announcing another is refused first).
     """
+    h = getattr(p, "horizon", 1)
+    if h != horizon:
+        return CodecError("horizon", f"{h}, this receiver takes plans of H = {horizon}")
     if p.n_coeffs != n_coeffs:
         return CodecError("n_coeffs", f"{p.n_coeffs}, this receiver expects N = {n_coeffs}")
     if p.basis != basis:
@@ -370,11 +403,11 @@ def header_error(p, n_coeffs: int, basis: str, cfg: CodecConfig) -> CodecError |
     if not (b == top or (cfg.value_coding == "uniform" and UNIFORM_BITS.start <= b <= top)):
         return CodecError("value_bits", f"{b}, expected {top}" + (" or fewer (>= 2)" if cfg.value_coding == "uniform"
                                                                    else ""))
-    n, s = index_space(n_coeffs, basis), p.n_support
+    n, s = horizon * index_space(n_coeffs, basis), p.n_support
     if not 0 <= s <= n:
         return CodecError("n_support", f"{s} is not in 0..n = {n}")
     idx = index_bits(p.index_coding, n, s)
-    values = (2 * s, 2 * s - 1) if basis == "complex" and s else (s,)
+    values = tuple(2 * s - c for c in range(min(s, horizon) + 1)) if basis == "complex" and s else (s,)
     if p.data_bits not in {idx + v * b for v in values}:
         return CodecError("data_bits", f"{p.data_bits}, a {p.index_coding} packet of s = {s} needs "
                           + " or ".join(str(idx + v * b) for v in values))
@@ -384,10 +417,14 @@ def header_error(p, n_coeffs: int, basis: str, cfg: CodecConfig) -> CodecError |
 
 
 def decode(packet: EncodedPacket) -> np.ndarray:
-    """Rebuild theta_hat (float64 for real, complex128 conjugate-symmetric for complex); CodecError if bad."""
+    """Rebuild theta_hat (float64 for real, complex128 conjugate-symmetric for complex; a plan: H × N rows);
+    CodecError if bad."""
     p = packet
     basis, coding, value_coding, n_coeffs, s, b = (p.basis, p.index_coding, p.value_coding, p.n_coeffs, p.n_support,
                                                    p.value_bits)
+    horizon = getattr(p, "horizon", 1)
+    if not isinstance(horizon, int) or not 1 <= horizon <= 255:
+        raise CodecError("horizon", f"{horizon!r} is not an int in 1..255")
     scale, data, data_bits = p.scale, p.data, p.data_bits
     if basis not in BASES:
         raise CodecError("basis", f"{basis!r} is not one of {BASES}")
@@ -400,7 +437,8 @@ def decode(packet: EncodedPacket) -> np.ndarray:
     real = basis == "real"
     if not real and n_coeffs % 2 == 0:
         raise CodecError("n_coeffs", f"basis complex needs odd N = 2M+1, got {n_coeffs}")
-    n = n_coeffs if real else n_coeffs // 2 + 1                     # index_space
+    per = n_coeffs if real else n_coeffs // 2 + 1                   # index_space of a row
+    n = horizon * per
     if not isinstance(s, int) or not 0 <= s <= n:
         raise CodecError("n_support", f"{s!r} is not an int in 0..n={n}")
     uniform = value_coding == "uniform"
@@ -414,12 +452,13 @@ def decode(packet: EncodedPacket) -> np.ndarray:
         raise CodecError("data", f"{len(data)} bytes, data_bits={data_bits!r} needs ceil(data_bits/8)")
     if data_bits % 8 and data[-1] & ((1 << (8 - data_bits % 8)) - 1):
         raise CodecError("data", "padding bits after data_bits are not zero")
-    if (s if real else 2 * s - 1) * b > data_bits:
+    if (s if real else 2 * s - min(s, horizon)) * b > data_bits:
         raise CodecError("data_bits", f"{data_bits} bits cannot hold the values of s={s} coefficients")
 
     bits = int.from_bytes(data, "big") >> (8 * len(data) - data_bits)     # the data_bits bits, MSB first
     idx, used = read_indices(bits, data_bits, coding, n, s, CodecError)
-    n_vals = s if real else 2 * s - (1 if idx and idx[0] == 0 else 0)
+    n_vals = s if real else 2 * s - (sum(1 for j in idx if j % per == 0) if horizon > 1 else
+                                     (1 if idx and idx[0] == 0 else 0))
     if data_bits - used != n_vals * b:
         raise CodecError("data_bits", f"{data_bits} bits given, layout needs {used + n_vals * b}")
     block = bits & ((1 << n_vals * b) - 1)      # the values: exactly the bits after the index code
@@ -437,6 +476,8 @@ def decode(packet: EncodedPacket) -> np.ndarray:
         if not all(map(math.isfinite, vals)):
             raise CodecError("values", "non-finite float value")
 
+    if horizon > 1:
+        return _plan_rows(idx, vals, horizon, per, n_coeffs, real)
     if real:
         out = np.zeros(n_coeffs)
         for j, v in zip(idx, vals):
@@ -452,4 +493,23 @@ def decode(packet: EncodedPacket) -> np.ndarray:
         c = complex(re + 0.0 * im, im + 0.0)
         out[m + j] = c
         out[m - j] = c.conjugate()                    # m = 0: the conjugate is stored last
+    return out
+
+
+def _plan_rows(idx, vals, horizon: int, per: int, n_coeffs: int, real: bool) -> np.ndarray:
+    """The H × N plan of a decoded plan packet's indices and values (each row as ``decode`` builds a vector)."""
+    if real:
+        out = np.zeros((horizon, n_coeffs))
+        for j, v in zip(idx, vals):
+            out[j // per, j % per] = v
+        return out
+    m = n_coeffs // 2
+    out = np.zeros((horizon, n_coeffs), dtype=np.complex128)
+    it = iter(vals)
+    for j in idx:
+        row, jj = divmod(j, per)
+        re, im = next(it), next(it) if jj else 0.0
+        c = complex(re + 0.0 * im, im + 0.0)
+        out[row, m + jj] = c
+        out[row, m - jj] = c.conjugate()
     return out

@@ -13,7 +13,10 @@ SPARSE_CONTROL fragment layout: the codec's ``data`` (ceil(data_bits/8) bytes) i
 ``CHUNK_BYTES`` = 235 (the largest that keeps the payload within 255 bytes); frag_count =
 max(1, ceil(len(data)/235)); fragment i carries bytes [235 i, 235 (i+1)) and repeats every header
 field, so the receiver checks that all fragments agree. The chunk length is implied by data_bits, so
-wire truncation of trailing zeros loses nothing; bytes beyond it must be zero.
+wire truncation of trailing zeros loses nothing; bytes beyond it must be zero.  A plan of H ≥ 2 periods
+(``EncodedPacket.horizon``, packetized predictive control) goes as SPARSE_PLAN: the same fields plus
+``horizon`` before the data, chunks of ``PLAN_CHUNK_BYTES`` = 234; a one-period packet is SPARSE_CONTROL,
+byte for byte as before.
 
 Signing: with ``signing_key`` every outgoing frame is signed and an incoming frame is accepted only if it
 is signed, its signature verifies and its timestamp is fresh (``_check_fresh``): within ``replay_window``
@@ -56,6 +59,8 @@ from channel.dialect import cosim_ncs as mav
 CONTROLLER_ID = (1, 1)             # (system_id, component_id) of the controller's frames
 SENSOR_ID = (2, 1)                 # idem, the sensor's
 CHUNK_BYTES = 235                  # = len(SPARSE_CONTROL.data); 20 header bytes + 235 = 255
+PLAN_CHUNK_BYTES = 234             # = len(SPARSE_PLAN.data); 21 header bytes + 234 = 255
+MAX_HORIZON = 32                   # the longest plan a frame may announce
 MAX_STATES = 16                    # = len(PLANT_STATE.x)
 HEADER_LEN = wire.HEADER_LEN
 SIGNATURE_LEN = wire.SIGNATURE_LEN
@@ -67,7 +72,7 @@ _EPOCH_2015 = 1420070400           # MAVLink signing timestamps count from 2015-
 def _layout(cls, fmt: str) -> tuple[struct.Struct, int, int]:
     """(payload struct, msgid, CRC_EXTRA) of a generated message class; ``fmt`` is its ``unpacker`` format
     with the byte array as one ``s`` field (same bytes, no per-byte ints). Checked against the dialect."""
-    if cls.unpacker.format.replace("235B", "235s") != fmt:
+    if cls.unpacker.format.replace("235B", "235s").replace("234B", "234s") != fmt:
         raise ImportError(f"{cls.msgname}: the dialect's wire layout {cls.unpacker.format} is not {fmt}")
     return struct.Struct(fmt), cls.id, cls.crc_extra
 
@@ -75,10 +80,14 @@ def _layout(cls, fmt: str) -> tuple[struct.Struct, int, int]:
 # payload in wire order: k, scale, n_coeffs, n_support, data_bits, basis, index_coding, value_coding,
 # value_bits, frag_index, frag_count, data
 _CONTROL, _CONTROL_ID, _CONTROL_CRC_EXTRA = _layout(mav.MAVLink_sparse_control_message, "<IfHHHBBBBBB235s")
+# SPARSE_PLAN: the same, then horizon, then data
+_PLAN, _PLAN_ID, _PLAN_CRC_EXTRA = _layout(mav.MAVLink_sparse_plan_message, "<IfHHHBBBBBBB234s")
 _STATE, _STATE_ID, _STATE_CRC_EXTRA = _layout(mav.MAVLink_plant_state_message, "<16dIB")   # x[16], k, n_states
 _unpack_header, _crc16, _build, _pack_control = wire.HEADER.unpack_from, wire.crc16, wire.build, _CONTROL.pack
 _unpack_fixed = struct.Struct(_CONTROL.format[:-4]).unpack_from   # the 11 fixed fields of SPARSE_CONTROL
 _DATA_AT = HEADER_LEN + struct.calcsize(_CONTROL.format[:-4])      # frame offset of SPARSE_CONTROL.data: 30
+_unpack_plan_fixed = struct.Struct(_PLAN.format[:-4]).unpack_from  # the 12 fixed fields of SPARSE_PLAN
+_PLAN_DATA_AT = HEADER_LEN + struct.calcsize(_PLAN.format[:-4])    # 31
 _BASES, _INDEX_CODINGS, _VALUE_CODINGS = codec.BASES, codec.INDEX_CODINGS, codec.VALUE_CODINGS
 
 
@@ -117,18 +126,19 @@ class ControlFragment:
     frag_index: int
     frag_count: int
     chunk: bytes
+    horizon: int = 1                    # SPARSE_PLAN: the periods its plan covers
 
     def __init__(self, n_coeffs, basis, index_coding, value_coding, value_bits, n_support, scale, data_bits,
-                 frag_index, frag_count, chunk) -> None:
+                 frag_index, frag_count, chunk, horizon=1) -> None:
         # the fields at once (the generated __init__ of a frozen dataclass sets them one by one, twice as slow)
         self.__dict__.update(n_coeffs=n_coeffs, basis=basis, index_coding=index_coding, value_coding=value_coding,
                              value_bits=value_bits, n_support=n_support, scale=scale, data_bits=data_bits,
-                             frag_index=frag_index, frag_count=frag_count, chunk=chunk)
+                             frag_index=frag_index, frag_count=frag_count, chunk=chunk, horizon=horizon)
 
 
 @dataclass(frozen=True, init=False)
 class ParsedFrame:
-    message: str                        # "SPARSE_CONTROL" | "PLANT_STATE"
+    message: str                        # "SPARSE_CONTROL" | "SPARSE_PLAN" | "PLANT_STATE"
     k: int
     system_id: int
     component_id: int
@@ -151,8 +161,8 @@ def signing_time_now() -> int:
     return int((time.time() - _EPOCH_2015) * 100_000)
 
 
-def frag_count_for(data_bits: int) -> int:
-    return max(1, -(-(-(-data_bits // 8)) // CHUNK_BYTES))
+def frag_count_for(data_bits: int, chunk: int = CHUNK_BYTES) -> int:
+    return max(1, -(-(-(-data_bits // 8)) // chunk))
 
 
 def install_mavutil_dialect() -> str:
@@ -241,8 +251,11 @@ class FrameCodec:
         return frame
 
     def control_frames(self, k: int, packet: EncodedPacket) -> list[bytes]:
-        """SPARSE_CONTROL fragments of ``packet`` for period ``k`` (see the module docstring)."""
+        """SPARSE_CONTROL fragments of ``packet`` for period ``k`` (see the module docstring); SPARSE_PLAN
+        fragments for a plan (``packet.horizon`` ≥ 2)."""
         p = packet
+        if p.horizon != 1:
+            return self._plan_frames(k, p)
         data, data_bits, n_coeffs, n_support, value_bits = p.data, p.data_bits, p.n_coeffs, p.n_support, p.value_bits
         if not 0 <= k < 2**32:
             raise ValueError(f"k={k}: must fit uint32")
@@ -258,6 +271,25 @@ class FrameCodec:
                 k, scale, n_coeffs, n_support, data_bits, basis, index_coding, value_coding, value_bits, i, count,
                 data[i * CHUNK_BYTES:(i + 1) * CHUNK_BYTES])))
         return frames
+
+    def _plan_frames(self, k: int, p: EncodedPacket) -> list[bytes]:
+        data, data_bits, horizon = p.data, p.data_bits, p.horizon
+        if not 0 <= k < 2**32:
+            raise ValueError(f"k={k}: must fit uint32")
+        if not 2 <= horizon <= MAX_HORIZON:
+            raise ValueError(f"horizon={horizon}: a plan covers 2..{MAX_HORIZON} periods")
+        if not 0 <= data_bits < 2**16 or len(data) != -(-data_bits // 8):
+            raise ValueError(f"data_bits={data_bits}: must fit uint16 and match len(data)={len(data)}; a plan this "
+                             "large does not fit a SPARSE_PLAN packet (shorten control.horizon or sparsify)")
+        if not (0 <= p.n_coeffs < 2**16 and 0 <= p.n_support < 2**16 and 0 <= p.value_bits < 256):
+            raise ValueError("n_coeffs, n_support must fit uint16 and value_bits uint8")
+        count = frag_count_for(data_bits, PLAN_CHUNK_BYTES)
+        if count > 255:
+            raise ValueError(f"data_bits={data_bits}: {count} fragments > 255")
+        head = (k, p.scale, p.n_coeffs, p.n_support, data_bits, _BASES.index(p.basis),
+                _INDEX_CODINGS.index(p.index_coding), _VALUE_CODINGS.index(p.value_coding), p.value_bits)
+        return [self._pack(_PLAN_ID, _PLAN_CRC_EXTRA, _PLAN.pack(
+            *head, i, count, horizon, data[i * PLAN_CHUNK_BYTES:(i + 1) * PLAN_CHUNK_BYTES])) for i in range(count)]
 
     def state_frame(self, k: int, x: np.ndarray) -> bytes:
         """PLANT_STATE frame carrying x (float64, at most 16 entries, finite)."""
@@ -288,6 +320,8 @@ class FrameCodec:
         msgid = id_lo | id_hi << 16
         if msgid == _CONTROL_ID:
             layout, crc_extra = _CONTROL, _CONTROL_CRC_EXTRA
+        elif msgid == _PLAN_ID:
+            layout, crc_extra = _PLAN, _PLAN_CRC_EXTRA
         elif msgid == _STATE_ID:
             layout, crc_extra = _STATE, _STATE_CRC_EXTRA
         else:
@@ -310,6 +344,9 @@ class FrameCodec:
         if layout is _CONTROL:
             k, fragment = _fragment(buf, crc_end)
             frame = ParsedFrame("SPARSE_CONTROL", k, sysid, compid, seq, ts is not None, link_id, ts, fragment)
+        elif layout is _PLAN:
+            k, fragment = _fragment(buf, crc_end, plan=True)
+            frame = ParsedFrame("SPARSE_PLAN", k, sysid, compid, seq, ts is not None, link_id, ts, fragment)
         else:
             values = layout.unpack(buf[HEADER_LEN:crc_end].ljust(layout.size, b"\0"))
             frame = ParsedFrame("PLANT_STATE", values[16], sysid, compid, seq, ts is not None, link_id, ts,
@@ -337,23 +374,31 @@ def _enum(table: tuple[str, ...], value: int, field: str) -> str:
     return table[value]
 
 
-def _fragment(buf: bytes, crc_end: int) -> tuple[int, ControlFragment]:
+def _fragment(buf: bytes, crc_end: int, plan: bool = False) -> tuple[int, ControlFragment]:
     """(k, the fragment) of the SPARSE_CONTROL payload ``buf[HEADER_LEN:crc_end]`` (``_CONTROL`` layout; bytes
     past crc_end read as zero), checked in this order: frag_count, frag_index, data, scale, basis, index_coding,
-    value_coding. Only the 20 fixed bytes are unpacked; the chunk is sliced from the frame."""
-    if crc_end >= _DATA_AT:
-        fields = _unpack_fixed(buf, HEADER_LEN)
+    value_coding. Only the 20 fixed bytes are unpacked; the chunk is sliced from the frame.  ``plan``: the
+    SPARSE_PLAN layout, whose ``horizon`` is checked first (2..MAX_HORIZON)."""
+    unpack, data_at, chunk_bytes = (_unpack_plan_fixed, _PLAN_DATA_AT, PLAN_CHUNK_BYTES) if plan else \
+        (_unpack_fixed, _DATA_AT, CHUNK_BYTES)
+    if crc_end >= data_at:
+        fields = unpack(buf, HEADER_LEN)
     else:                                              # truncated inside the fixed fields
-        fields = _unpack_fixed(buf[HEADER_LEN:crc_end].ljust(_DATA_AT - HEADER_LEN, b"\0"))
+        fields = unpack(buf[HEADER_LEN:crc_end].ljust(data_at - HEADER_LEN, b"\0"))
+    horizon = 1
+    if plan:
+        *fields, horizon = fields
+        if not 2 <= horizon <= MAX_HORIZON:
+            raise FrameError(FrameErrorReason.BAD_FIELD, "horizon", f"{horizon}, a plan covers 2..{MAX_HORIZON} periods")
     k, scale, n_coeffs, n_support, data_bits, basis, index_coding, value_coding, value_bits, index, count = fields
     n_bytes = -(-data_bits // 8)
-    if count != max(1, -(-n_bytes // CHUNK_BYTES)):   # frag_count_for(data_bits)
+    if count != max(1, -(-n_bytes // chunk_bytes)):   # frag_count_for(data_bits)
         raise FrameError(FrameErrorReason.BAD_FIELD, "frag_count",
-                         f"{count}, data_bits={data_bits} needs {frag_count_for(data_bits)}")
+                         f"{count}, data_bits={data_bits} needs {frag_count_for(data_bits, chunk_bytes)}")
     if index >= count:
         raise FrameError(FrameErrorReason.BAD_FIELD, "frag_index", f"{index} >= frag_count {count}")
-    size = min(CHUNK_BYTES, n_bytes - index * CHUNK_BYTES)
-    end = _DATA_AT + size                              # bytes sent after the chunk must be zero
+    size = min(chunk_bytes, n_bytes - index * chunk_bytes)
+    end = data_at + size                               # bytes sent after the chunk must be zero
     if end < crc_end and buf.count(0, end, crc_end) != crc_end - end:
         raise FrameError(FrameErrorReason.BAD_FIELD, "data", f"nonzero bytes after the {size}-byte chunk")
     if not math.isfinite(scale):
@@ -362,10 +407,10 @@ def _fragment(buf: bytes, crc_end: int) -> tuple[int, ControlFragment]:
         _enum(_BASES, basis, "basis")                  # the first of them that is out of range raises
         _enum(_INDEX_CODINGS, index_coding, "index_coding")
         _enum(_VALUE_CODINGS, value_coding, "value_coding")
-    chunk = buf[_DATA_AT:min(end, crc_end)]
+    chunk = buf[data_at:min(end, crc_end)]
     return k, ControlFragment(n_coeffs, _BASES[basis], _INDEX_CODINGS[index_coding], _VALUE_CODINGS[value_coding],
                               value_bits, n_support, scale, data_bits, index, count,
-                              chunk if len(chunk) == size else chunk.ljust(size, b"\0"))   # truncated zeros back
+                              chunk if len(chunk) == size else chunk.ljust(size, b"\0"), horizon)   # zeros back
 
 
 def _state(n: int, x: tuple[float, ...]) -> tuple[float, ...]:

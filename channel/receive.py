@@ -14,7 +14,7 @@ header's worth of work:
 5. **period** — k below the window is ``late``, above it ``rejected(future_period)`` (the owner sets
    the window: the control receiver accepts only the period being decided, the controller's state
    receiver the periods that can have begun);
-6. **header** — ``codec.header_error`` against this receiver's N, basis and codec (control) or
+6. **header** — ``codec.header_error`` against this receiver's plan length H, N, basis and codec (control) or
    ``n_states`` (state): ``rejected(header(<field>))`` before any data is reassembled or decoded;
 7. **reassembly** — fragments of k are kept per header as competing candidates (``Reassembler``,
    bounded), so a spoofed fragment cannot poison the genuine packet; the first candidate that completes
@@ -59,6 +59,12 @@ class Expected:
     codec: CodecConfig | None = None
     n_states: int | None = None                    # PLANT_STATE: length of x
     source: tuple[str, int] | None = None          # the peer's UDP address, if known
+    horizon: int = 1                               # SPARSE_CONTROL: plans of H ≥ 2 come as SPARSE_PLAN, only
+
+    @property
+    def wire_message(self) -> str:
+        """The message taken on the wire: SPARSE_PLAN for plans, else ``message``."""
+        return "SPARSE_PLAN" if self.message == "SPARSE_CONTROL" and self.horizon > 1 else self.message
 
     def __post_init__(self) -> None:
         if self.message == "SPARSE_CONTROL" and None in (self.n_coeffs, self.basis, self.codec):
@@ -155,7 +161,7 @@ class Reassembler:
 def _packet(frag: ControlFragment, data: bytes) -> EncodedPacket:
     """The packet of ``frag``'s header with the reassembled ``data``."""
     return EncodedPacket(frag.n_coeffs, frag.basis, frag.index_coding, frag.value_coding, frag.value_bits, frag.scale,
-                         frag.n_support, data, frag.data_bits)
+                         frag.n_support, data, frag.data_bits, horizon=frag.horizon)
 
 
 # ---------------------------------------------------------------------------------------- the receiver
@@ -223,7 +229,7 @@ class Receiver:
             if err.reason is FrameErrorReason.DUPLICATE:
                 return self._out("duplicate")
             return self._out("rejected", f"{err.reason.value}({err.field})")
-        if frame.message != e.message:
+        if frame.message != e.wire_message:
             return self._out("rejected", "unexpected_message")
         if (frame.system_id, frame.component_id) != e.peer:
             return self._out("foreign", "peer_id")
@@ -242,7 +248,7 @@ class Receiver:
             if len(frame.x) != e.n_states:
                 return self._out("rejected", "header(n_states)")
             return self._out("accepted", frame=frame, value=self._state(frame))
-        bad = header_error(frame.fragment, e.n_coeffs, e.basis, e.codec)
+        bad = header_error(frame.fragment, e.n_coeffs, e.basis, e.codec, e.horizon)
         if bad is not None:
             return self._out("rejected", f"header({bad.field})")
         if self.theta_hat is not None:

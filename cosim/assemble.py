@@ -24,7 +24,8 @@ def make_channel(cfg: Config) -> Channel:
         return IdealChannel(cfg["sim.period"])
     from .network.channel import NetworkChannel
     section = {k: v for k, v in cfg.section("channel").items() if k != "enabled"}
-    return NetworkChannel.from_config(section, cfg.n_coeffs, cfg["basis.kind"], cfg["sim.period"], cfg["sim.seed"])
+    return NetworkChannel.from_config(section, cfg.n_coeffs, cfg["basis.kind"], cfg["sim.period"], cfg["sim.seed"],
+                                      horizon=cfg["control.horizon"])
 
 
 def reference_function(cfg: Config) -> Callable[[np.ndarray], np.ndarray]:
@@ -56,7 +57,8 @@ def control_settings(cfg: Config) -> ControlSettings:
                            cost_scale=c["cost_scale"], grid=cfg["basis.grid"], truncation=c["truncation"],
                            delay_compensation=c["delay_compensation"], delay_s=c["delay_s"],
                            delay_quantile=c["delay_quantile"], delay_window=c["delay_window"],
-                           pre_arrival=cfg["channel.dropout"])
+                           pre_arrival=cfg["channel.dropout"], horizon=c["horizon"],
+                           terminal_weight=c["terminal_weight"])
 
 
 def builtin_plant_parameters(cfg: Config) -> dict[str, float]:

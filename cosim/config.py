@@ -233,6 +233,10 @@ SCHEMA: dict[str, Key] = {
                                 "or on period k only (period)"),
     "control.delay_quantile": Key(0.9, probability, "measured mode: the quantile of the past actuation delays "
                                                     "the controller assumes"),
+    "control.horizon": Key(1, integer(1), "H: periods each packet's plan covers (sparse packetized predictive "
+                                          "control); the plant plays the plan on when packets are lost; 1 = the "
+                                          "paper's loop"),
+    "control.terminal_weight": Key(1.0, positive, "ρ: weight of the plan's last period's error (control.horizon > 1)"),
     "reference.offset": Key(0.0, _number, "constant part of r(t)"),
     "reference.sin": Key([[1.0, 10.0]], harmonic_terms, "[[amplitude, omega], ...] sine terms of r(t)"),
     "reference.cos": Key([[1.0, 5.0]], harmonic_terms, "[[amplitude, omega], ...] cosine terms of r(t)"),
@@ -437,6 +441,18 @@ def _cross_checks(v: dict[str, Any]):
     if isinstance(v["control.compute_s"], float) and v["control.compute_s"] >= v["sim.period"]:
         raise ConfigError(f"control.compute_s = {v['control.compute_s']}: must be in [0, T = {v['sim.period']:g}) s "
                           "(θ[k] has to leave within its period)")
+    h = v["control.horizon"]
+    if h > 1:
+        if v["control.method"] == "l2-truncated":
+            raise ConfigError(f"control.horizon = {h} with control.method = 'l2-truncated': a plan is computed by "
+                              "l1 (sparse) or l2 (dense); set control.method to one of them or control.horizon = 1")
+        if v["control.delay_compensation"] != "none":
+            raise ConfigError(f"control.horizon = {h} with control.delay_compensation = "
+                              f"{v['control.delay_compensation']!r}: plans are predicted without the delayed maps; "
+                              "set control.horizon = 1 or control.delay_compensation = 'none'")
+        if h > 32 or h * n > 4096:
+            raise ConfigError(f"control.horizon = {h}: a plan of H·N = {h * n} coefficients is more than this "
+                              "controller solves per period (H ≤ 32 and H·N ≤ 4096)")
     if v["control.delay_compensation"] != "none":
         source = v["plant.model_source"]
         if source == "identify" or (source == "auto" and v["plant.model"] == "fmu" and v["plant.fmu"]):

@@ -108,6 +108,7 @@ class LoopProcess:
         count = cfg["metrics.nonzero_count"]
         compute = cfg["control.compute_s"]
         actuator = Actuator(dac, cfg["channel.dropout"], basis.kind)
+        horizon = cfg["control.horizon"]                # > 1: a plan per period (cosim.control.ppc)
         split = hasattr(channel, "sense_send")     # a network channel: its steps are timed
         x = plant.state()
         self.x = x
@@ -124,19 +125,26 @@ class LoopProcess:
                 else:
                     sensed = channel.sense(k, x)                      # x[k] (or older) at kT + σ_k
                 t0 = time.perf_counter_ns()
-                theta = controller.step(k, sensed.x)
+                if horizon > 1:
+                    sent = controller.plan(k, sensed.x)               # Θ[k]; θ[k] = its first entry
+                    theta = sent[0]
+                else:
+                    sent = theta = controller.step(k, sensed.x)
                 controller_us = (time.perf_counter_ns() - t0) / 1e3
                 compute_s = controller_us * 1e-6 if compute == "measured" else compute
                 send_s = sensed.at_s + compute_s
                 if split:
                     if 0.0 <= send_s < T:                             # else: a compute overrun, nothing sent
                         yield SEND, t_k + send_s
-                    channel.transfer_send(k, theta, send_s)
+                    channel.transfer_send(k, sent, send_s)
                     yield COLLECT, channel.transfer_deadline(k)
                     arrival = channel.transfer_collect(k)
                 else:
-                    arrival = channel.transfer(k, theta, send_s)      # sent at kT + σ_k + c_k
-                u = actuator.program(arrival.theta_hat, arrival.at_s)
+                    arrival = channel.transfer(k, sent, send_s)       # sent at kT + σ_k + c_k
+                if horizon > 1:
+                    u = actuator.program_plan(k, arrival.theta_hat, arrival.at_s)
+                else:
+                    u = actuator.program(arrival.theta_hat, arrival.at_s)
                 controller.observe_delay(actuator.actuation_delay_s)
                 trace = plant.advance(k, u)
                 x_next = plant.state()
@@ -149,6 +157,8 @@ class LoopProcess:
                 result.timing.append(Timing(sensed.at_s, sensed.at_s + compute_s, arrival.at_s,
                                             actuator.actuation_delay_s))
                 result.x.append(x)
+                if horizon > 1:
+                    result.plan_source.append(actuator.source)
                 result.controller_us.append(controller_us)
                 result.nonzeros.append(nonzeros(theta, count))
                 result.groups.append(int(np.count_nonzero(group_sizes(real_coordinates(theta, basis.kind),
@@ -182,6 +192,17 @@ def finish(proc: LoopProcess, t_start: float) -> Result:
     result.wall_s = time.perf_counter() - t_start
     if hasattr(channel, "summary"):
         _attach_channel_report(result, channel, proc.setup.basis.period)
+    if result.plan_source:                 # which plan and entry played, per period (periods.csv)
+        cols = result.extra.setdefault("period_columns", {})
+        cols["plan_first"] = [None if s is None else s[0] for s in result.plan_source]
+        cols["plan_entry"] = [None if s is None else s[1] for s in result.plan_source]
+        p = result.plan_summary()
+        buffered = ", ".join(f"{key[6:]}: {n}" for key, n in p["periods_by_entry"].items()
+                             if key.startswith("entry_") and key != "entry_0")
+        result.extra.setdefault("report_lines", []).append(
+            f"plans               H = {p['horizon']}: {p['periods_by_entry'].get('entry_0', 0)} periods on their own "
+            f"plan, {p['periods_on_buffered_plan']} on a buffered plan's entry" + (f" ({buffered})" if buffered else "")
+            + f", {p['periods_plan_exhausted']} on channel.dropout (plan run out)")
     return result
 
 

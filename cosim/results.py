@@ -54,6 +54,7 @@ class Result:
     traces: list[PeriodTrace] = field(default_factory=list)
     controller_us: list[float] = field(default_factory=list)
     timing: list[Timing] = field(default_factory=list)
+    plan_source: list[tuple[int, int] | None] = field(default_factory=list)   # H > 1: (p, entry) played, per k
     wall_s: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
     latest: PeriodVectors | None = None    # the last completed period's vectors, whatever ``keep`` is
@@ -111,6 +112,19 @@ class Result:
                                       "max": stat(d, np.max), "min": stat(d, np.min)},
                 "send_s": {"mean": stat(send, np.mean), "max": stat(send, np.max)}}
 
+    def plan_summary(self) -> dict[str, Any] | None:
+        """With plans (control.horizon > 1): how many periods ended on a new plan's entry 0, on a buffered
+        plan's entry j ≥ 1 (its newer plans lost or late), or on the dropout rule (the plan exhausted)."""
+        if not self.plan_source:
+            return None
+        entries: dict[str, int] = {}
+        for src in self.plan_source:
+            key = "dropout_rule" if src is None else f"entry_{src[1]}"
+            entries[key] = entries.get(key, 0) + 1
+        return {"horizon": self.config["control.horizon"], "periods_by_entry": dict(sorted(entries.items())),
+                "periods_on_buffered_plan": sum(1 for s in self.plan_source if s is not None and s[1] > 0),
+                "periods_plan_exhausted": sum(1 for s in self.plan_source if s is None)}
+
     def summary(self) -> dict[str, Any]:
         s = {
             "verdict": self.verdict,
@@ -124,6 +138,7 @@ class Result:
             "final_state": None if self.x_final is None else [float(v) for v in self.x_final],
             "controller_median_us": float(np.median(self.controller_us)) if self.controller_us else None,
             "timing": self.timing_summary(),
+            **({"plan": self.plan_summary()} if self.plan_source else {}),
             "wall_time_s": self.wall_s,
             "config": self.config.nested(),
         }

@@ -894,6 +894,7 @@ enums["MAV_COMPONENT"][251] = EnumEntry("MAV_COMPONENT_ENUM_END", """""")
 MAVLINK_MSG_ID_BAD_DATA = -1
 MAVLINK_MSG_ID_UNKNOWN = -2
 MAVLINK_MSG_ID_SPARSE_CONTROL = 42100
+MAVLINK_MSG_ID_SPARSE_PLAN = 42102
 MAVLINK_MSG_ID_PLANT_STATE = 42101
 MAVLINK_MSG_ID_HEARTBEAT = 0
 
@@ -948,6 +949,63 @@ class MAVLink_sparse_control_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_sparse_control_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_sparse_plan_message(MAVLink_message):
+    """
+    One fragment of an encoded sparse plan (theta[k|k], ...,
+    theta[k+H-1|k]) of packetized predictive control: the H vectors'
+    sent halves end to end, one support over the whole plan, coded as
+    SPARSE_CONTROL codes one vector. The packed bits are cut into
+    chunks of 234 bytes; every fragment repeats the header fields. A
+    separate message rather than an extension of SPARSE_CONTROL: a
+    nonzero extension field would follow the data array on the wire
+    and stop MAVLink 2 payload truncation of its trailing zeros.
+    """
+
+    id = MAVLINK_MSG_ID_SPARSE_PLAN
+    msgname = "SPARSE_PLAN"
+    fieldnames = ["k", "n_coeffs", "basis", "index_coding", "value_coding", "value_bits", "n_support", "scale", "data_bits", "frag_index", "frag_count", "horizon", "data"]
+    ordered_fieldnames = ["k", "scale", "n_coeffs", "n_support", "data_bits", "basis", "index_coding", "value_coding", "value_bits", "frag_index", "frag_count", "horizon", "data"]
+    fieldtypes = ["uint32_t", "uint16_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint16_t", "float", "uint16_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {"basis": "COSIM_BASIS", "index_coding": "COSIM_INDEX_CODING", "value_coding": "COSIM_VALUE_CODING"}
+    fieldunits_by_name: Dict[str, str] = {}
+    native_format = bytearray(b"<IfHHHBBBBBBBB")
+    orders = [0, 2, 5, 6, 7, 8, 3, 1, 4, 9, 10, 11, 12]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 234]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 234]
+    crc_extra = 140
+    unpacker = struct.Struct("<IfHHHBBBBBBB234B")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, k: int, n_coeffs: int, basis: int, index_coding: int, value_coding: int, value_bits: int, n_support: int, scale: float, data_bits: int, frag_index: int, frag_count: int, horizon: int, data: Sequence[int]):
+        MAVLink_message.__init__(self, MAVLink_sparse_plan_message.id, MAVLink_sparse_plan_message.msgname)
+        self._fieldnames = MAVLink_sparse_plan_message.fieldnames
+        self._instance_field = MAVLink_sparse_plan_message.instance_field
+        self._instance_offset = MAVLink_sparse_plan_message.instance_offset
+        self.k = k
+        self.n_coeffs = n_coeffs
+        self.basis = basis
+        self.index_coding = index_coding
+        self.value_coding = value_coding
+        self.value_bits = value_bits
+        self.n_support = n_support
+        self.scale = scale
+        self.data_bits = data_bits
+        self.frag_index = frag_index
+        self.frag_count = frag_count
+        self.horizon = horizon
+        self.data = data
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.k, self.scale, self.n_coeffs, self.n_support, self.data_bits, self.basis, self.index_coding, self.value_coding, self.value_bits, self.frag_index, self.frag_count, self.horizon, self.data[0], self.data[1], self.data[2], self.data[3], self.data[4], self.data[5], self.data[6], self.data[7], self.data[8], self.data[9], self.data[10], self.data[11], self.data[12], self.data[13], self.data[14], self.data[15], self.data[16], self.data[17], self.data[18], self.data[19], self.data[20], self.data[21], self.data[22], self.data[23], self.data[24], self.data[25], self.data[26], self.data[27], self.data[28], self.data[29], self.data[30], self.data[31], self.data[32], self.data[33], self.data[34], self.data[35], self.data[36], self.data[37], self.data[38], self.data[39], self.data[40], self.data[41], self.data[42], self.data[43], self.data[44], self.data[45], self.data[46], self.data[47], self.data[48], self.data[49], self.data[50], self.data[51], self.data[52], self.data[53], self.data[54], self.data[55], self.data[56], self.data[57], self.data[58], self.data[59], self.data[60], self.data[61], self.data[62], self.data[63], self.data[64], self.data[65], self.data[66], self.data[67], self.data[68], self.data[69], self.data[70], self.data[71], self.data[72], self.data[73], self.data[74], self.data[75], self.data[76], self.data[77], self.data[78], self.data[79], self.data[80], self.data[81], self.data[82], self.data[83], self.data[84], self.data[85], self.data[86], self.data[87], self.data[88], self.data[89], self.data[90], self.data[91], self.data[92], self.data[93], self.data[94], self.data[95], self.data[96], self.data[97], self.data[98], self.data[99], self.data[100], self.data[101], self.data[102], self.data[103], self.data[104], self.data[105], self.data[106], self.data[107], self.data[108], self.data[109], self.data[110], self.data[111], self.data[112], self.data[113], self.data[114], self.data[115], self.data[116], self.data[117], self.data[118], self.data[119], self.data[120], self.data[121], self.data[122], self.data[123], self.data[124], self.data[125], self.data[126], self.data[127], self.data[128], self.data[129], self.data[130], self.data[131], self.data[132], self.data[133], self.data[134], self.data[135], self.data[136], self.data[137], self.data[138], self.data[139], self.data[140], self.data[141], self.data[142], self.data[143], self.data[144], self.data[145], self.data[146], self.data[147], self.data[148], self.data[149], self.data[150], self.data[151], self.data[152], self.data[153], self.data[154], self.data[155], self.data[156], self.data[157], self.data[158], self.data[159], self.data[160], self.data[161], self.data[162], self.data[163], self.data[164], self.data[165], self.data[166], self.data[167], self.data[168], self.data[169], self.data[170], self.data[171], self.data[172], self.data[173], self.data[174], self.data[175], self.data[176], self.data[177], self.data[178], self.data[179], self.data[180], self.data[181], self.data[182], self.data[183], self.data[184], self.data[185], self.data[186], self.data[187], self.data[188], self.data[189], self.data[190], self.data[191], self.data[192], self.data[193], self.data[194], self.data[195], self.data[196], self.data[197], self.data[198], self.data[199], self.data[200], self.data[201], self.data[202], self.data[203], self.data[204], self.data[205], self.data[206], self.data[207], self.data[208], self.data[209], self.data[210], self.data[211], self.data[212], self.data[213], self.data[214], self.data[215], self.data[216], self.data[217], self.data[218], self.data[219], self.data[220], self.data[221], self.data[222], self.data[223], self.data[224], self.data[225], self.data[226], self.data[227], self.data[228], self.data[229], self.data[230], self.data[231], self.data[232], self.data[233]), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_sparse_plan_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_plant_state_message(MAVLink_message):
@@ -1041,6 +1099,7 @@ setattr(MAVLink_heartbeat_message, "name", mavlink_msg_deprecated_name_property(
 
 mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_SPARSE_CONTROL: MAVLink_sparse_control_message,
+    MAVLINK_MSG_ID_SPARSE_PLAN: MAVLink_sparse_plan_message,
     MAVLINK_MSG_ID_PLANT_STATE: MAVLink_plant_state_message,
     MAVLINK_MSG_ID_HEARTBEAT: MAVLink_heartbeat_message,
 }
@@ -1484,6 +1543,64 @@ class MAVLink(object):
 
         """
         self.send(self.sparse_control_encode(k, n_coeffs, basis, index_coding, value_coding, value_bits, n_support, scale, data_bits, frag_index, frag_count, data), force_mavlink1=force_mavlink1)
+
+    def sparse_plan_encode(self, k: int, n_coeffs: int, basis: int, index_coding: int, value_coding: int, value_bits: int, n_support: int, scale: float, data_bits: int, frag_index: int, frag_count: int, horizon: int, data: Sequence[int]) -> MAVLink_sparse_plan_message:
+        """
+        One fragment of an encoded sparse plan (theta[k|k], ...,
+        theta[k+H-1|k]) of packetized predictive control: the H
+        vectors' sent halves end to end, one support over the whole
+        plan, coded as SPARSE_CONTROL codes one vector. The packed
+        bits are cut into chunks of 234 bytes; every fragment repeats
+        the header fields. A separate message rather than an extension
+        of SPARSE_CONTROL: a nonzero extension field would follow the
+        data array on the wire and stop MAVLink 2 payload truncation
+        of its trailing zeros.
+
+        k                         : Period index of the plan's first entry (the period it was computed in). (type:uint32_t)
+        n_coeffs                  : Vector length N of each entry. (type:uint16_t)
+        basis                     : Vector kind. (type:uint8_t, values:COSIM_BASIS)
+        index_coding              : Index coding of the support. (type:uint8_t, values:COSIM_INDEX_CODING)
+        value_coding              : Value coding. (type:uint8_t, values:COSIM_VALUE_CODING)
+        value_bits                : Bits per value (32, 16 or the uniform quantiser's b). (type:uint8_t)
+        n_support                 : Number s of coefficients sent over the whole plan. (type:uint16_t)
+        scale                     : Uniform quantiser scale S (0 for float codings). (type:float)
+        data_bits                 : Meaningful bits of the packed data (all fragments). (type:uint16_t)
+        frag_index                : Index of this fragment, 0..frag_count-1. (type:uint8_t)
+        frag_count                : Number of fragments of this packet. (type:uint8_t)
+        horizon                   : H: the number of periods the plan covers (2..32). (type:uint8_t)
+        data                      : Chunk frag_index of the packed data; trailing zeros are truncated on the wire. (type:uint8_t)
+
+        """
+        return MAVLink_sparse_plan_message(k, n_coeffs, basis, index_coding, value_coding, value_bits, n_support, scale, data_bits, frag_index, frag_count, horizon, data)
+
+    def sparse_plan_send(self, k: int, n_coeffs: int, basis: int, index_coding: int, value_coding: int, value_bits: int, n_support: int, scale: float, data_bits: int, frag_index: int, frag_count: int, horizon: int, data: Sequence[int], force_mavlink1: bool = False) -> None:
+        """
+        One fragment of an encoded sparse plan (theta[k|k], ...,
+        theta[k+H-1|k]) of packetized predictive control: the H
+        vectors' sent halves end to end, one support over the whole
+        plan, coded as SPARSE_CONTROL codes one vector. The packed
+        bits are cut into chunks of 234 bytes; every fragment repeats
+        the header fields. A separate message rather than an extension
+        of SPARSE_CONTROL: a nonzero extension field would follow the
+        data array on the wire and stop MAVLink 2 payload truncation
+        of its trailing zeros.
+
+        k                         : Period index of the plan's first entry (the period it was computed in). (type:uint32_t)
+        n_coeffs                  : Vector length N of each entry. (type:uint16_t)
+        basis                     : Vector kind. (type:uint8_t, values:COSIM_BASIS)
+        index_coding              : Index coding of the support. (type:uint8_t, values:COSIM_INDEX_CODING)
+        value_coding              : Value coding. (type:uint8_t, values:COSIM_VALUE_CODING)
+        value_bits                : Bits per value (32, 16 or the uniform quantiser's b). (type:uint8_t)
+        n_support                 : Number s of coefficients sent over the whole plan. (type:uint16_t)
+        scale                     : Uniform quantiser scale S (0 for float codings). (type:float)
+        data_bits                 : Meaningful bits of the packed data (all fragments). (type:uint16_t)
+        frag_index                : Index of this fragment, 0..frag_count-1. (type:uint8_t)
+        frag_count                : Number of fragments of this packet. (type:uint8_t)
+        horizon                   : H: the number of periods the plan covers (2..32). (type:uint8_t)
+        data                      : Chunk frag_index of the packed data; trailing zeros are truncated on the wire. (type:uint8_t)
+
+        """
+        self.send(self.sparse_plan_encode(k, n_coeffs, basis, index_coding, value_coding, value_bits, n_support, scale, data_bits, frag_index, frag_count, horizon, data), force_mavlink1=force_mavlink1)
 
     def plant_state_encode(self, k: int, n_states: int, x: Sequence[float]) -> MAVLink_plant_state_message:
         """

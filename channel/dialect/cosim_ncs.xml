@@ -8,7 +8,8 @@
   verbatim copy of pymavlink's dialects/v20/minimal.xml (pymavlink ships no message_definitions).
 
   Message ids 42100-42109 are reserved here: no pymavlink dialect uses them (icarous.xml owns 42000/42001).
-  No extension fields: a nonzero extension would stop MAVLink 2 payload truncation of the data array.
+  No extension fields on SPARSE_CONTROL / SPARSE_PLAN: a nonzero extension would stop MAVLink 2 payload
+  truncation of the data array (a plan has a message of its own for that reason).
   Regenerate channel/dialect/cosim_ncs.py with `python tools/gen_dialect.py` (wire protocol 2.0).
 -->
 <mavlink>
@@ -65,6 +66,22 @@
       <field type="uint8_t" name="frag_index">Index of this fragment, 0..frag_count-1.</field>
       <field type="uint8_t" name="frag_count">Number of fragments of this packet.</field>
       <field type="uint8_t[235]" name="data">Chunk frag_index of the packed data; trailing zeros are truncated on the wire.</field>
+    </message>
+    <message id="42102" name="SPARSE_PLAN">
+      <description>One fragment of an encoded sparse plan (theta[k|k], ..., theta[k+H-1|k]) of packetized predictive control: the H vectors' sent halves end to end, one support over the whole plan, coded as SPARSE_CONTROL codes one vector. The packed bits are cut into chunks of 234 bytes; every fragment repeats the header fields. A separate message rather than an extension of SPARSE_CONTROL: a nonzero extension field would follow the data array on the wire and stop MAVLink 2 payload truncation of its trailing zeros.</description>
+      <field type="uint32_t" name="k">Period index of the plan's first entry (the period it was computed in).</field>
+      <field type="uint16_t" name="n_coeffs">Vector length N of each entry.</field>
+      <field type="uint8_t" name="basis" enum="COSIM_BASIS">Vector kind.</field>
+      <field type="uint8_t" name="index_coding" enum="COSIM_INDEX_CODING">Index coding of the support.</field>
+      <field type="uint8_t" name="value_coding" enum="COSIM_VALUE_CODING">Value coding.</field>
+      <field type="uint8_t" name="value_bits">Bits per value (32, 16 or the uniform quantiser's b).</field>
+      <field type="uint16_t" name="n_support">Number s of coefficients sent over the whole plan.</field>
+      <field type="float" name="scale">Uniform quantiser scale S (0 for float codings).</field>
+      <field type="uint16_t" name="data_bits">Meaningful bits of the packed data (all fragments).</field>
+      <field type="uint8_t" name="frag_index">Index of this fragment, 0..frag_count-1.</field>
+      <field type="uint8_t" name="frag_count">Number of fragments of this packet.</field>
+      <field type="uint8_t" name="horizon">H: the number of periods the plan covers (2..32).</field>
+      <field type="uint8_t[234]" name="data">Chunk frag_index of the packed data; trailing zeros are truncated on the wire.</field>
     </message>
     <message id="42101" name="PLANT_STATE">
       <description>Sampled plant state x[k] = x_c(kT), sent in double precision because the controller's free response H x[k] needs it.</description>

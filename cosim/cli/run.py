@@ -82,8 +82,10 @@ def cmd_run(args) -> int:
             d = timing["actuation_delay_s"]
             when = (f"θ̂[k] took over {d['mean']:.4g} s after kT on average (max {d['max']:.4g} s)"
                     if d["mean"] is not None else "no θ̂[k] arrived in its period")
+            played = ("a buffered plan's entry or channel.dropout = " if s.get("plan") else "channel.dropout = ") \
+                + cfg["channel.dropout"]
             print(f"  actuation           {when}; {timing['periods_delayed']} periods delayed, "
-                  f"{timing['periods_not_arrived']} without θ̂ (channel.dropout = {cfg['channel.dropout']})")
+                  f"{timing['periods_not_arrived']} without θ̂ ({played})")
         for line in result.extra.get("report_lines", []):
             print(f"  {line}")
     ident = s.get("identification")

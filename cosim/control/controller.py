@@ -78,6 +78,8 @@ class ControlSettings:
     delay_quantile: float = 0.9   # measured mode: quantile of the past actuation delays
     pre_arrival: str = "hold"     # what the actuator plays before θ[k] arrives (channel.dropout)
     delay_window: str = "action"  # "action" | "period": the samples θ[k] is fitted on (DelayCompensation)
+    horizon: int = 1              # H: periods a plan covers (cosim.control.ppc); 1 = the paper's loop
+    terminal_weight: float = 1.0  # ρ of the plan's last period
 
 
 def group_sizes(theta_real: np.ndarray, kind: str) -> np.ndarray:
@@ -163,7 +165,16 @@ class Controller:
         self.theta_sent = np.zeros(n)
         self.last_delay_knot = 0
         self._out_dtype = complex if self.kind == "complex" else float
-        if settings.method == "l1" and self.delay is None:
+        self.ppc = None
+        if settings.horizon > 1:                      # a plan of H periods per period (cosim.control.ppc)
+            from .ppc import PlanController
+            if self.delay is not None:
+                raise ValueError("control.horizon > 1 with control.delay_compensation: plans are predicted "
+                                 "without the delayed maps; set one of them back (horizon 1 or compensation none)")
+            self.ppc = PlanController(G, H, np.asarray(real_model.A_T), np.asarray(real_model.Gamma_T), settings,
+                                      self.weight, self.rng, self.kind,
+                                      solve=native.fista_native if native.available() else None)
+        if settings.method == "l1" and self.delay is None and self.ppc is None:
             self._fast = self._native_period()
             if self._fast is not None:
                 self._fast.theta[:] = self._theta_prev
@@ -319,6 +330,18 @@ class Controller:
         theta = self.step_real(k, x)
         self.theta_sent = theta
         return real_to_complex(theta) if self.kind == "complex" else theta
+
+    def plan(self, k: int, x: np.ndarray) -> np.ndarray:
+        """Θ[k] = (θ[k|k], …, θ[k+H−1|k]) as an H × N array in the configured basis (``cosim.control.ppc``);
+        with H = 1 the single row is ``step(k, x)``, today's θ[k] bit for bit."""
+        if self.ppc is None:
+            return self.step(k, x)[None, :]
+        ks = k + np.arange(self.ppc.horizon)
+        r = self.reference(ks[:, None] * self.period + self.times[None, :]).ravel()
+        plan = self.ppc.plan(x, r)
+        self.last_samples = self.ppc.last_samples
+        self.theta_sent = plan[0]
+        return np.array([real_to_complex(t) for t in plan]) if self.kind == "complex" else plan
 
     def observe_delay(self, delay_s: float | None) -> None:
         """The actuation delay of the period just played (None: θ[k] never arrived), as an acknowledgement

@@ -51,6 +51,21 @@ def pair_threshold(z: np.ndarray, thr: float, out: np.ndarray | None = None) -> 
 PROX = {"real": soft_threshold, "complex": pair_threshold}
 
 
+def blockwise(prox, blocks: int):
+    """``prox`` applied to each of ``blocks`` equal parts of the vector (a plan of H periods: the groups of
+    every period are its own, ``cosim.control.ppc``); ``prox`` itself for one block."""
+    if blocks == 1:
+        return prox
+
+    def apply(z: np.ndarray, thr: float, out: np.ndarray | None = None) -> np.ndarray:
+        if out is None:
+            out = np.empty_like(z)
+        for zb, ob in zip(z.reshape(blocks, -1), out.reshape(blocks, -1)):
+            prox(zb, thr, out=ob)
+        return out
+    return apply
+
+
 def lipschitz(Phi: np.ndarray) -> float:
     """L(f) = 2 λ_max(ΦᵀΦ), from the smaller Gram matrix ΦΦᵀ (same nonzero spectrum)."""
     gram = Phi @ Phi.T if Phi.shape[0] <= Phi.shape[1] else Phi.T @ Phi
@@ -58,13 +73,14 @@ def lipschitz(Phi: np.ndarray) -> float:
 
 
 def fista(Phi: np.ndarray, alpha: np.ndarray, mu: float, iterations: int, L: float,
-          theta0: np.ndarray | None = None, groups: str = "real") -> np.ndarray:
+          theta0: np.ndarray | None = None, groups: str = "real", blocks: int = 1) -> np.ndarray:
     """``iterations`` FISTA steps on ‖Φθ − α‖² + μ g(θ) from θ₀ (zeros if None), step 1/L.
 
-    ``groups`` selects the regulariser (module docstring): "real" (ℓ1) or "complex" (pairs).
+    ``groups`` selects the regulariser (module docstring): "real" (ℓ1) or "complex" (pairs); ``blocks``: θ is
+    that many vectors end to end, each with its own groups (a plan).
     """
     n = Phi.shape[1]
-    prox = PROX[groups]
+    prox = blockwise(PROX[groups], blocks)
     Q = Phi.T @ Phi
     Q *= -2.0 / L
     Q.flat[:: n + 1] += 1.0

@@ -77,7 +77,7 @@ class NetworkChannel:
     def __init__(self, n_coeffs: int, basis_kind: str, period_s: float, codec: CodecConfig | None = None,
                  link: LinkConfig | None = None, state_link: LinkConfig | None = None,
                  signing_key: bytes | None = None, dropout: str = "hold", deadline_s: float | None = None,
-                 state_deadline_s: float | None = None) -> None:
+                 state_deadline_s: float | None = None, horizon: int = 1) -> None:
         if basis_kind not in ("real", "complex"):
             raise ValueError(f"basis_kind = {basis_kind!r}: must be 'real' or 'complex'")
         if basis_kind == "complex" and n_coeffs % 2 == 0:
@@ -87,6 +87,7 @@ class NetworkChannel:
         if dropout not in DROPOUT_POLICIES:
             raise ValueError(f"dropout = {dropout!r}: must be one of {', '.join(DROPOUT_POLICIES)}")
         self.n_coeffs, self.basis_kind, self.period_s = int(n_coeffs), basis_kind, float(period_s)
+        self.horizon = int(horizon)                    # plans of H periods per packet (SPARSE_PLAN), 1: θ[k]
         self.codec = codec or CodecConfig()
         n = index_space(self.n_coeffs, basis_kind)
         if self.codec.budget_bits is not None:
@@ -108,8 +109,8 @@ class NetworkChannel:
         self._replay_window = max(1, int(2 * self.period_s * 1e5))
         self._tx = FrameCodec(*CONTROLLER_ID, signing_key=signing_key, clock=self._signing_clock)
         self._sensor_tx = FrameCodec(*SENSOR_ID, signing_key=signing_key, clock=self._signing_clock)
-        self._rx = Receiver(Expected("SPARSE_CONTROL", CONTROLLER_ID, self.n_coeffs, basis_kind, self.codec),
-                            signing_key, self._signing_clock, self._replay_window)
+        self._rx = Receiver(Expected("SPARSE_CONTROL", CONTROLLER_ID, self.n_coeffs, basis_kind, self.codec,
+                                     horizon=self.horizon), signing_key, self._signing_clock, self._replay_window)
         self._state_rx: Receiver | None = None         # built at the first sense(): it learns n_states
         self._k = -1                                   # period being decided
         self._complete_at: float | None = None         # arrival of the frame that completed θ̂[k]
@@ -132,7 +133,7 @@ class NetworkChannel:
     # -------------------------------------------------------------------------------- construction
     @classmethod
     def from_config(cls, section: dict[str, Any], n_coeffs: int, basis_kind: str, period_s: float,
-                    seed: int) -> NetworkChannel:
+                    seed: int, horizon: int = 1) -> NetworkChannel:
         """Build from the flat ``channel.*`` keys (``CHANNEL_KEYS``; missing keys take the defaults).
 
         ``enabled`` is for the caller (whether to use a network channel at all); the channel is built
@@ -155,7 +156,7 @@ class NetworkChannel:
                                 seed=int(seed) + 1)
         return cls(n_coeffs, basis_kind, period_s, codec=codec, link=link, state_link=state_link,
                    signing_key=key, dropout=v["dropout"], deadline_s=v["deadline_s"],
-                   state_deadline_s=v["state_deadline_s"])
+                   state_deadline_s=v["state_deadline_s"], horizon=horizon)
 
     def _signing_clock(self) -> int:
         return SIGNING_T0 + int(round(self._now * 1e5))
@@ -226,9 +227,10 @@ class NetworkChannel:
         return Arrival(theta_hat.copy(), rec.arrival_s)
 
     def _send(self, t_send: float, k: int, packet: EncodedPacket, theta: np.ndarray, rec: PeriodRecord) -> None:
-        half = theta if self.basis_kind == "real" else theta[self.n_coeffs // 2:]
+        half = theta if self.basis_kind == "real" else theta[..., self.n_coeffs // 2:]     # a plan: every row's
         rec.n_nonzero = int(np.count_nonzero(half))
-        rec.n_values = rec.n_nonzero if self.basis_kind == "real" else 2 * rec.n_nonzero - int(half[0] != 0)
+        rec.n_values = rec.n_nonzero if self.basis_kind == "real" else \
+            2 * rec.n_nonzero - int(np.count_nonzero(half[..., 0]))
         rec.n_sent = packet.n_support
         rec.dropped = rec.n_nonzero - rec.n_sent
         rec.value_bits = packet.value_bits

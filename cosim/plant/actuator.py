@@ -15,6 +15,13 @@ Each rule is a vector played through the same DAC, θ_pre = P θ_prev (P = I, �
 program's last value, or 0), so the plant and the controller's model treat all three alike.  After a
 period the actuator keeps θ̂[k] if it arrived, else θ_pre.  With an ideal channel (arrival at kT) the
 switch is knot 0 and the period is exactly the paper's.
+
+Plans (packetized predictive control, ``control.horizon = H``; ``program_plan``): the actuator keeps the
+newest plan that arrived, Θ[p] = (θ[p|p], …, θ[p+H−1|p]).  In period k the pre-arrival command is that plan's
+entry for k, θ[k|p], while p < k ≤ p + H − 1; only when the plan is exhausted (k ≥ p + H) does the
+``channel.dropout`` rule apply.  A new plan Θ[k] switches in at its knot as above, its entry θ[k|k].
+``source`` says what played at the period's end: (p, k − p) of a plan's entry, or None for the dropout rule.
+With H = 1 every plan is exhausted after its own period and this is ``program``.
 """
 from __future__ import annotations
 
@@ -38,6 +45,10 @@ class Actuator:
         self.playing = np.zeros(dac.basis.n_coeffs)      # real coordinates; zeros before any command
         self.played = self._in_basis(self.playing)
         self.switch: int | None = None                   # knot of the last switch (None: nothing arrived)
+        self.plan: np.ndarray | None = None              # the newest plan (rows in real coordinates), its first
+        self.plan_hat: np.ndarray | None = None          # period and its rows as decoded
+        self.plan_first: int | None = None
+        self.source: tuple[int, int] | None = None       # (p, entry) that played at the end of the period
 
     def _in_basis(self, theta_real: np.ndarray) -> np.ndarray:
         return real_to_complex(theta_real) if self.kind == "complex" else theta_real.copy()
@@ -64,6 +75,28 @@ class Actuator:
         j = switch_knot(arrival_s, self.dac.step, self.dac.steps_per_period)
         self.switch, self.playing, self.played = j, theta_real, theta_hat
         return DacOutput.switched(self.dac, theta_real, j, pre)
+
+    def program_plan(self, k: int, plan_hat: np.ndarray | None, arrival_s: float | None) -> DacOutput:
+        """Period k's DAC output under a plan buffer (module docstring): the new plan Θ[k] (H rows in the basis
+        ``kind``, or None) from its knot, before it the buffered plan's entry for k, else the dropout rule."""
+        entry = None if self.plan is None else k - self.plan_first
+        buffered = entry is not None and 0 < entry < len(self.plan)
+        pre = self.plan[entry].copy() if buffered else self.pre_arrival()
+        if plan_hat is None or arrival_s is None:
+            self.switch = None
+            if buffered:
+                self.played, self.source = self.plan_hat[entry].copy(), (self.plan_first, entry)
+            else:
+                if self.rule != "hold":
+                    self.played = self._in_basis(pre)
+                self.source = None
+            self.playing = pre
+            return DacOutput.of(self.dac, pre)
+        rows = np.array([real_coordinates(row, self.kind) for row in plan_hat])
+        j = switch_knot(arrival_s, self.dac.step, self.dac.steps_per_period)
+        self.plan, self.plan_hat, self.plan_first, self.source = rows, np.array(plan_hat), k, (k, 0)
+        self.switch, self.playing, self.played = j, rows[0], self.plan_hat[0]
+        return DacOutput.switched(self.dac, rows[0], j, pre)
 
     @property
     def actuation_delay_s(self) -> float | None:

@@ -45,6 +45,7 @@ def blueprint(period: float = 2 * math.pi, window_periods: float = 3.0) -> rrb.B
         ts("wire bits", ["/link/wire_bits", "/link/payload_bits"]),
         ts("controller µs", ["/metrics/controller_us"]),
         ts("actuation delay s", ["/metrics/actuation_delay_s"]),
+        ts("plan entry", ["/metrics/plan_entry"]),
     )
     texts = rrb.Tabs(
         rrb.TextLogView(name="link events", origin="/", contents=["/link/events", "/run/log"]),

@@ -37,6 +37,8 @@ Content (entity paths; timelines ``sim_time`` = simulated seconds, ``period`` = 
 ``metrics/nonzeros``,          period + sim_time=kT   ‖θ[k]‖₀ (``metrics.nonzero_count``), nonzero
 ``/groups``, ``/error_db``,                           groups, ‖e_k‖₂ in dB, controller time per period
 ``/controller_us``, ``/actuation_delay_s``          ... and the actuation delay d_k (θ̂[k] arrived periods)
+``metrics/plan_entry``         period + sim_time=kT   with plans (control.horizon > 1): the entry of the plan
+                                                      that played (0: the new plan, −1: the dropout rule)
 ``link/frame_bytes``,          period + sim_time=kT   MAVLink bytes, bits on the wire, payload bits per
 ``/wire_bits``,                                       period (only with a network channel)
 ``/payload_bits``
@@ -214,6 +216,9 @@ class Recorder:
                               math.nan if delay is None else delay))
         if delay is not None and delay > 0:
             self._switch(k, delay, trace)
+        if k < len(result.plan_source):          # a plan's entry that played (−1: the dropout rule)
+            src = result.plan_source[k]
+            self._push("metrics/plan_entry", k, -1 if src is None else src[1])
         self._last_k = k
         self._link(result, upto=k + 1)
         self._buffered_periods += 1

@@ -98,7 +98,9 @@ class RerunSink:
         for path, name in (("metrics/nonzeros", head["nonzeros_label"]),
                            ("metrics/groups", "nonzero groups"), ("metrics/error_db", "‖e_k‖₂ [dB]"),
                            ("metrics/controller_us", "controller [µs]"),
-                           ("metrics/actuation_delay_s", "actuation delay d_k [s]"), ("link/frame_bytes", "MAVLink bytes"),
+                           ("metrics/actuation_delay_s", "actuation delay d_k [s]"),
+                           ("metrics/plan_entry", "plan entry played (−1: dropout rule)"),
+                           ("link/frame_bytes", "MAVLink bytes"),
                            ("link/wire_bits", "wire bits (with IP/UDP)"), ("link/payload_bits", "θ payload bits")):
             log(path, rr.SeriesLines(names=name), static=True)
         log("run/config", rr.TextDocument(head["config_toml"], media_type="text/plain"), static=True)
