@@ -82,7 +82,8 @@ def _layout(cls, fmt: str) -> tuple[struct.Struct, int, int]:
 _CONTROL, _CONTROL_ID, _CONTROL_CRC_EXTRA = _layout(mav.MAVLink_sparse_control_message, "<IfHHHBBBBBB235s")
 # SPARSE_PLAN: the same, then horizon, then data
 _PLAN, _PLAN_ID, _PLAN_CRC_EXTRA = _layout(mav.MAVLink_sparse_plan_message, "<IfHHHBBBBBBB234s")
-_STATE, _STATE_ID, _STATE_CRC_EXTRA = _layout(mav.MAVLink_plant_state_message, "<16dIB")   # x[16], k, n_states
+# x[16], k, n_states, then the extension plan_first (0: not reported; zero bytes are truncated on the wire)
+_STATE, _STATE_ID, _STATE_CRC_EXTRA = _layout(mav.MAVLink_plant_state_message, "<16dIBI")
 _unpack_header, _crc16, _build, _pack_control = wire.HEADER.unpack_from, wire.crc16, wire.build, _CONTROL.pack
 _unpack_fixed = struct.Struct(_CONTROL.format[:-4]).unpack_from   # the 11 fixed fields of SPARSE_CONTROL
 _DATA_AT = HEADER_LEN + struct.calcsize(_CONTROL.format[:-4])      # frame offset of SPARSE_CONTROL.data: 30
@@ -148,12 +149,14 @@ class ParsedFrame:
     timestamp: int | None               # idem
     fragment: ControlFragment | None = None
     x: tuple[float, ...] | None = None  # PLANT_STATE: the n_states valid entries
+    plan_first: int | None = None       # PLANT_STATE: the period of the newest plan the plant holds (None: not sent)
 
     def __init__(self, message, k, system_id, component_id, seq, signed, link_id, timestamp, fragment=None,
-                 x=None) -> None:
+                 x=None, plan_first=None) -> None:
         # the fields at once (the generated __init__ of a frozen dataclass sets them one by one, twice as slow)
         self.__dict__.update(message=message, k=k, system_id=system_id, component_id=component_id, seq=seq,
-                             signed=signed, link_id=link_id, timestamp=timestamp, fragment=fragment, x=x)
+                             signed=signed, link_id=link_id, timestamp=timestamp, fragment=fragment, x=x,
+                             plan_first=plan_first)
 
 
 def signing_time_now() -> int:
@@ -291,15 +294,20 @@ class FrameCodec:
         return [self._pack(_PLAN_ID, _PLAN_CRC_EXTRA, _PLAN.pack(
             *head, i, count, horizon, data[i * PLAN_CHUNK_BYTES:(i + 1) * PLAN_CHUNK_BYTES])) for i in range(count)]
 
-    def state_frame(self, k: int, x: np.ndarray) -> bytes:
-        """PLANT_STATE frame carrying x (float64, at most 16 entries, finite)."""
+    def state_frame(self, k: int, x: np.ndarray, plan_first: int | None = None) -> bytes:
+        """PLANT_STATE frame carrying x (float64, at most 16 entries, finite) and, for event-triggered sending,
+        the period ``plan_first`` of the newest plan the plant holds (sent as 1 + it; None: the frame without
+        the extension, byte for byte)."""
         x = np.asarray(x, dtype=np.float64).ravel()
         if not 0 <= k < 2**32:
             raise ValueError(f"k={k}: must fit uint32")
         if x.size > MAX_STATES or not np.all(np.isfinite(x)):
             raise ValueError(f"x: expected at most {MAX_STATES} finite entries, got {x.size}")
+        if plan_first is not None and not 0 <= plan_first < 2**32 - 1:
+            raise ValueError(f"plan_first={plan_first}: must fit uint32 - 1")
         padded = x.tolist() + [0.0] * (MAX_STATES - x.size)
-        return self._pack(_STATE_ID, _STATE_CRC_EXTRA, _STATE.pack(*padded, k, x.size))
+        return self._pack(_STATE_ID, _STATE_CRC_EXTRA,
+                          _STATE.pack(*padded, k, x.size, 0 if plan_first is None else plan_first + 1))
 
     # ------------------------------------------------------------------------------------------ parse
     def parse(self, datagram: bytes) -> ParsedFrame:
@@ -350,7 +358,7 @@ class FrameCodec:
         else:
             values = layout.unpack(buf[HEADER_LEN:crc_end].ljust(layout.size, b"\0"))
             frame = ParsedFrame("PLANT_STATE", values[16], sysid, compid, seq, ts is not None, link_id, ts,
-                                None, _state(values[17], values[:16]))
+                                None, _state(values[17], values[:16]), values[18] - 1 if values[18] else None)
         if ts is not None:
             self._streams.setdefault((sysid, compid, link_id), ReplayWindow(self.replay_window)).commit(ts)
         return frame

@@ -109,40 +109,56 @@ class LoopProcess:
         compute = cfg["control.compute_s"]
         actuator = Actuator(dac, cfg["channel.dropout"], basis.kind)
         horizon = cfg["control.horizon"]                # > 1: a plan per period (cosim.control.ppc)
+        trigger = None
+        if cfg["channel.trigger"] == "event":           # send only when the plant's continuation drifted
+            from .control.trigger import EventTrigger
+            from .model.delay import pre_arrival_map
+            trigger = EventTrigger(controller.output_map(), pre_arrival_map(dac, cfg["channel.dropout"]), horizon,
+                                   cfg["channel.trigger_threshold"])
+        planned = horizon > 1 or trigger is not None    # the actuator's plan buffer (H = 1: today's rule)
         split = hasattr(channel, "sense_send")     # a network channel: its steps are timed
         x = plant.state()
         self.x = x
         with np.errstate(over="ignore", invalid="ignore"):
             for k in range(cfg["sim.periods"]):
                 t_k = k * T
+                report = actuator.plan_first if trigger is not None else None     # PLANT_STATE.plan_first
                 if split:
                     yield SEND, t_k                                   # x[k] leaves the sensor at kT
-                    channel.sense_send(k, x)
+                    channel.sense_send(k, x, report)
                     deadline = channel.sense_deadline(k)
                     until = yield AWAIT_STATE, deadline, channel.state_link      # alone: the deadline
                     while (sensed := channel.sense_collect(k, until)) is None:
                         until = yield AWAIT_STATE, deadline, channel.state_link
                 else:
-                    sensed = channel.sense(k, x)                      # x[k] (or older) at kT + σ_k
+                    sensed = channel.sense(k, x, report)              # x[k] (or older) at kT + σ_k
                 t0 = time.perf_counter_ns()
                 if horizon > 1:
                     sent = controller.plan(k, sensed.x)               # Θ[k]; θ[k] = its first entry
                     theta = sent[0]
                 else:
                     sent = theta = controller.step(k, sensed.x)
+                if trigger is not None:
+                    rows = np.array([real_coordinates(r, basis.kind) for r in np.atleast_2d(sent)])
+                    if trigger.decide(k, rows, sensed.plan_first):
+                        trigger.remember(k, rows)
+                    else:
+                        sent = None                                   # the plant plays on what it has
+                    result.triggered.append((sent is not None, trigger.last_reason, trigger.last_delta))
                 controller_us = (time.perf_counter_ns() - t0) / 1e3
                 compute_s = controller_us * 1e-6 if compute == "measured" else compute
                 send_s = sensed.at_s + compute_s
                 if split:
-                    if 0.0 <= send_s < T:                             # else: a compute overrun, nothing sent
+                    if sent is not None and 0.0 <= send_s < T:        # else: not sent, or a compute overrun
                         yield SEND, t_k + send_s
                     channel.transfer_send(k, sent, send_s)
                     yield COLLECT, channel.transfer_deadline(k)
                     arrival = channel.transfer_collect(k)
                 else:
                     arrival = channel.transfer(k, sent, send_s)       # sent at kT + σ_k + c_k
-                if horizon > 1:
-                    u = actuator.program_plan(k, arrival.theta_hat, arrival.at_s)
+                if planned:
+                    got = arrival.theta_hat
+                    u = actuator.program_plan(k, None if got is None else np.atleast_2d(got), arrival.at_s)
                 else:
                     u = actuator.program(arrival.theta_hat, arrival.at_s)
                 controller.observe_delay(actuator.actuation_delay_s)
@@ -157,7 +173,7 @@ class LoopProcess:
                 result.timing.append(Timing(sensed.at_s, sensed.at_s + compute_s, arrival.at_s,
                                             actuator.actuation_delay_s))
                 result.x.append(x)
-                if horizon > 1:
+                if planned:
                     result.plan_source.append(actuator.source)
                 result.controller_us.append(controller_us)
                 result.nonzeros.append(nonzeros(theta, count))
@@ -192,6 +208,8 @@ def finish(proc: LoopProcess, t_start: float) -> Result:
     result.wall_s = time.perf_counter() - t_start
     if hasattr(channel, "summary"):
         _attach_channel_report(result, channel, proc.setup.basis.period)
+    if result.triggered:                   # event-triggered sending: what was sent and why
+        _attach_trigger_report(result)
     if result.plan_source:                 # which plan and entry played, per period (periods.csv)
         cols = result.extra.setdefault("period_columns", {})
         cols["plan_first"] = [None if s is None else s[0] for s in result.plan_source]
@@ -242,6 +260,21 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
     finally:
         plant.close()
     return finish(proc, t_start)
+
+
+def _attach_trigger_report(result: Result) -> None:
+    sent = [s for s, _, _ in result.triggered]
+    reasons: dict[str, int] = {}
+    for s, why, _ in result.triggered:
+        key = why if s else "held"
+        reasons[key] = reasons.get(key, 0) + 1
+    result.extra["trigger"] = {"threshold": result.config["channel.trigger_threshold"], "periods_sent": sum(sent),
+                               "periods_not_sent": len(sent) - sum(sent), "by_reason": reasons}
+    result.extra.setdefault("period_columns", {}).update(
+        sent=[int(s) for s in sent], trigger_delta=[d for _, _, d in result.triggered])
+    result.extra.setdefault("report_lines", []).append(
+        f"trigger             event, threshold {result.config['channel.trigger_threshold']:g}: sent {sum(sent)} of "
+        f"{len(sent)} periods (" + ", ".join(f"{k} {v}" for k, v in sorted(reasons.items())) + ")")
 
 
 def _attach_channel_report(result: Result, channel, period: float) -> None:

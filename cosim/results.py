@@ -55,6 +55,7 @@ class Result:
     controller_us: list[float] = field(default_factory=list)
     timing: list[Timing] = field(default_factory=list)
     plan_source: list[tuple[int, int] | None] = field(default_factory=list)   # H > 1: (p, entry) played, per k
+    triggered: list[tuple[bool, str, float | None]] = field(default_factory=list)  # event trigger: sent, why, Δ
     wall_s: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
     latest: PeriodVectors | None = None    # the last completed period's vectors, whatever ``keep`` is

@@ -1016,22 +1016,22 @@ class MAVLink_plant_state_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_PLANT_STATE
     msgname = "PLANT_STATE"
-    fieldnames = ["k", "n_states", "x"]
-    ordered_fieldnames = ["x", "k", "n_states"]
-    fieldtypes = ["uint32_t", "uint8_t", "double"]
+    fieldnames = ["k", "n_states", "x", "plan_first"]
+    ordered_fieldnames = ["x", "k", "n_states", "plan_first"]
+    fieldtypes = ["uint32_t", "uint8_t", "double", "uint32_t"]
     fielddisplays_by_name: Dict[str, str] = {}
     fieldenums_by_name: Dict[str, str] = {}
     fieldunits_by_name: Dict[str, str] = {}
-    native_format = bytearray(b"<dIB")
-    orders = [1, 2, 0]
-    lengths = [16, 1, 1]
-    array_lengths = [16, 0, 0]
+    native_format = bytearray(b"<dIBI")
+    orders = [1, 2, 0, 3]
+    lengths = [16, 1, 1, 1]
+    array_lengths = [16, 0, 0, 0]
     crc_extra = 84
-    unpacker = struct.Struct("<16dIB")
+    unpacker = struct.Struct("<16dIBI")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, k: int, n_states: int, x: Sequence[float]):
+    def __init__(self, k: int, n_states: int, x: Sequence[float], plan_first: int = 0):
         MAVLink_message.__init__(self, MAVLink_plant_state_message.id, MAVLink_plant_state_message.msgname)
         self._fieldnames = MAVLink_plant_state_message.fieldnames
         self._instance_field = MAVLink_plant_state_message.instance_field
@@ -1039,9 +1039,10 @@ class MAVLink_plant_state_message(MAVLink_message):
         self.k = k
         self.n_states = n_states
         self.x = x
+        self.plan_first = plan_first
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.x[0], self.x[1], self.x[2], self.x[3], self.x[4], self.x[5], self.x[6], self.x[7], self.x[8], self.x[9], self.x[10], self.x[11], self.x[12], self.x[13], self.x[14], self.x[15], self.k, self.n_states), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.x[0], self.x[1], self.x[2], self.x[3], self.x[4], self.x[5], self.x[6], self.x[7], self.x[8], self.x[9], self.x[10], self.x[11], self.x[12], self.x[13], self.x[14], self.x[15], self.k, self.n_states, self.plan_first), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -1602,7 +1603,7 @@ class MAVLink(object):
         """
         self.send(self.sparse_plan_encode(k, n_coeffs, basis, index_coding, value_coding, value_bits, n_support, scale, data_bits, frag_index, frag_count, horizon, data), force_mavlink1=force_mavlink1)
 
-    def plant_state_encode(self, k: int, n_states: int, x: Sequence[float]) -> MAVLink_plant_state_message:
+    def plant_state_encode(self, k: int, n_states: int, x: Sequence[float], plan_first: int = 0) -> MAVLink_plant_state_message:
         """
         Sampled plant state x[k] = x_c(kT), sent in double precision because
         the controller's free response H x[k] needs it.
@@ -1610,11 +1611,12 @@ class MAVLink(object):
         k                         : Period index. (type:uint32_t)
         n_states                  : Number of valid entries of x. (type:uint8_t)
         x                         : State vector; entries beyond n_states are zero. (type:double)
+        plan_first                : 1 + the period of the newest plan (or theta[k]) the plant holds when it sends x[k]; 0 = not reported. Event-triggered sending only: zero otherwise, so the frame is the one without the extension, byte for byte. (type:uint32_t)
 
         """
-        return MAVLink_plant_state_message(k, n_states, x)
+        return MAVLink_plant_state_message(k, n_states, x, plan_first)
 
-    def plant_state_send(self, k: int, n_states: int, x: Sequence[float], force_mavlink1: bool = False) -> None:
+    def plant_state_send(self, k: int, n_states: int, x: Sequence[float], plan_first: int = 0, force_mavlink1: bool = False) -> None:
         """
         Sampled plant state x[k] = x_c(kT), sent in double precision because
         the controller's free response H x[k] needs it.
@@ -1622,9 +1624,10 @@ class MAVLink(object):
         k                         : Period index. (type:uint32_t)
         n_states                  : Number of valid entries of x. (type:uint8_t)
         x                         : State vector; entries beyond n_states are zero. (type:double)
+        plan_first                : 1 + the period of the newest plan (or theta[k]) the plant holds when it sends x[k]; 0 = not reported. Event-triggered sending only: zero otherwise, so the frame is the one without the extension, byte for byte. (type:uint32_t)
 
         """
-        self.send(self.plant_state_encode(k, n_states, x), force_mavlink1=force_mavlink1)
+        self.send(self.plant_state_encode(k, n_states, x, plan_first), force_mavlink1=force_mavlink1)
 
     def heartbeat_encode(self, type: int, autopilot: int, base_mode: int, custom_mode: int, system_status: int, mavlink_version: int = 3) -> MAVLink_heartbeat_message:
         """

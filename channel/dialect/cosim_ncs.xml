@@ -88,6 +88,8 @@
       <field type="uint32_t" name="k">Period index.</field>
       <field type="uint8_t" name="n_states">Number of valid entries of x.</field>
       <field type="double[16]" name="x">State vector; entries beyond n_states are zero.</field>
+      <extensions/>
+      <field type="uint32_t" name="plan_first">1 + the period of the newest plan (or theta[k]) the plant holds when it sends x[k]; 0 = not reported. Event-triggered sending only: zero otherwise, so the frame is the one without the extension, byte for byte.</field>
     </message>
   </messages>
 </mavlink>

@@ -343,6 +343,11 @@ class Controller:
         self.theta_sent = plan[0]
         return np.array([real_to_complex(t) for t in plan]) if self.kind == "complex" else plan
 
+    def output_map(self) -> np.ndarray:
+        """The forced sampled outputs a command causes (real coordinates): the plan's stacked R
+        (``cosim.control.ppc``), or the grid rows G of one period (uniformly weighted)."""
+        return self.ppc.R if self.ppc is not None else self.G
+
     def observe_delay(self, delay_s: float | None) -> None:
         """The actuation delay of the period just played (None: θ[k] never arrived), as an acknowledgement
         would report it; the measured compensation estimates d from these."""

@@ -124,6 +124,7 @@ class NetworkChannel:
         self._sense_k = -1
         self._x_last: np.ndarray | None = None
         self._x_last_k: int | None = None
+        self._plan_last: int | None = None             # the plan period the newest state reported
         self.state_counts = dict.fromkeys(("sent", "fresh", "stale", "rejected", "duplicate"), 0)
         self.state_rejected: dict[str, int] = {}
         self.state_age: list[int | None] = []          # k − k' of the state used in period k (None: none yet)
@@ -185,9 +186,11 @@ class NetworkChannel:
         self._k = k
         t_k = k * self.period_s
         rec = PeriodRecord(k=k, send_s=float(send_s))
-        theta = np.asarray(theta)
+        theta = None if theta is None else np.asarray(theta)
         packet = None
-        if not (math.isfinite(send_s) and 0.0 <= send_s < self.period_s):
+        if theta is None:                          # event-triggered: the controller decided not to send
+            rec.status = "not_sent"
+        elif not (math.isfinite(send_s) and 0.0 <= send_s < self.period_s):
             rec.status, rec.error = "compute_overrun", (f"θ[{k}] would leave {send_s:.6g} s after kT, not within the "
                                                        f"period T = {self.period_s:g} s: not sent")
         else:
@@ -220,7 +223,7 @@ class NetworkChannel:
         if theta_hat is None:
             if rec.status == "applied":
                 rec.status = "incomplete"
-            rec.dropout = True
+            rec.dropout = rec.status != "not_sent"     # not sending on purpose is not a dropout
             return Arrival(None, None)
         rec.quant_error = float(np.linalg.norm(theta_hat - theta))
         rec.arrival_s = arrived - t_k
@@ -278,18 +281,19 @@ class NetworkChannel:
                 self._set_fate(self._frames[id_], "lost", f.cause, None)
 
     # -------------------------------------------------------------------------------- sensor path
-    def sense(self, k: int, x: np.ndarray) -> Sensed:
+    def sense(self, k: int, x: np.ndarray, plan_first: int | None = None) -> Sensed:
         """Send x[k] at kT over the state link; the controller has x[k] when its frame arrives, if by
         kT + state_deadline_s; otherwise, at the deadline, the newest state it received (a stale x[k'] if
         x[k] is lost, late or rejected; zeros if none yet).  Over an ideal link: x[k] at kT."""
-        self.sense_send(k, x)
+        self.sense_send(k, x, plan_first)
         return self.sense_collect(k, self.sense_deadline(k))
 
     def sense_deadline(self, k: int) -> float:
         return min(k * self.period_s + self.state_deadline_s, (k + 1) * self.period_s)
 
-    def sense_send(self, k: int, x: np.ndarray) -> None:
-        """The first half of ``sense``: x[k]'s frame handed to the state link at kT."""
+    def sense_send(self, k: int, x: np.ndarray, plan_first: int | None = None) -> None:
+        """The first half of ``sense``: x[k]'s frame handed to the state link at kT (with ``plan_first``, the
+        newest plan the plant holds, for event-triggered sending; None: the frame without it)."""
         if k <= self._sense_k:
             raise ValueError(f"sense(k={k}) after period {self._sense_k}: periods must increase")
         self._sense_k = k
@@ -300,7 +304,7 @@ class NetworkChannel:
                                       self._signing_clock, self._replay_window)
         self._state_rx.window(0, k)                    # any state of a period that has begun
         self._now = t_k
-        self.state_link.send(t_k, self._sensor_tx.state_frame(k, x), tag=("state", k))
+        self.state_link.send(t_k, self._sensor_tx.state_frame(k, x, plan_first), tag=("state", k))
         self.state_counts["sent"] += 1
         self._sensing = (x, None)                      # x[k] as sent, and when its frame arrived
 
@@ -328,7 +332,7 @@ class NetworkChannel:
             if frame.k == k and fresh_at is None:
                 fresh_at = d.t_arrival - t_k
             if self._x_last_k is None or frame.k > self._x_last_k:
-                self._x_last, self._x_last_k = out.value, frame.k
+                self._x_last, self._x_last_k, self._plan_last = out.value, frame.k, frame.plan_first
         self._sensing = (x, fresh_at)
         if fresh_at is None and until < deadline:
             return None
@@ -337,7 +341,7 @@ class NetworkChannel:
             self.state_age.append(None)
             return Sensed(np.zeros_like(x), at)
         self.state_age.append(k - self._x_last_k)
-        return Sensed(self._x_last.copy(), at)
+        return Sensed(self._x_last.copy(), at, self._plan_last)
 
     # -------------------------------------------------------------------------------- reports
     def totals(self) -> dict[str, Any]:

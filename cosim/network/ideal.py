@@ -17,9 +17,11 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Sensed:
-    """The state the controller computes θ[k] from (x[k], or an older one) and when it has it."""
+    """The state the controller computes θ[k] from (x[k], or an older one) and when it has it; with
+    event-triggered sending, the period of the newest plan the plant held when it sent that state."""
     x: np.ndarray
     at_s: float
+    plan_first: int | None = None
 
 
 @dataclass(frozen=True)
@@ -30,7 +32,7 @@ class Arrival:
 
 
 class Channel(Protocol):
-    def sense(self, k: int, x: np.ndarray) -> Sensed: ...
+    def sense(self, k: int, x: np.ndarray, plan_first: int | None = None) -> Sensed: ...
     def transfer(self, k: int, theta: np.ndarray, send_s: float = 0.0) -> Arrival: ...
 
 
@@ -44,10 +46,11 @@ class IdealChannel:
     def __init__(self, period_s: float = math.inf):
         self.period_s = period_s
 
-    def sense(self, k: int, x: np.ndarray) -> Sensed:
-        return Sensed(x, 0.0)
+    def sense(self, k: int, x: np.ndarray, plan_first: int | None = None) -> Sensed:
+        return Sensed(x, 0.0, plan_first)
 
-    def transfer(self, k: int, theta: np.ndarray, send_s: float = 0.0) -> Arrival:
-        if not send_s < self.period_s:
+    def transfer(self, k: int, theta: np.ndarray | None, send_s: float = 0.0) -> Arrival:
+        """θ[k] (or a plan) as sent; None: nothing sent this period (event-triggered), nothing arrives."""
+        if theta is None or not send_s < self.period_s:
             return Arrival(None, None)
         return Arrival(theta, send_s)

@@ -20,6 +20,7 @@ CHANNEL_KEYS: dict[str, Any] = {
     "queue_bytes": None, "index_coding": "auto", "value_coding": "float32", "value_bits": 12,
     "budget_bits": None, "signing_key_file": "", "dropout": "hold", "deadline_s": None,
     "state_rate_bps": None, "state_delay_s": 0.0, "state_loss": 0.0, "state_deadline_s": None,
+    "trigger": "periodic", "trigger_threshold": 0.1,
 }
 
 CHANNEL_HELP: dict[str, str] = {
@@ -44,6 +45,10 @@ CHANNEL_HELP: dict[str, str] = {
                "command's waveform goes on), last_value (its last u held) or zero",
     "deadline_s": "θ̂[k] acts from its arrival (the knot at or after it) if all its frames arrived by kT + "
                   "deadline_s (0..T); none = T, the end of the period",
+    "trigger": "periodic (send θ[k] or the plan every period) or event (send only when what the plant would play "
+               "without it differs by more than trigger_threshold, or its plan has run out; cosim/control/trigger.py)",
+    "trigger_threshold": "event trigger: send when ‖R(Θ − C)‖ > threshold·‖RΘ‖, the forced sampled output over the "
+                         "horizon of the new plan Θ against the plant's continuation C (≥ 0)",
     "state_rate_bps": "sensor → controller link (PLANT_STATE frames): rate in bit/s; none = infinitely fast",
     "state_delay_s": "sensor → controller link: propagation delay in seconds",
     "state_loss": "sensor → controller link: loss probability per frame",
@@ -171,4 +176,13 @@ def check_channel_key(key: str, value: Any) -> Any:
         if value not in DROPOUT_POLICIES:
             raise bad_value(key, value, "one of " + ", ".join(DROPOUT_POLICIES))
         return value
+    if key == "trigger":
+        if value not in ("periodic", "event"):
+            raise bad_value(key, value, "periodic or event")
+        return value
+    if key == "trigger_threshold":
+        v = _num(key, value, "a finite number ≥ 0")
+        if v < 0:
+            raise bad_value(key, value, "a finite number ≥ 0")
+        return v
     raise AssertionError(key)  # every key is handled above

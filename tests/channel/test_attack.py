@@ -85,7 +85,8 @@ def by_kind(datagrams, kinds):
 def raw_x(data):
     """PLANT_STATE x straight from the payload (the parser refuses to hand non-finite values out)."""
     payload = data[HEADER_LEN:HEADER_LEN + data[1]]
-    return struct.unpack("<16dIB", payload.ljust(mav.MAVLink_plant_state_message.unpacker.size, b"\0"))[:16]
+    layout = mav.MAVLink_plant_state_message.unpacker
+    return layout.unpack(payload.ljust(layout.size, b"\0"))[:16]
 
 
 def reassemble(frames):

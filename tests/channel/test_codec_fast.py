@@ -308,7 +308,7 @@ PARSE_ERRORS = [
     (control(value_coding=3), "bad_field", "value_coding", "id 3 not in 0..2"),
     (patched(STATE, 10 + 132, b"\x11"), "bad_field", "n_states", "17 > 16"),
     (patched(STATE, 10 + 16, b"\x01"), "bad_field", "x", "non-finite entry or nonzero entry past n_states"),
-    (grown(STATE + b"", bytes(134 - STATE[1])), "length", "payload", "134 > 133 bytes"),
+    (grown(STATE + b"", bytes(138 - STATE[1])), "length", "payload", "138 > 137 bytes"),   # x, k, n, plan_first
 ]
 
 

@@ -110,8 +110,11 @@ def test_regenerating_the_dialect_reproduces_the_committed_module(tmp_path):
 
 def test_dialect_ids_enums_and_sizes():
     xml = (ROOT / "channel" / "dialect" / "cosim_ncs.xml").read_text()
-    assert "<include>minimal.xml</include>" in xml and "<extensions" not in xml
-    ours = {mav.MAVLINK_MSG_ID_SPARSE_CONTROL, mav.MAVLINK_MSG_ID_PLANT_STATE}
+    assert "<include>minimal.xml</include>" in xml
+    for name in ("SPARSE_CONTROL", "SPARSE_PLAN"):      # an extension after the data array would stop its truncation
+        body = xml.split(f'name="{name}">', 1)[1].split("</message>", 1)[0]
+        assert "<extensions" not in body, name
+    ours = {mav.MAVLINK_MSG_ID_SPARSE_CONTROL, mav.MAVLINK_MSG_ID_SPARSE_PLAN, mav.MAVLINK_MSG_ID_PLANT_STATE}
     import pymavlink
     for path in glob.glob(os.path.join(os.path.dirname(pymavlink.__file__), "dialects", "v20", "*.xml")):
         ids = {int(i) for i in re.findall(r'<message id="(\d+)"', Path(path).read_text())}
@@ -224,9 +227,11 @@ def test_parse_errors_name_reason_and_field():
         with pytest.raises(FrameError) as err:
             FrameCodec().parse(datagram)
         assert (err.value.reason, err.value.field) == (reason, field), datagram.hex()
-    state_long = bytearray(FrameCodec().state_frame(1, np.ones(16)))
+    state_long = bytearray(FrameCodec().state_frame(1, np.ones(16), plan_first=2**31))
+    full = mav.MAVLink_plant_state_message.unpacker.size               # 137: x, k, n_states, plan_first
+    assert state_long[1] == full
     state_long[1] += 1
-    state_long[10 + 133:10 + 133] = b"\0"
+    state_long[10 + full:10 + full] = b"\0"
     with pytest.raises(FrameError) as err:
         FrameCodec().parse(recrc(state_long, mav.MAVLink_plant_state_message.crc_extra))
     assert (err.value.reason, err.value.field) == (R.LENGTH, "payload")

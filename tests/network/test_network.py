@@ -429,9 +429,9 @@ def test_state_link_from_config_loses_states_and_the_controller_keeps_the_last()
     seen, sent_x = [], []
     send, collect = ch.sense_send, ch.sense_collect
 
-    def spy_send(k, x):
+    def spy_send(k, x, plan_first=None):
         sent_x.append(x.copy())
-        return send(k, x)
+        return send(k, x, plan_first)
 
     def spy_collect(k, until):
         got = collect(k, until)
