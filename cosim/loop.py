@@ -209,19 +209,24 @@ def finish(proc: LoopProcess, t_start: float) -> Result:
     if hasattr(channel, "summary"):
         _attach_channel_report(result, channel, proc.setup.basis.period)
     if result.triggered:                   # event-triggered sending: what was sent and why
-        _attach_trigger_report(result)
-    if result.plan_source:                 # which plan and entry played, per period (periods.csv)
-        cols = result.extra.setdefault("period_columns", {})
-        cols["plan_first"] = [None if s is None else s[0] for s in result.plan_source]
-        cols["plan_entry"] = [None if s is None else s[1] for s in result.plan_source]
-        p = result.plan_summary()
-        buffered = ", ".join(f"{key[6:]}: {n}" for key, n in p["periods_by_entry"].items()
-                             if key.startswith("entry_") and key != "entry_0")
-        result.extra.setdefault("report_lines", []).append(
-            f"plans               H = {p['horizon']}: {p['periods_by_entry'].get('entry_0', 0)} periods on their own "
-            f"plan, {p['periods_on_buffered_plan']} on a buffered plan's entry" + (f" ({buffered})" if buffered else "")
-            + f", {p['periods_plan_exhausted']} on channel.dropout (plan run out)")
+        attach_trigger_report(result)
+    if result.plan_source:
+        attach_plan_report(result)
     return result
+
+
+def attach_plan_report(result: Result) -> None:
+    """Which plan and entry played, per period (periods.csv), and the report line."""
+    cols = result.extra.setdefault("period_columns", {})
+    cols["plan_first"] = [None if s is None else s[0] for s in result.plan_source]
+    cols["plan_entry"] = [None if s is None else s[1] for s in result.plan_source]
+    p = result.plan_summary()
+    buffered = ", ".join(f"{key[6:]}: {n}" for key, n in p["periods_by_entry"].items()
+                         if key.startswith("entry_") and key != "entry_0")
+    result.extra.setdefault("report_lines", []).append(
+        f"plans               H = {p['horizon']}: {p['periods_by_entry'].get('entry_0', 0)} periods on their own "
+        f"plan, {p['periods_on_buffered_plan']} on a buffered plan's entry" + (f" ({buffered})" if buffered else "")
+        + f", {p['periods_plan_exhausted']} on channel.dropout (plan run out)")
 
 
 def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], None] | None = None,
@@ -262,7 +267,7 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
     return finish(proc, t_start)
 
 
-def _attach_trigger_report(result: Result) -> None:
+def attach_trigger_report(result: Result) -> None:
     sent = [s for s, _, _ in result.triggered]
     reasons: dict[str, int] = {}
     for s, why, _ in result.triggered:

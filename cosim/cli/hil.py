@@ -63,11 +63,6 @@ def cmd_hil(args) -> int:
     except ConfigError as e:
         print(f"cosim: configuration error: {e}", file=sys.stderr)
         return 2
-    if cfg["control.horizon"] > 1:
-        print(f"cosim: configuration error: control.horizon = {cfg['control.horizon']}: the HIL nodes do not carry "
-              "plans yet (the plant node has no plan buffer); run packetized predictive control with `cosim run` "
-              "or `cosim fleet`, or set control.horizon = 1", file=sys.stderr)
-        return 2
     if cfg["control.delay_compensation"] == "measured":
         print("cosim: configuration error: control.delay_compensation = 'measured' needs the actuation delays, "
               "which the HIL controller node does not receive (PLANT_STATE carries k and x only): use 'fixed' with "

@@ -56,9 +56,6 @@ def check(spec: FleetSpec, settings: list[dict[str, Any]]) -> None:
         raise FleetSpecError(f"{spec.origin}: the loops' hil.time_scale differ ({sorted(scales)}): the medium "
                              "runs on one clock; give --time-scale or one hil.time_scale for every loop")
     for lp in spec.loops:
-        if lp.config["control.horizon"] > 1:
-            raise FleetSpecError(f"{spec.origin}: [[loop]] {lp.index}: control.horizon = {lp.config['control.horizon']}: "
-                                 "the HIL nodes do not carry plans yet; use `cosim fleet`, or control.horizon = 1")
         if lp.config["control.delay_compensation"] == "measured":
             raise FleetSpecError(f"{spec.origin}: [[loop]] {lp.index}: control.delay_compensation = 'measured' needs "
                                  "the actuation delays, which a HIL controller node does not receive; use 'fixed'")

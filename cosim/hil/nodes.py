@@ -38,7 +38,11 @@ periods it skips. It ends after the last period once the plant has gone quiet, n
 
 Robustness: a node that hears nothing from its peer for ``hil.peer_lost_periods`` periods records a
 ``peer_lost`` event (and ``peer_back`` when frames return) and keeps running: the plant under the dropout
-policy, the controller waiting for states. A restarted controller fast-forwards its sample-selection
+policy, the controller waiting for states.  An event-triggered controller (``channel.trigger = event``) is
+silent on purpose: the plant allows H − 1 more quiet periods with plans of H (the controller must send when
+a plan runs out) and reports no silence at all with H = 1.  Plans (``control.horizon``) and triggering run as
+in ``cosim.loop``: the plant's actuator buffers plans and reports the newest in PLANT_STATE, the controller
+node plans and decides with ``cosim.control.trigger``. A restarted controller fast-forwards its sample-selection
 generator to the period it is asked for, so it draws the same samples the uninterrupted run would (its
 warm start begins from zero). An error in one period (the controller step, encoding) is recorded with
 that period and the node goes on (its verdict is then ``degraded``); an error outside a period ends it
@@ -129,9 +133,17 @@ class PlantNode:
         self.signed = signing_key is not None
         self.t0 = t0
         self.rx = Receiver(Expected("SPARSE_CONTROL", CONTROLLER_ID, cfg.n_coeffs, cfg["basis.kind"], codec,
-                                    source=control_from), signing_key,
+                                    source=control_from, horizon=cfg["control.horizon"]), signing_key,
                            replay_window=replay_window(self.Tw, allowance_s))
         self.tx = FrameCodec(*SENSOR_ID, signing_key=signing_key)
+        # plans (control.horizon > 1) and event triggering: the actuator's plan buffer, as cosim.loop
+        self.reports = cfg["channel.trigger"] == "event"
+        self.planned = cfg["control.horizon"] > 1 or self.reports
+        # an event-triggered controller is silent on purpose: for up to H − 1 periods with a plan (it must send
+        # when the plan runs out), for as long as it likes with H = 1 (then silence says nothing: not reported)
+        H = cfg["control.horizon"]
+        self.quiet_limit = (peer_lost_periods + H - 1 if H > 1 else float("inf")) if self.reports \
+            else peer_lost_periods
         self.reference = reference_function(cfg)
         self.plant = make_plant(cfg, plant_ss, self.dac)      # may build the FMU: before READY
         self.sock.setblocking(False)
@@ -196,7 +208,8 @@ class PlantNode:
                     self.rx.begin(k)
                     self.peer_frames = 0
                     t_send = time.monotonic()
-                    self._send(self.tx.state_frame(k, x), self.state_to)
+                    report = self.actuator.plan_first if self.reports else None
+                    self._send(self.tx.state_frame(k, x, report), self.state_to)
                     deadline = t_send + self.budget_s
                     t_done = self._pump(deadline, stop_when_complete=True)
                     theta_hat, _ = self.rx.close()
@@ -211,11 +224,16 @@ class PlantNode:
                         status = "missed" if theta_hat is None else "applied"
                     # θ̂[k] acts from its arrival: wall time after x[k] was sent, in simulated seconds
                     arrival_s = None if theta_hat is None else (t_done - t_send) * s
-                    dac_output = self.actuator.program(theta_hat, arrival_s)
+                    if self.planned:
+                        dac_output = self.actuator.program_plan(
+                            k, None if theta_hat is None else np.atleast_2d(theta_hat), arrival_s)
+                    else:
+                        dac_output = self.actuator.program(theta_hat, arrival_s)
                     applied = self.actuator.played
+                    src = self.actuator.source if self.planned else None
                     # peer bookkeeping: any valid frame this period counts as a sign of life
                     quiet_periods = 0 if self.peer_frames else quiet_periods + 1
-                    if not peer_lost and quiet_periods >= self.peer_lost_periods:
+                    if not peer_lost and quiet_periods >= self.quiet_limit:
                         peer_lost = True
                         self.records.write(event="peer_lost", k=k, since=k - quiet_periods + 1)
                         print(f"cosim node plant: no frames from the controller for {quiet_periods} periods "
@@ -241,7 +259,9 @@ class PlantNode:
                         slack_s=None if t_done is None else deadline - t_done, advance_s=advance_s,
                         peer_lost=peer_lost, x=vec(x), x_next=vec(x_next), theta_hat=vec(applied),
                         arrival_s=arrival_s, actuation_delay_s=self.actuator.actuation_delay_s,
-                        error_sq=float(weights @ (e * e)), y=trace.y.tolist(), u=trace.u.tolist())
+                        error_sq=float(weights @ (e * e)), y=trace.y.tolist(), u=trace.u.tolist(),
+                        **({"plan_first": None if src is None else src[0], "plan_entry": None if src is None
+                            else src[1]} if self.planned else {}))
                     x = x_next
             if not self.stop and verdict == "ok":        # frames of the last period still on their way are late
                 self.rx.close()
@@ -276,7 +296,14 @@ class ControllerNode:
         self.controller = Controller(PeriodModel(plant_ss, dac), settings, reference_function(cfg),
                                      cfg["sim.seed"], truncation_schedule=schedule)
         self.draws_per_period = int(settings.method == "l1" or (settings.method == "l2-truncated"
-                                                                 and schedule is None))
+                                                                 and schedule is None)) * settings.horizon
+        self.horizon = settings.horizon
+        self.trigger = None
+        if cfg["channel.trigger"] == "event":         # send only on drift or run-out (cosim.control.trigger)
+            from ..control.trigger import EventTrigger
+            from ..model.delay import pre_arrival_map
+            self.trigger = EventTrigger(self.controller.output_map(), pre_arrival_map(dac, cfg["channel.dropout"]),
+                                        settings.horizon, cfg["channel.trigger_threshold"])
         self.kind = basis.kind
         self.codec = codec_config(cfg.section("channel"))
         self.signed = signing_key is not None
@@ -310,12 +337,26 @@ class ControllerNode:
                 return
             self.controller.draw_samples()
 
-    def _answer(self, k: int, x: np.ndarray, t_rx: float, counts: dict[str, int]) -> None:
-        """θ[k] = K(k, x[k]), encoded and sent; one record (an error in this period is recorded, not raised)."""
+    def _answer(self, k: int, x: np.ndarray, t_rx: float, counts: dict[str, int], reported: int | None = None) -> None:
+        """θ[k] = K(k, x[k]) (or the plan Θ[k]), encoded and sent; one record (an error in this period is
+        recorded, not raised).  ``reported``: the plan the plant says it holds (event triggering)."""
         rec: dict[str, Any] = dict(k=k, t_rx=t_rx, x=vec(x))
         try:
             t0 = time.perf_counter_ns()
-            theta = self.controller.step(k, x)
+            if self.horizon > 1:
+                sent = self.controller.plan(k, x)
+                theta = sent[0]
+                rec["plan"] = [vec(row) for row in sent]
+            else:
+                sent = theta = self.controller.step(k, x)
+            if self.trigger is not None:
+                rows = np.array([real_coordinates(r, self.kind) for r in np.atleast_2d(sent)])
+                if self.trigger.decide(k, rows, reported):
+                    self.trigger.remember(k, rows)
+                else:
+                    sent = None
+                rec.update(trigger=self.trigger.last_reason if sent is not None else "held",
+                           trigger_delta=self.trigger.last_delta)
             rec.update(controller_us=(time.perf_counter_ns() - t0) / 1e3, theta=vec(theta))
             theta_r = real_coordinates(theta, self.kind)
             rec.update(nonzeros=nonzeros(theta, self.cfg["metrics.nonzero_count"]),
@@ -325,8 +366,12 @@ class ControllerNode:
             rec.update(status="error", error=f"controller step: {err!r}", t_tx=time.monotonic(), n_frames=0)
             self.records.write(**rec)
             return
+        if sent is None:                             # event-triggered: the plant plays on what it has
+            rec.update(status="not_sent", t_tx=time.monotonic(), n_frames=0)
+            self.records.write(**rec)
+            return
         try:
-            packet = encode(theta, self.kind, self.codec)
+            packet = encode(sent, self.kind, self.codec)
             frames = self.tx.control_frames(k, packet)
         except ValueError as err:
             rec.update(status="encode_error", error=str(err), t_tx=time.monotonic(), n_frames=0)
@@ -386,7 +431,7 @@ class ControllerNode:
                 self._skip_to(k, next_k)
                 next_k = k + 1
                 last = (k, t_rx)
-                self._answer(k, out.value, t_rx, counts)
+                self._answer(k, out.value, t_rx, counts, out.frame.plan_first)
         except Exception as err:                      # outside a period: a bug — end with a record
             verdict, message = "failed", f"controller node error: {err!r}\n{traceback.format_exc()}"
         if verdict == "ok" and counts["errors"]:

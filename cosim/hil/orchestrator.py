@@ -329,6 +329,10 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
         res.x.append(unvec(p["x"]))
         res.error_sq.append(p["error_sq"])
         res.traces.append(PeriodTrace(y=np.array(p["y"]), u=np.array(p["u"])))
+        if "plan_entry" in p:                          # plans or event triggering: what played (cosim.loop)
+            res.plan_source.append(None if p["plan_first"] is None else (p["plan_first"], p["plan_entry"]))
+        if c is not None and "trigger" in c:
+            res.triggered.append((c.get("status") != "not_sent", c["trigger"], c.get("trigger_delta")))
         res.nonzeros.append(c["nonzeros"] if c else 0)
         res.groups.append(c["groups"] if c else 0)
         res.controller_us.append(c["controller_us"] if c else math.nan)
@@ -351,8 +355,9 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
         cols["state_wire_ms"].append(ms(sw))
         cols["control_wire_ms"].append(ms(cw))
         cols["lag_ms"].append(ms(p["lag_s"]))
-        cols["payload_bits"].append(c.get("payload_bits") if c else None)
-        cols["frame_bytes"].append(c.get("frame_bytes") if c else None)
+        idle = c is not None and c.get("status") == "not_sent"        # held on purpose: nothing on the wire
+        cols["payload_bits"].append(0 if idle else (c.get("payload_bits") if c else None))
+        cols["frame_bytes"].append(0 if idle else (c.get("frame_bytes") if c else None))
     if end is not None:
         res.verdict, res.message = end["verdict"], end["message"]
         res.x_final = unvec(end["x_final"])
@@ -364,7 +369,8 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
         res.verdict = "interrupted"
     if info.get("timeout"):
         res.verdict, res.message = "failed", info["timeout"]
-    misses = sum(p["status"] != "applied" for p in periods)
+    held = {k for k, c in ctrl.items() if c.get("status") == "not_sent"}     # not sent on purpose: no miss
+    misses = sum(p["status"] != "applied" and p["k"] not in held for p in periods)
     start = next((r for r in plant_recs if r.get("event") == "start"), {})
     sent = sum(c.get("n_frames", 0) for c in ctrl.values())
     rx = (end or {}).get("rx", {})
@@ -408,6 +414,11 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
         f"{frames.get('late', 'n/a')}, rejected {frames.get('rejected', 'n/a')}, lost {frames.get('lost', 'n/a')}; "
         f"foreign datagrams {frames.get('foreign', 'n/a')}; {'signed' if hil['signed'] else 'UNSIGNED'}",
     ] + [f"problem             {msg.splitlines()[0]}" for _, msg in problems]
+    from ..loop import attach_plan_report, attach_trigger_report
+    if res.triggered:                  # event triggering and plans: the same accounting as cosim.loop
+        attach_trigger_report(res)
+    if res.plan_source:
+        attach_plan_report(res)
     return res
 
 
@@ -466,11 +477,16 @@ def _integrity_problems(cfg: Config, periods: list[dict], ctrl: dict[int, dict])
     forged_states, forged_commands = [], []
     for p in periods:
         c = ctrl.get(p["k"])
-        if c is None:
-            continue
-        if "x" in c and c["x"] != p["x"]:
+        if c is not None and "x" in c and c["x"] != p["x"]:
             forged_states.append(p["k"])
-        if p["status"] == "applied" and c.get("status") == "sent":
+        if p.get("plan_first") is not None:        # a plan's entry played: the plan its controller sent?
+            src = ctrl.get(p["plan_first"])
+            if src is not None and src.get("status") == "sent":
+                rows = np.array([unvec(r) for r in src["plan"]]) if "plan" in src else unvec(src["theta"])
+                sent = np.atleast_2d(decode(encode(rows, cfg["basis.kind"], codec)))[p["plan_entry"]]
+                if not np.array_equal(sent, unvec(p["theta_hat"])):
+                    forged_commands.append(p["k"])
+        elif c is not None and p["status"] == "applied" and c.get("status") == "sent":
             sent = decode(encode(unvec(c["theta"]), cfg["basis.kind"], codec))
             if not np.array_equal(sent, unvec(p["theta_hat"])):
                 forged_commands.append(p["k"])

@@ -282,7 +282,8 @@ class Recorder:
             return
         for key in ("frame_bytes", "wire_bits", "payload_bits"):
             for k, v in enumerate(cols.get(key, [])):
-                self._push(f"link/{key}", k, v)
+                if v is not None:                     # a period with no controller record has no bits to show
+                    self._push(f"link/{key}", k, v)
         for k, (st, drop) in enumerate(zip(cols.get("status", []), cols.get("dropout", []))):
             if drop or st != "applied":
                 self._event(result, k, f"period k={k}: θ[{k}] not applied ({st}); dropout policy played", "WARN")

@@ -131,6 +131,38 @@ def test_agrees_with_single_process_run(tmp_path):
         np.testing.assert_array_equal(res.traces[k].y, ref.traces[k].y)
 
 
+@pytest.mark.parametrize("trigger", ["periodic", "event"])
+def test_plans_under_loss_agree_with_single_process_run(tmp_path, trigger):
+    """Packetized predictive control (H = 4) on a link that loses 30 % of the datagrams (the forwarder's link
+    has the single-process link's seed, so the same datagrams are lost), with periodic and with event-triggered
+    sending (a threshold nothing reaches: it sends when the plant's reported plan has run out): the same plans, the same entries played in the periods whose plan was lost, θ, θ̂ and x bit for
+    bit, and the same switch knots — within the tolerance of ``test_agrees_with_single_process_run`` (the
+    2.05-knot delay, 75 ms of wall time per period at time scale 8)."""
+    L, n = 10, 16
+    tau = T / L
+    cfg = cfg_of(**{"sim.periods": n, "sim.steps_per_period": L, "channel.delay_s": 2.05 * tau,
+                    "control.horizon": 4, "control.iterations": 50, "channel.loss": 0.3, "sim.seed": 2,
+                    "channel.trigger": trigger, "channel.trigger_threshold": 1e9})
+    ref = run(cfg, keep="traces")
+    lost = [k for k, st in enumerate(ref.extra["period_columns"]["status"]) if st not in ("applied", "not_sent")]
+    assert lost and any(src is not None and src[1] > 0 for src in ref.plan_source), "seed 2 loses plans"
+    res = run_hil(cfg, tmp_path, settings(cfg, time_scale=8, deadline_s=T / 8), quiet=True,
+                  stderr=subprocess.DEVNULL)
+    assert_children_gone(tmp_path)
+    h = res.extra["hil"]
+    assert res.periods == n and h["problems"] == [] and h["frames"]["balanced"], h
+    assert res.plan_source == ref.plan_source
+    assert [t[3] for t in res.timing] == [t[3] for t in ref.timing]
+    for k in range(n):
+        assert np.array_equal(res.theta[k], ref.theta[k]), k
+        assert np.array_equal(res.theta_hat[k], ref.theta_hat[k]), k
+        assert np.array_equal(res.x[k], ref.x[k]), k
+    assert res.error_sq == ref.error_sq
+    if trigger == "event":
+        assert res.extra["period_columns"]["sent"] == ref.extra["period_columns"]["sent"]
+        assert 0 < sum(ref.extra["period_columns"]["sent"]) < n
+
+
 def test_fmu_plant_two_processes(tmp_path):
     """The FMU plant in the plant node, delayed switches as above (tolerance 75 ms of wall time)."""
     L = 10
