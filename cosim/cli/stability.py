@@ -2,6 +2,10 @@
 with ``--method l1`` the certified sufficient condition of the ℓ1 loop (``cosim.studies.stability.l1``).
 
     cosim stability [PRESET | FILE.toml] [--set ...] [--out DIR] [--method l2 | l1] [--delay]
+    cosim stability [PRESET | FILE.toml] [--set ...] --horizon H --max-dropouts D [D ...] [--max-length L]
+
+``--max-dropouts``: the L2 (packetized predictive) loop under every pattern of at most D consecutive packet
+losses — bounds on the joint spectral radius and the verdict (``cosim.studies.stability.dropouts``).
 """
 from __future__ import annotations
 
@@ -24,6 +28,13 @@ def register(subparsers) -> None:
     s.add_argument("--delay", action="store_true",
                    help="the loop with an actuation delay d: ρ against d (knots) at control.mu2, without and with "
                         "compensation (control.delay_window, channel.dropout), and on a μ₂ × d grid")
+    s.add_argument("--horizon", type=int, metavar="H", help="control.horizon: the plan length (packetized "
+                   "predictive control); default the configuration's")
+    s.add_argument("--max-dropouts", type=int, nargs="+", metavar="D",
+                   help="the L2 loop under every pattern of at most D consecutive losses (the plant plays its "
+                        "buffered plan, then channel.dropout): JSR bounds, the verdict, the worst pattern, replayed")
+    s.add_argument("--max-length", type=int, metavar="L", help="--max-dropouts: the longest products enumerated "
+                   "(default: as many as 200 000 products allow)")
     s.set_defaults(func=cmd_stability)
 
 
@@ -31,6 +42,20 @@ def cmd_stability(args) -> int:
     import numpy as np
     from ..studies.stability.l2 import L2LoopMap, critical_mu2, plot_radius, radius_curve
     cfg = config_from_args(args)
+    if args.horizon is not None:
+        from ..config import ConfigError
+        try:
+            cfg = cfg.replace(**{"control.horizon": args.horizon})
+        except ConfigError as err:
+            print(f"cosim stability: {err}", file=sys.stderr)
+            return 2
+    if args.max_dropouts is not None:
+        if args.method == "l1" or args.delay:
+            print("cosim stability: --max-dropouts bounds the linear L2 loop (the ℓ1 law is not linear per dropout "
+                  "pattern: `cosim ppc` measures it); drop --method l1 / --delay", file=sys.stderr)
+            return 2
+        return dropout_report(cfg.replace(**{"control.method": "l2"}), args.max_dropouts, args.max_length,
+                              Path(args.out) if args.out else None)
     if args.method == "l1":
         if args.delay:
             print("cosim stability: --delay is the L2 loop's delay study; the ℓ1 certificate assumes no delay "
@@ -56,6 +81,34 @@ def cmd_stability(args) -> int:
         print(f"wrote {out / 'stability.json'}, {out / 'stability.png'}")
     if args.delay:
         delay_report(cfg, Path(args.out) if args.out else None)
+    return 0
+
+
+def dropout_report(cfg, dropouts: list[int], max_length: int | None, out: Path | None) -> int:
+    """A line per D: the JSR bounds of the L2 loop's interval maps, the verdict, the worst cycle and its replay."""
+    from ..studies.stability.dropouts import bounds, interval_maps, replay
+    if any(d < 0 for d in dropouts) or (max_length is not None and max_length < 1):
+        print("cosim stability: --max-dropouts must be >= 0 and --max-length >= 1", file=sys.stderr)
+        return 2
+    H, rule = cfg["control.horizon"], cfg["channel.dropout"]
+    print(f"cosim stability: the L2 loop (μ₂ = {cfg['control.mu2']:g}, H = {H}, channel.dropout = {rule}) under "
+          "every pattern of at most D consecutive losses; ρ̂ = the joint spectral radius of the maps between arrivals")
+    rows = []
+    for d in dropouts:
+        b = bounds(interval_maps(cfg, d), max_length)
+        rep = replay(cfg, b.lower_product, cycles=12, x0=(1.0,) * len(cfg["plant.x0"]))
+        rho_cycle = b.lower ** len(b.lower_product)
+        print(f"  D = {d:<3d} {b.lower:.6g} ≤ ρ̂ ≤ {b.upper:.6g}  {b.verdict:15s}  worst cycle {b.pattern()} "
+              f"(ρ = {rho_cycle:.6g} per cycle; the loop replayed grows {rep['growth_per_cycle']:.6g}×)  "
+              f"[products up to length {b.max_length}, upper bound at length {b.upper_length}]")
+        rows.append({"max_dropouts": d, "lower": b.lower, "upper": b.upper, "verdict": b.verdict,
+                     "worst_cycle": b.pattern(), "rho_cycle": rho_cycle, "replay_growth": rep["growth_per_cycle"],
+                     "max_length": b.max_length, "upper_length": b.upper_length, "products": b.products})
+    if out:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "stability_dropouts.json").write_text(json.dumps({"horizon": H, "dropout": rule,
+                                                                "mu2": cfg["control.mu2"], "rows": rows}, indent=1))
+        print(f"wrote {out / 'stability_dropouts.json'}")
     return 0
 
 

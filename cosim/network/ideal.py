@@ -54,3 +54,15 @@ class IdealChannel:
         if theta is None or not send_s < self.period_s:
             return Arrival(None, None)
         return Arrival(theta, send_s)
+
+
+class ScriptedLossChannel(IdealChannel):
+    """The ideal channel except that the packets of the periods in ``lost`` (or those for which ``lost(k)`` is
+    true) never arrive: a loss pattern chosen by hand, as the dropout stability check replays its worst one."""
+
+    def __init__(self, period_s: float, lost):
+        super().__init__(period_s)
+        self.lost = lost if callable(lost) else set(lost).__contains__
+
+    def transfer(self, k: int, theta: np.ndarray | None, send_s: float = 0.0) -> Arrival:
+        return Arrival(None, None) if self.lost(k) else super().transfer(k, theta, send_s)

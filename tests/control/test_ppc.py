@@ -14,7 +14,7 @@ from cosim.control.controller import Controller
 from cosim.control.ppc import predicted_states, stacked_maps
 from cosim.loop import LoopProcess, Result, drive_alone, finish, prepare, run
 from cosim.model.basis import real_coordinates
-from cosim.network.ideal import Arrival, IdealChannel
+from cosim.network.ideal import ScriptedLossChannel as ScriptedLoss
 
 N_PERIODS = 20
 
@@ -76,17 +76,6 @@ def test_the_plans_predicted_states_are_the_continuous_plants(kind):
     R, F = stacked_maps(real.G(times), real.H(times), A, Gm, 4)
     y = np.concatenate([real.H(times) @ want[j] + real.G(times) @ rows[j] for j in range(4)])
     assert np.allclose(F @ x0 + R @ rows.ravel(), y, rtol=0, atol=1e-10 * max(1.0, np.abs(y).max()))
-
-
-class ScriptedLoss(IdealChannel):
-    """The ideal channel, except that the packets of the periods ``lost`` never arrive."""
-
-    def __init__(self, period_s, lost):
-        super().__init__(period_s)
-        self.lost = set(lost)
-
-    def transfer(self, k, theta, send_s=0.0):
-        return Arrival(None, None) if k in self.lost else super().transfer(k, theta, send_s)
 
 
 def run_with(cfg, channel):
