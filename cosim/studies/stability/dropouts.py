@@ -145,34 +145,40 @@ def bounds(maps: list[np.ndarray], max_length: int | None = None, budget: int = 
     return Bounds(lower, tuple(i + 1 for i in lower_word), upper, upper_len, max_length, count)
 
 
-def replay(cfg: Config, cycle: tuple[int, ...], cycles: int = 30, x0: tuple[float, ...] | None = None
-           ) -> dict[str, Any]:
-    """The closed loop under ``cycle`` (interval lengths m) repeated ``cycles`` times, r = 0, from ``x0``; the
-    state's growth per cycle (fitted over the second half) against ρ of the cycle's product."""
+def run_pattern(cfg: Config, arrivals: set[int], periods: int, x0=None) -> list[np.ndarray]:
+    """x[0..periods] of the closed loop (``cosim.loop`` on the exact plant, r = 0, from ``x0``) when only the
+    packets of the periods in ``arrivals`` arrive (``ScriptedLossChannel``)."""
     from ...loop import LoopProcess, drive_alone, finish, prepare
     from ...network.ideal import ScriptedLossChannel
     from ...results import Result
-    arrivals, k = [], 0
-    for _ in range(cycles):
-        for m in cycle:
-            arrivals.append(k)
-            k += m
-    periods = k
     over = {"plant.model": "exact", "reference.sin": [], "reference.cos": [], "reference.offset": 0.0,
             "sim.periods": periods, "channel.enabled": False, "sim.open_loop": False, "sim.divergence_bound": 1e300}
     if x0 is not None:
         over["plant.x0"] = list(x0)
     run_cfg = cfg.replace(**over)
     setup = prepare(run_cfg)
-    arrived = set(arrivals)
     result = Result(config=run_cfg, keep="scalars")
-    proc = LoopProcess(run_cfg, setup, ScriptedLossChannel(run_cfg["sim.period"], lambda j: j not in arrived), result)
+    proc = LoopProcess(run_cfg, setup, ScriptedLossChannel(run_cfg["sim.period"], lambda j: j not in arrivals), result)
     try:
         drive_alone(proc.periods())
     finally:
         setup.plant.close()
     finish(proc, 0.0)
-    starts = [np.linalg.norm(result.x[a]) for a in arrivals[::len(cycle)] if a < len(result.x)]
+    return result.x + ([result.x_final] if result.x_final is not None else [])
+
+
+def replay(cfg: Config, cycle: tuple[int, ...], cycles: int = 30, x0: tuple[float, ...] | None = None
+           ) -> dict[str, Any]:
+    """The closed loop under ``cycle`` (interval lengths m) repeated ``cycles`` times, r = 0, from ``x0``; the
+    state's growth per cycle (fitted over the second half) against ρ of the cycle's product."""
+    arrivals, k = [], 0
+    for _ in range(cycles):
+        for m in cycle:
+            arrivals.append(k)
+            k += m
+    periods = k
+    xs = run_pattern(cfg, set(arrivals), periods, x0)
+    starts = [np.linalg.norm(xs[a]) for a in arrivals[::len(cycle)] if a < len(xs)]
     logs = np.log(np.maximum(starts, 1e-300))
     half = len(logs) // 2
     slope = float(np.polyfit(np.arange(half, len(logs)), logs[half:], 1)[0]) if len(logs) - half >= 2 else math.nan

@@ -10,30 +10,13 @@ import numpy as np
 import pytest
 
 from cosim.config import resolve
-from cosim.loop import LoopProcess, drive_alone, finish, prepare
-from cosim.network.ideal import ScriptedLossChannel
-from cosim.results import Result
-from cosim.studies.stability.dropouts import bounds, interval_maps, replay
+from cosim.studies.stability.dropouts import bounds, interval_maps, replay, run_pattern
 
 
 def cfg_of(preset="paper", small=True, **over):
     """The preset on the exact path with the L2 law; ``small``: N = 21 and L = 40, for the loop-level checks."""
     size = {"basis.harmonics": 10, "control.samples": 21, "sim.steps_per_period": 40} if small else {}
     return resolve(preset, overrides={"plant.model": "exact", "control.method": "l2", **size, **over})
-
-
-def loop_states(cfg, arrivals: set[int], periods: int, x0) -> list[np.ndarray]:
-    run_cfg = cfg.replace(**{"reference.sin": [], "reference.cos": [], "sim.periods": periods, "plant.x0": list(x0),
-                             "channel.enabled": False, "sim.open_loop": False})
-    setup = prepare(run_cfg)
-    result = Result(config=run_cfg, keep="scalars")
-    proc = LoopProcess(run_cfg, setup, ScriptedLossChannel(run_cfg["sim.period"], lambda k: k not in arrivals), result)
-    try:
-        drive_alone(proc.periods())
-    finally:
-        setup.plant.close()
-    finish(proc, 0.0)
-    return result.x + [result.x_final]
 
 
 @pytest.mark.parametrize("H, rule", [(1, "hold"), (2, "zero"), (3, "last_value"), (3, "hold")])
@@ -44,7 +27,7 @@ def test_the_maps_between_arrivals_are_the_closed_loops(H, rule):
     maps = interval_maps(cfg, 4)
     x0 = np.array([0.7, -0.4])
     for m, M in enumerate(maps, start=1):
-        xs = loop_states(cfg, {0, m}, m + 1, x0)
+        xs = run_pattern(cfg, {0, m}, m + 1, x0)
         want = M @ x0
         assert np.max(np.abs(xs[m] - want)) <= 1e-10 * max(1.0, np.abs(want).max()), (m, xs[m], want)
 
@@ -87,7 +70,7 @@ def test_what_the_bounds_prove_is_what_the_loop_does():
     while k < 60:
         arrivals.add(k)
         k += int(rng.integers(1, 10))                # gaps of up to 8 losses
-    xs = loop_states(cfg4, arrivals, 60, (1.0, 1.0))
+    xs = run_pattern(cfg4, arrivals, 60, (1.0, 1.0))
     assert np.linalg.norm(xs[-1]) < 1e-6
 
 
