@@ -87,7 +87,7 @@ class PlanController:
         self.Rw = self.R * self.row_weight[:, None]
         self.Fw = self.F * self.row_weight[:, None]
         self.L_bound = lipschitz(self.Rw)
-        self.solve = solve if (solve is not None and kind == "real") else fista
+        self.solve = solve if solve is not None else fista    # the C kernel (blocks of groups) or numpy
         self.previous = np.zeros(h * self.n)
         if settings.method == "l2":
             self.K2 = np.linalg.solve(settings.mu2 * np.eye(h * self.n) + self.Rw.T @ self.Rw, self.Rw.T)
@@ -123,9 +123,8 @@ class PlanController:
                 start[:-self.n] = self.previous[self.n:]
             if L <= 0.0:
                 theta = np.zeros(self.horizon * self.n)
-            elif self.solve is fista:
-                theta = fista(Phi, target[rows], s.mu, s.iterations, L, start, groups=self.kind, blocks=self.horizon)
-            else:                                     # the C kernel: the real basis's ℓ1 is one prox for all
-                theta = self.solve(Phi, target[rows], s.mu, s.iterations, L, start, groups="real")
+            else:
+                theta = self.solve(Phi, target[rows], s.mu, s.iterations, L, start, groups=self.kind,
+                                   blocks=self.horizon)
         self.previous = theta
         return theta.reshape(self.horizon, self.n)

@@ -249,3 +249,20 @@ def test_sparse_iterates_as_in_a_controller_period(groups):
         ref = fista(Phi, alpha, mu, 10, L, theta0, groups)
         assert 0 < np.count_nonzero(ref) < 40
         assert rel_err(fista_native(Phi, alpha, mu, 10, L, theta0, groups), ref) <= RTOL
+
+
+@pytest.mark.parametrize("blocks, n", [(2, 11), (4, 101)])
+def test_blocks_of_complex_groups_match_numpy(blocks, n):
+    """A plan's H vectors end to end, each with its own θ₀ and pairs (cosim.control.ppc): the kernel's blocks
+    against numpy's ``fista(..., blocks=H)`` to rounding."""
+    from cosim.control.fista import fista, lipschitz
+    from cosim.control.native import fista_native
+    rng = np.random.default_rng(blocks)
+    N = blocks * n
+    Phi, alpha = rng.normal(size=(30 * blocks, N)), rng.normal(size=30 * blocks)
+    L, x0 = lipschitz(Phi), rng.normal(size=N)
+    want = fista(Phi, alpha, 0.4, 25, L, x0, groups="complex", blocks=blocks)
+    got = fista_native(Phi, alpha, 0.4, 25, L, x0, groups="complex", blocks=blocks)
+    assert np.max(np.abs(got - want)) <= 1e-12 * max(1.0, np.abs(want).max())
+    with pytest.raises(ValueError, match="blocks"):
+        fista_native(Phi, alpha, 0.4, 5, L, groups="complex", blocks=blocks + 1)   # N not a multiple

@@ -50,7 +50,8 @@ _ERRORS = {
     -5: "mu must be finite and >= 0, got {mu!r}",
     -6: "iterations must be >= 0, got {iterations!r}",
     -7: "groups must be 'real' or 'complex', got {groups!r}",
-    -8: "groups='complex' needs an odd number of coefficients N = 2M + 1 (theta_0 plus pairs), got N={N}",
+    -8: "groups='complex' needs an odd number of coefficients N = 2M + 1 (theta_0 plus pairs) in each of its "
+        "blocks, got N={N}",
     -9: "samples must be in 1..{n} and the sampler 'permutation' or 'choice', got K={K}, {sampler!r}",
 }
 
@@ -121,11 +122,11 @@ def _work(size: int):
 
 
 def fista_native(Phi, alpha, mu: float, iterations: int, L: float,
-                 theta0=None, groups: str = "real") -> np.ndarray:
+                 theta0=None, groups: str = "real", blocks: int = 1) -> np.ndarray:
     """``iterations`` FISTA steps on ‖Φθ − α‖² + μ g(θ) from θ₀ (zeros if None), step 1/L.
 
     Drop-in for :func:`cosim.fista.fista` (groups "real": ℓ1; "complex": θ₀ plus √2-weighted pairs,
-    N odd).  Inputs are converted to C-contiguous float64 only if needed.  Bad arguments raise
+    N odd; ``blocks``: θ is that many such vectors end to end, a plan).  Inputs are converted to C-contiguous float64 only if needed.  Bad arguments raise
     ValueError; a missing compiler or failed build raises RuntimeError.
     """
     kernel = _kernel or _load()
@@ -149,7 +150,8 @@ def fista_native(Phi, alpha, mu: float, iterations: int, L: float,
         raise ValueError(f"Phi shape {Phi.shape} and iterations={iterations} must fit a C int")
     theta = np.empty(N)
     code = kernel(_ADDRESS(Phi), K, N, _ADDRESS(alpha), float(mu), float(L), iterations, theta0,
-                  _GROUPS.get(groups, -1), _ADDRESS(theta), _work(work_size(K, N)))
+                  _GROUPS.get(groups, -1) * (int(blocks) if groups == "complex" else 1), _ADDRESS(theta),
+                  _work(work_size(K, N)))
     if code:
         raise ValueError(_ERRORS[code].format(shape=Phi.shape, N=N, mu=mu, L=L, iterations=iterations,
                                               groups=groups))

@@ -47,7 +47,7 @@ enum {
     COSIM_FISTA_EMU = -5,     /* mu not finite and >= 0 */
     COSIM_FISTA_EITER = -6,   /* iterations < 0 */
     COSIM_FISTA_EGROUPS = -7, /* groups not 0 or 1 */
-    COSIM_FISTA_EPAIRS = -8,  /* groups = 1 needs odd N: θ₀ plus whole pairs */
+    COSIM_FISTA_EPAIRS = -8,  /* groups = B ≥ 1 needs N = B·n, n odd: θ₀ plus whole pairs per block */
     COSIM_FISTA_ESAMPLES = -9, /* cosim_l1: K outside 1..n or an unknown sampler */
 };
 
@@ -168,7 +168,7 @@ static void soft_threshold(double *z, size_t N, double thr)
 }
 
 /* In-place prox of thr·(|z₀| + √2 Σ_m ‖(z_{2m−1}, z_{2m})‖₂): the complex soft threshold. */
-static void pair_threshold(double *z, size_t N, double thr)
+static void pair_threshold_block(double *z, size_t N, double thr)
 {
     const double pair_thr = sqrt(2.0) * thr;
     z[0] = soft(z[0], thr);
@@ -185,6 +185,15 @@ static void pair_threshold(double *z, size_t N, double thr)
         z[j] *= scale;
         z[j + 1] *= scale;
     }
+}
+
+/* The complex soft threshold on each of `blocks` equal parts of z (a plan of H periods: every period its own
+ * θ₀ and pairs, cosim.control.ppc); blocks = 1 is one vector. */
+static void pair_threshold(double *z, size_t N, double thr, int blocks)
+{
+    const size_t n = N / (size_t)blocks;
+    for (int b = 0; b < blocks; b++)
+        pair_threshold_block(z + (size_t)b * n, n, thr);
 }
 
 /* y = next + (next − θ)·β, element-wise. */
@@ -218,7 +227,7 @@ static void iterate(const double *Phi, const int64_t *idx, double *PhiT, const c
         if (groups == COSIM_FISTA_REAL)
             soft_threshold(next, N, thr);
         else
-            pair_threshold(next, N, thr);
+            pair_threshold(next, N, thr, groups);      /* groups ≥ 1: that many blocks of complex groups */
         const double t_next = 0.5 * (1.0 + sqrt(1.0 + 4.0 * t * t));
         const double beta = (t - 1.0) / t_next;
         momentum(y, next, theta, beta, N);
@@ -243,15 +252,16 @@ static int check(int K, int N, double mu, double L, int iterations, int groups)
         return COSIM_FISTA_EMU;
     if (iterations < 0)
         return COSIM_FISTA_EITER;
-    if (groups != COSIM_FISTA_REAL && groups != COSIM_FISTA_COMPLEX)
+    if (groups < COSIM_FISTA_REAL || groups > N)
         return COSIM_FISTA_EGROUPS;
-    if (groups == COSIM_FISTA_COMPLEX && N % 2 == 0)
+    if (groups >= COSIM_FISTA_COMPLEX && (N % groups != 0 || (N / groups) % 2 == 0))
         return COSIM_FISTA_EPAIRS;
     return COSIM_FISTA_OK;
 }
 
 /* `iterations` FISTA steps from theta0 (zeros if NULL); the result goes to theta_out[N].
- * Phi is K×N row-major, alpha has K entries, groups is COSIM_FISTA_REAL or COSIM_FISTA_COMPLEX.
+ * Phi is K×N row-major, alpha has K entries, groups is COSIM_FISTA_REAL (0), or B ≥ 1 = COSIM_FISTA_COMPLEX
+ * for B blocks of complex groups (each N/B coefficients, odd: θ₀ plus pairs).
  * work must hold K·N + 3N + 3K doubles (native.work_size) and must not overlap the other arrays;
  * theta0 may equal theta_out.  Returns COSIM_FISTA_OK or one of the negative codes above (nothing is
  * written then). */
