@@ -31,6 +31,10 @@
 9. The fleet (``cosim.fleet``): 100 paper loops on the exact path, 100 periods each, through one
    ``shared_fifo`` medium of 1 Mbit/s, against the same 100 loops run one after another on private
    links of 1 Mbit/s, interleaved rounds.  Target: ≤ 1.5× (the medium's scheduling must not dominate).
+10. Packetized predictive control (``cosim.control.ppc``): the controller's plan per period at H = 4 (ℓ1,
+   50 iterations, complex basis: a 404-coefficient problem) with the C kernel's blocks of groups against the
+   numpy FISTA with the same blocks, on the paper run's states; and the plan against one period's θ[k] at
+   the same iterations (what a horizon costs the controller).
 """
 from __future__ import annotations
 
@@ -565,6 +569,36 @@ def bench_fleet(loops: int, rounds: int):
           f"after another on private 1 Mbit/s links {a:6.2f} s: {f / a:.2f}× (target ≤ 1.5×); median of {rounds}")
 
 
+def bench_ppc(repeats: int):
+    """A plan per period, C kernel against numpy (the same problem), and against a one-period θ[k]."""
+    from cosim.assemble import build_plant_model, control_settings, reference_function
+    from cosim.config import resolve
+    from cosim.control import fista as numpy_fista
+    from cosim.control.controller import Controller
+    from cosim.loop import run
+    from cosim.model.lti import PeriodModel
+    cfg = resolve("paper", overrides={"plant.model": "exact", "control.horizon": 4, "control.iterations": 50})
+    states = run(cfg, keep="scalars").x
+    plant, _, dac = build_plant_model(cfg)
+
+    def controller(c):
+        return Controller(PeriodModel(plant, dac), control_settings(c), reference_function(c), seed=0)
+    times = {}
+    for name, c, solve in (("C kernel", cfg, None), ("numpy", cfg, numpy_fista.fista),
+                           ("θ[k], H = 1", cfg.replace(**{"control.horizon": 1}), None)):
+        ctrl = controller(c)
+        if solve is not None:
+            ctrl.ppc.solve = solve
+        samples = []
+        for _ in range(max(1, repeats // len(states))):
+            for k, x in enumerate(states):
+                samples.append(median_us(lambda: ctrl.plan(k, x), 1))
+        times[name] = float(np.median(samples))
+    c, n, one = times["C kernel"], times["numpy"], times["θ[k], H = 1"]
+    print(f"plan per period, H = 4     {c:8.1f} µs median (C kernel, blocks of groups) → numpy {n:.1f} µs: "
+          f"{n / c:.1f}× faster; one period's θ[k] at the same iterations {one:.1f} µs ({c / one:.1f}× for the plan)")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fewer repeats (smoke test)")
@@ -581,6 +615,7 @@ def main():
     bench_reproduce(1 if args.quick else 3, quick=args.quick)
     bench_certificate(2 if args.quick else 5)
     bench_fleet(20 if args.quick else 100, 1 if args.quick else 3)
+    bench_ppc(100 if args.quick else 600)
 
 
 if __name__ == "__main__":
