@@ -1,5 +1,5 @@
 """Decoder fuzz: random bytes, bit flips, truncations, insertions and CRC-fixed payload mutations of valid
-frames go through parse -> Reassembler -> decode (only FrameError/CodecError may come out) and through
+frames (one-period packets, plans of packetized predictive control, states) go through parse -> Reassembler -> decode (only FrameError/CodecError may come out) and through
 the receive path ``channel.receive.Receiver`` (which never raises: every datagram is an outcome).
 
 CRC-fixed mutations (payload corrupted, CRC recomputed) get past the frame check, so they exercise the
@@ -39,6 +39,10 @@ def corpus() -> list[bytes]:
             frames += tx.control_frames(2, encode(cplx, "complex", cfg))
     frames += tx.control_frames(3, encode(rng.normal(size=255), "real", CodecConfig("bitmap", "float32")))
     frames.append(tx.state_frame(4, rng.normal(size=6)))
+    frames.append(tx.state_frame(4, rng.normal(size=6), plan_first=2))
+    for cfg in (CodecConfig(), CodecConfig("enumerative", "uniform", 5)):   # plans of 3 periods (SPARSE_PLAN)
+        frames += tx.control_frames(2, encode(np.array([cplx, 0.5 * cplx, cplx]), "complex", cfg))
+        frames += tx.control_frames(1, encode(np.array([real, -real, real]), "real", cfg))
     return frames
 
 
@@ -82,7 +86,7 @@ def mutate(rnd: random.Random, frames: list[bytes]) -> bytes:
 def run_pipeline(rx: FrameCodec, ra: Reassembler, datagram: bytes) -> None:
     try:
         frame = rx.parse(datagram)
-        if frame.message == "SPARSE_CONTROL":
+        if frame.message in ("SPARSE_CONTROL", "SPARSE_PLAN"):
             if ra.k != frame.k:
                 ra.reset(frame.k)
             for pkt, _ in ra.add(frame)[1]:
@@ -101,6 +105,9 @@ def receivers() -> list[Receiver]:
                 out.append(Receiver(Expected("SPARSE_CONTROL", (1, 1), 101, basis,
                                              CodecConfig(index_coding, value_coding, b))))
     out.append(Receiver(Expected("SPARSE_CONTROL", (1, 1), 255, "real", CodecConfig("bitmap"))))
+    for basis in ("real", "complex"):
+        for cfg in (CodecConfig(), CodecConfig("enumerative", "uniform", 5)):
+            out.append(Receiver(Expected("SPARSE_CONTROL", (1, 1), 101, basis, cfg, horizon=3)))
     out.append(Receiver(Expected("PLANT_STATE", (1, 1), n_states=6)))
     return out
 
@@ -141,7 +148,8 @@ def fuzz_packets(n_cases: int, seed: int) -> None:
             value_bits=rnd.choice([2, 3, 12, 16, 24, 32, rnd.randrange(256)]),
             scale=rnd.choice([0.0, 1.0, 3.5, float("inf"), -1.0]),
             n_support=rnd.choice([0, 1, 2, 8, rnd.randrange(300)]),
-            data=rnd.randbytes(-(-n_bits // 8)), data_bits=n_bits)
+            data=rnd.randbytes(-(-n_bits // 8)), data_bits=n_bits,
+            horizon=rnd.choice([1, 1, 2, 3, 32, 0, 255, 300, -1]))
         try:
             decode(pkt)
         except CodecError:
