@@ -14,6 +14,7 @@
     cosim sweep SPEC.toml --out DIR [--dask ADDR|local]  many runs: one row each in DIR/results.parquet
     cosim fleet SPEC.toml --out DIR                     many loops sharing one medium
     cosim capacity [--out docs]                        how many loops one medium carries (docs/fleet.md)
+    cosim ppc [--out docs]                             packetized predictive control under loss (docs/ppc.md)
     cosim tradeoff DIR [DIR ...]                        the bits-versus-control study from sweep tables
     cosim keys          every configuration key with its default and meaning
 
@@ -33,12 +34,12 @@ import warnings
 from typing import Iterator
 
 from ..config import ConfigError
-from . import (capacity, delays, figures, fleet, frame, hil, keys, node, probe, reproduce, run, stability, stability_map,
-               sweep, tradeoff, view)
+from . import (capacity, delays, figures, fleet, frame, hil, keys, node, ppc, probe, reproduce, run, stability,
+               stability_map, sweep, tradeoff, view)
 
 #: the order of ``cosim --help``
 COMMANDS = (run, view, stability, stability_map, frame, keys, probe, figures, reproduce, delays, sweep, fleet,
-            capacity, tradeoff, node, hil)
+            capacity, ppc, tradeoff, node, hil)
 
 
 def build_parser() -> argparse.ArgumentParser:

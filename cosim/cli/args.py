@@ -1,5 +1,6 @@
 """What every configured command shares: the config source and ``--set`` overrides, the engine its runs go to
-(``--dask``, ``--workers``), and the progress bar.
+(``--dask``, ``--workers``), and the progress bar; and the whole of a study command on the engine
+(``study_command``: ``cosim capacity``, ``cosim ppc``).
 
 A command module adds these with :func:`add_config_args` and reads them back with
 :func:`config_from_args`; no command imports another command's private names.
@@ -105,3 +106,41 @@ def period_progress(total: int, quiet: bool):
         def update_to(self, k):
             self.update(k + 1 - self.n)
     return Bar(total=total, unit="period", desc="closed loop", leave=False)
+
+
+def study_command(name: str, help: str, writes: str, quick: str, what: str, unit: str, units: str, study: str):
+    """The ``register`` of a study command on the engine (``cosim capacity``, ``cosim ppc``): ``--out DIR``
+    (default docs) for the files ``writes`` names, ``--quick`` (a smoke test: ``quick``), the engine's flags for
+    ``what`` and ``--quiet``; the command runs ``study``'s (a module name, imported when the command runs)
+    ``run_study(engine, quick=, progress=)`` under a progress bar over its ``unit``\\ s, then its
+    ``write_all(rows, out, command)`` with the command line that regenerates the files, and prints one line
+    (``cosim NAME: N UNITS in S s; wrote ...``)."""
+    def register(subparsers) -> None:
+        p = subparsers.add_parser(name, help=help)
+        p.add_argument("--out", metavar="DIR", default="docs", help=f"writes {writes} (default docs)")
+        p.add_argument("--quick", action="store_true", help=f"a smoke test: {quick}")
+        add_engine_args(p, what)
+        p.add_argument("--quiet", action="store_true", help="no progress bar")
+        p.set_defaults(func=lambda args: run_study_command(args, name, unit, units, study))
+    return register
+
+
+def run_study_command(args: argparse.Namespace, name: str, unit: str, units: str, study: str) -> int:
+    """What ``study_command``'s command does."""
+    import importlib
+    import time
+    module = importlib.import_module(study)
+    command = (f"cosim {name}" + (f" --out {args.out}" if args.out != "docs" else "")
+               + (" --quick" if args.quick else ""))
+    t0 = time.perf_counter()
+    bar = work_progress(name, unit, args.quiet)
+    try:
+        with engine_from_args(args) as engine:
+            rows = module.run_study(engine, quick=args.quick, progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    paths = module.write_all(rows, args.out, command)
+    print(f"cosim {name}: {len(rows)} {units} in {time.perf_counter() - t0:.0f} s; wrote "
+          + ", ".join(str(p) for p in paths.values()))
+    return 0
