@@ -13,7 +13,8 @@ from dataclasses import dataclass
 from channel.codec import BASES, INDEX_CODINGS, VALUE_CODINGS
 from channel.dialect import cosim_ncs as mav
 
-_MESSAGES = {cls.id: cls for cls in (mav.MAVLink_sparse_control_message, mav.MAVLink_plant_state_message)}
+_MESSAGES = {cls.id: cls for cls in (mav.MAVLink_sparse_control_message, mav.MAVLink_sparse_plan_message,
+                                     mav.MAVLink_plant_state_message)}
 _ENUMS = {"basis": BASES, "index_coding": INDEX_CODINGS, "value_coding": VALUE_CODINGS}
 _SIZES = {"B": 1, "b": 1, "H": 2, "h": 2, "I": 4, "i": 4, "f": 4, "d": 8, "Q": 8, "q": 8}
 

@@ -1,4 +1,5 @@
-"""``cosim frame``: exactly what goes on the wire for θ[k] — each MAVLink frame in hex with its fields.
+"""``cosim frame``: exactly what goes on the wire for θ[k] — each MAVLink frame in hex with its fields; with
+``control.horizon`` > 1, period k's plan (SPARSE_PLAN).
 
     cosim frame [PRESET | FILE.toml] [--k 50 | --theta JSON]
 """
@@ -37,13 +38,17 @@ def cmd_frame(args) -> int:
         if result.periods <= args.k:
             raise ConfigError(f"the run ended at period {result.periods} ({result.verdict}) before k = {args.k}")
         theta, kind = result.theta[args.k], cfg["basis.kind"]
+        if cfg["control.horizon"] > 1:             # the plan of period k, replayed from the run's states
+            theta = _plan_of(cfg, result, args.k)
     section = {k: v for k, v in cfg.section("channel").items() if k != "enabled"}
-    channel = NetworkChannel.from_config(section, theta.size, kind, cfg["sim.period"], cfg["sim.seed"])
+    N = theta.shape[-1]
+    channel = NetworkChannel.from_config(section, N, kind, cfg["sim.period"], cfg["sim.seed"])
     from channel.codec import encode
     packet = encode(theta, kind, channel.codec)
-    n = index_space(theta.size, kind)
+    n = index_space(N, kind) * packet.horizon
     n_values = packet.data_bits - index_bits(packet.index_coding, n, packet.n_support)
-    print(f"θ[{args.k}] ({kind} basis, N = {theta.size}): {packet.n_support} of {n} groups sent, index coding "
+    what = f"θ[{args.k}]" if packet.horizon == 1 else f"the plan Θ[{args.k}] of H = {packet.horizon} periods"
+    print(f"{what} ({kind} basis, N = {N}): {packet.n_support} of {n} groups sent, index coding "
           f"{packet.index_coding} ({index_bits(packet.index_coding, n, packet.n_support)} bits), values "
           f"{packet.value_coding} ({n_values} bits), payload {packet.data_bits} bits; bound ⌈log2 C(n,s)⌉ + V·b = "
           f"{entropy_bound_bits(n, packet.n_support, 0) + n_values} with b = {packet.value_bits}"
@@ -51,3 +56,15 @@ def cmd_frame(args) -> int:
     for i, frame in enumerate(channel.transmitter.control_frames(args.k, packet)):
         print(f"\nframe {i}: " + format_layout(frame))
     return 0
+
+
+def _plan_of(cfg, result, k: int):
+    """Θ[k] as the run's controller made it: the controller replayed on the run's states x[0..k]."""
+    from ..control.controller import Controller
+    from ..loop import prepare
+    setup = prepare(cfg.replace(**{"plant.model": "exact"}))
+    setup.plant.close()
+    ctrl = Controller(setup.model, setup.settings, setup.reference, cfg["sim.seed"])
+    for j in range(k + 1):
+        plan = ctrl.plan(j, result.x[j])
+    return plan

@@ -220,3 +220,11 @@ def test_a_frame_announcing_an_impossible_horizon_and_a_plan_to_a_one_period_rec
 def test_what_a_plan_cannot_be_is_refused_before_any_run(over, words):
     with pytest.raises(ConfigError, match=words):
         resolve("paper", overrides={"control.horizon": 4, **over})
+
+
+def test_cosim_frame_shows_a_plan_as_sparse_plan(capsys):
+    from cosim.cli import main
+    assert main(["frame", "--k", "5", "--set", "control.horizon=3", "control.iterations=50"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("the plan Θ[5] of H = 3 periods") and "42102 (SPARSE_PLAN)" in out
+    assert "horizon              3" in out
