@@ -196,3 +196,52 @@ def test_layouts_are_checked_against_the_dialect():
     assert (framing._CONTROL_CRC_EXTRA, framing._STATE_CRC_EXTRA) == (mav.MAVLink_sparse_control_message.crc_extra,
                                                                       mav.MAVLink_plant_state_message.crc_extra)
     assert framing._DATA_AT == wire.HEADER_LEN + 20
+
+
+def test_plan_frames_and_reporting_state_frames_are_the_bytes_pymavlink_builds():
+    """SPARSE_PLAN fragments (packetized predictive control) and PLANT_STATE with its plan_first extension:
+    pymavlink's generated code builds the same bytes, signed and unsigned, and its parser reads them back."""
+    from channel.framing import PLAN_CHUNK_BYTES
+    rnd = random.Random(5)
+    for _ in range(40):
+        H, basis = rnd.randint(2, 8), rnd.choice(("real", "complex"))
+        n = rnd.choice((3, 51, 101))
+        plan = np.zeros((H, n), dtype=float if basis == "real" else complex)
+        for h in range(H):
+            for _ in range(rnd.choice((0, 2, n // 2))):
+                j = rnd.randrange(n if basis == "real" else n // 2 + 1)
+                if basis == "real":
+                    plan[h, j] = rnd.uniform(-50, 50)
+                else:
+                    c = complex(rnd.uniform(-9, 9), 0.0 if j == 0 else rnd.uniform(-9, 9))
+                    plan[h, n // 2 + j], plan[h, n // 2 - j] = c, c.conjugate()
+        p = encode(plan, basis, CodecConfig(rnd.choice(("auto", "bitmap")), rnd.choice(("float32", "uniform"))))
+        assert p.horizon == H
+        signed = rnd.random() < 0.5
+        seq, ts, k = rnd.randrange(256), rnd.randrange(2**40), rnd.randrange(2**31)
+        fc = FrameCodec(1, 1, signing_key=KEY if signed else None, timestamp=ts)
+        fc._mav.seq = seq
+        ours = fc.control_frames(k, p)
+        m = pymavlink_state(1, 1, seq, (KEY, 0, ts) if signed else None)
+        count = framing.frag_count_for(p.data_bits, PLAN_CHUNK_BYTES)
+        ref = []
+        for i in range(count):
+            chunk = p.data[i * PLAN_CHUNK_BYTES:(i + 1) * PLAN_CHUNK_BYTES].ljust(PLAN_CHUNK_BYTES, b"\0")
+            ref.append(bytes(m.sparse_plan_encode(k, p.n_coeffs, codec.BASES.index(p.basis),
+                                                  codec.INDEX_CODINGS.index(p.index_coding),
+                                                  codec.VALUE_CODINGS.index(p.value_coding), p.value_bits,
+                                                  p.n_support, p.scale, p.data_bits, i, count, H, chunk).pack(m)))
+            m.seq = (m.seq + 1) % 256
+        assert ours == ref
+        rx = mav.MAVLink(None)
+        if signed:
+            rx.signing.secret_key = KEY
+        for f in ours:
+            msg = rx.parse_char(f)
+            assert msg.get_type() == "SPARSE_PLAN" and msg.horizon == H and msg.k == k
+        x, first = [rnd.gauss(0, 1) for _ in range(rnd.randrange(1, 17))], rnd.randrange(2**31)
+        m = pymavlink_state(2, 1, 0, None)
+        padded = x + [0.0] * (16 - len(x))
+        state = FrameCodec(2, 1).state_frame(k, np.array(x), plan_first=first)
+        assert state == bytes(m.plant_state_encode(k, len(x), padded, first + 1).pack(m))
+        assert mav.MAVLink(None).parse_char(state).plan_first == first + 1
