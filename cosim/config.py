@@ -446,10 +446,6 @@ def _cross_checks(v: dict[str, Any]):
         if v["control.method"] == "l2-truncated":
             raise ConfigError(f"control.horizon = {h} with control.method = 'l2-truncated': a plan is computed by "
                               "l1 (sparse) or l2 (dense); set control.method to one of them or control.horizon = 1")
-        if v["control.delay_compensation"] != "none":
-            raise ConfigError(f"control.horizon = {h} with control.delay_compensation = "
-                              f"{v['control.delay_compensation']!r}: plans are predicted without the delayed maps; "
-                              "set control.horizon = 1 or control.delay_compensation = 'none'")
         if h > 32 or h * n > 4096:
             raise ConfigError(f"control.horizon = {h}: a plan of H·N = {h * n} coefficients is more than this "
                               "controller solves per period (H ≤ 32 and H·N ≤ 4096)")

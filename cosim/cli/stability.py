@@ -95,7 +95,12 @@ def dropout_report(cfg, dropouts: list[int], max_length: int | None, out: Path |
           "every pattern of at most D consecutive losses; ρ̂ = the joint spectral radius of the maps between arrivals")
     rows = []
     for d in dropouts:
-        b = bounds(interval_maps(cfg, d), max_length)
+        try:
+            maps = interval_maps(cfg, d)
+        except ValueError as err:
+            print(f"cosim stability: {err}", file=sys.stderr)
+            return 2
+        b = bounds(maps, max_length)
         rep = replay(cfg, b.lower_product, cycles=12, x0=(1.0,) * len(cfg["plant.x0"]))
         rho_cycle = b.lower ** len(b.lower_product)
         print(f"  D = {d:<3d} {b.lower:.6g} ≤ ρ̂ ≤ {b.upper:.6g}  {b.verdict:15s}  worst cycle {b.pattern()} "

@@ -168,9 +168,6 @@ class Controller:
         self.ppc = None
         if settings.horizon > 1:                      # a plan of H periods per period (cosim.control.ppc)
             from .ppc import PlanController
-            if self.delay is not None:
-                raise ValueError("control.horizon > 1 with control.delay_compensation: plans are predicted "
-                                 "without the delayed maps; set one of them back (horizon 1 or compensation none)")
             self.ppc = PlanController(G, H, np.asarray(real_model.A_T), np.asarray(real_model.Gamma_T), settings,
                                       self.weight, self.rng, self.kind,
                                       solve=native.fista_native if native.available() else None)
@@ -338,7 +335,9 @@ class Controller:
             return self.step(k, x)[None, :]
         ks = k + np.arange(self.ppc.horizon)
         r = self.reference(ks[:, None] * self.period + self.times[None, :]).ravel()
-        plan = self.ppc.plan(x, r)
+        knot = self.delay.knot() if self.delay is not None else 0
+        self.last_delay_knot = knot
+        plan = self.ppc.plan(x, r, knot, self.delay)
         self.last_samples = self.ppc.last_samples
         self.theta_sent = plan[0]
         return np.array([real_to_complex(t) for t in plan]) if self.kind == "complex" else plan

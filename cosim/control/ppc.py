@@ -26,6 +26,15 @@ The problem solved (``PlanController.plan``), with e_j = r_{k+j} − F_j x[k] �
   period (W = diag(ρ_j w)), the baseline.
 * ρ_j = 1 for j < H−1 and ρ_{H−1} = ``control.terminal_weight``: the last period's error counts that much more.
 
+With delay compensation (``control.delay_compensation``, an actuation delay d̂ at knot j > 0,
+``cosim.control.controller.DelayCompensation``): only the plan's first entry is delayed — the later ones play
+from the plant's buffer at their periods' starts — so period 0 of the horizon takes the delayed maps and the
+command that plays before the switch, θ_pre, as a known term: y_0 = H x + G_pre θ_pre + G_d θ_0 and
+x_1 = A_T x + (Γ_T − Γ_d) θ_pre + Γ_d θ_0 (``cosim.model.delay``: G_d, Γ_d switched on at d̂, G_pre = G − G_d);
+θ_pre is the previous plan's entry for this period (the controller assumes its last plan arrived).  Block
+(j, 0) of R becomes H A_T^{j−1} Γ_d and the known term enters the target.  The horizon is the fitted window
+(``control.delay_window`` is the one-period law's).
+
 Where this departs from the papers' discrete-time formulation (x[k+1] = A x[k] + B u[k], a plan of H input
 values, a cost on the predicted states with a terminal weight P on x[k+H] chosen so the value function is a
 Lyapunov function): here a plan entry is a whole period's band-limited input, the cost is each period's
@@ -60,6 +69,23 @@ def stacked_maps(G: np.ndarray, H: np.ndarray, A_T: np.ndarray, Gamma_T: np.ndar
     return R, F
 
 
+def delayed_maps(G_d: np.ndarray, G_pre: np.ndarray, H: np.ndarray, A_T: np.ndarray, Gamma_T: np.ndarray,
+                  Gamma_d: np.ndarray, G: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(R, F, C) of a horizon whose first entry switches in at d̂ (module docstring): the stacked map of Θ, of x[k],
+    and of the known pre-arrival command θ_pre (the outputs are F x + R Θ + C θ_pre)."""
+    R, F = stacked_maps(G, H, A_T, Gamma_T, horizon)
+    N, n = G.shape
+    R[:N, :n] = G_d
+    C = np.zeros((horizon * N, n))
+    C[:N] = G_pre
+    Ap = np.eye(A_T.shape[0])
+    for j in range(1, horizon):                       # θ_0 and θ_pre reach period j through x_1
+        R[j * N:(j + 1) * N, :n] = H @ Ap @ Gamma_d
+        C[j * N:(j + 1) * N] = H @ Ap @ (Gamma_T - Gamma_d)
+        Ap = A_T @ Ap
+    return R, F, C
+
+
 def predicted_states(A_T: np.ndarray, Gamma_T: np.ndarray, x: np.ndarray, plan: np.ndarray) -> np.ndarray:
     """x_0..x_H of a plan (real coordinates, H × n): the period map applied entry by entry."""
     out = [np.asarray(x, dtype=float)]
@@ -89,12 +115,35 @@ class PlanController:
         self.L_bound = lipschitz(self.Rw)
         self.solve = solve if solve is not None else fista    # the C kernel (blocks of groups) or numpy
         self.previous = np.zeros(h * self.n)
+        self._G, self._H, self._A, self._Gamma = G, H, A_T, Gamma_T
+        self._delayed: dict[int, tuple] = {}           # knot → (Rw, Fw, Cw, L_bound, K2) of a delayed first entry
         if settings.method == "l2":
-            self.K2 = np.linalg.solve(settings.mu2 * np.eye(h * self.n) + self.Rw.T @ self.Rw, self.Rw.T)
+            self.K2 = self._l2_gain(self.Rw)
         elif settings.method != "l1":
             raise ValueError(f"control.method = {settings.method!r} with control.horizon = {h}: plans are "
                              "computed by l1 (sparse) or l2 (dense); l2-truncated has no plan form")
         self.last_samples: np.ndarray | None = None
+
+    def _l2_gain(self, Rw: np.ndarray) -> np.ndarray:
+        return np.linalg.solve(self.settings.mu2 * np.eye(self.horizon * self.n) + Rw.T @ Rw, Rw.T)
+
+    def delayed(self, knot: int, delay) -> tuple:
+        """The weighted maps of a first entry switched in at ``knot`` (``delay``: the controller's
+        DelayCompensation, for the delayed maps of its model), cached per knot."""
+        if knot not in self._delayed:
+            d = knot * delay.dac.step
+            G_d = delay.delayed.G_post(delay.times, d, self._G)
+            R, F, C = delayed_maps(G_d, self._G - G_d, self._H, self._A, self._Gamma,
+                                   delay.delayed.Gamma_post(d), self._G, self.horizon)
+            w = self.row_weight[:, None]
+            Rw = R * w
+            self._delayed[knot] = (Rw, F * w, C * w, lipschitz(Rw),
+                                   self._l2_gain(Rw) if self.settings.method == "l2" else None)
+        return self._delayed[knot]
+
+    def pre_arrival(self) -> np.ndarray:
+        """θ_pre of the coming period: the last plan's entry for it (real coordinates)."""
+        return self.previous[self.n:2 * self.n].copy()
 
     def draw(self) -> np.ndarray:
         """The sampled rows of the horizon: K grid points per period, drawn period by period."""
@@ -106,17 +155,23 @@ class PlanController:
             rows.append(j * N + idx)
         return np.concatenate(rows)
 
-    def plan(self, x: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """Θ[k] (H × n, real coordinates) from x[k] and the stacked reference samples r (H·N)."""
+    def plan(self, x: np.ndarray, r: np.ndarray, knot: int = 0, delay=None) -> np.ndarray:
+        """Θ[k] (H × n, real coordinates) from x[k] and the stacked reference samples r (H·N); ``knot`` > 0: its
+        first entry switches in there (``delay``: the DelayCompensation whose maps it uses)."""
         s = self.settings
-        target = self.row_weight * r - self.Fw @ x
+        if knot > 0:
+            Rw, Fw, Cw, L_bound, K2 = self.delayed(knot, delay)
+            target = self.row_weight * r - Fw @ x - Cw @ self.pre_arrival()
+        else:
+            Rw, L_bound, K2 = self.Rw, self.L_bound, getattr(self, "K2", None)
+            target = self.row_weight * r - self.Fw @ x
         if s.method == "l2":
-            theta = self.K2 @ target
+            theta = K2 @ target
         else:
             rows = self.draw()
             self.last_samples = rows
-            Phi = self.Rw[rows]
-            L = lipschitz(Phi) if s.step == "sampled" else self.L_bound
+            Phi = Rw[rows]
+            L = lipschitz(Phi) if s.step == "sampled" else L_bound
             start = None
             if s.start == "warm":
                 start = np.zeros_like(self.previous)

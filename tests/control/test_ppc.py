@@ -214,7 +214,6 @@ def test_a_frame_announcing_an_impossible_horizon_and_a_plan_to_a_one_period_rec
 
 @pytest.mark.parametrize("over, words", [
     ({"control.method": "l2-truncated"}, "l2-truncated"),
-    ({"control.delay_compensation": "fixed"}, "delay_compensation"),
     ({"control.horizon": 50}, "H ≤ 32"),
 ])
 def test_what_a_plan_cannot_be_is_refused_before_any_run(over, words):
@@ -228,3 +227,41 @@ def test_cosim_frame_shows_a_plan_as_sparse_plan(capsys):
     out = capsys.readouterr().out
     assert out.startswith("the plan Θ[5] of H = 3 periods") and "42102 (SPARSE_PLAN)" in out
     assert "horizon              3" in out
+
+
+@pytest.mark.parametrize("method", ["l2", "l1"])
+def test_with_delay_compensation_the_plan_predicts_the_delayed_first_entry(method):
+    """control.delay_compensation = fixed: the plan's first entry switches in at d̂'s knot with the previous plan's
+    entry for this period playing before it, the later entries play from the period starts; the plan's predicted
+    states are the continuous plant's under exactly that (1e-10 relative)."""
+    from cosim.control.ppc import delayed_maps
+    from cosim.plant.interface import DacOutput
+    cfg = exact(3, **{"control.method": method, "control.delay_compensation": "fixed", "control.delay_s": 0.3})
+    setup = prepare(cfg)
+    setup.plant.close()
+    ctrl = Controller(setup.model, setup.settings, setup.reference, 0)
+    ctrl.plan(4, np.array([0.2, 0.1]))
+    pre = ctrl.ppc.pre_arrival()
+    assert np.any(pre)
+    x0 = np.array([0.4, -0.3])
+    rows = np.array([real_coordinates(p, "complex") for p in ctrl.plan(5, x0)])
+    knot = ctrl.last_delay_knot
+    assert knot == int(np.ceil(0.3 / setup.dac.step))
+    got, x = [x0], x0
+    for j, theta in enumerate(rows):
+        u = DacOutput.switched(setup.dac, theta, knot, pre) if j == 0 else DacOutput.of(setup.dac, theta)
+        _, x = simulate(cfg, x, u)
+        got.append(x)
+    real = real_model(setup)
+    A, Gm = np.asarray(real.A_T), np.asarray(real.Gamma_T)
+    d = knot * setup.dac.step
+    Gamma_d = ctrl.delay.delayed.Gamma_post(d)
+    want = [x0, A @ x0 + (Gm - Gamma_d) @ pre + Gamma_d @ rows[0]]
+    for theta in rows[1:]:
+        want.append(A @ want[-1] + Gm @ theta)
+    assert np.max(np.abs(np.array(got) - np.array(want))) <= 1e-10 * max(1.0, np.abs(want).max())
+    t = ctrl.times                                    # and the stacked outputs are those of the delayed maps
+    G_d = ctrl.delay.delayed.G_post(t, d, real.G(t))
+    R, F, C = delayed_maps(G_d, real.G(t) - G_d, real.H(t), A, Gm, Gamma_d, real.G(t), 3)
+    y0 = real.H(t) @ x0 + (real.G(t) - G_d) @ pre + G_d @ rows[0]
+    assert np.allclose((F @ x0 + R @ rows.ravel() + C @ pre)[:t.size], y0, rtol=0, atol=1e-10 * np.abs(y0).max())

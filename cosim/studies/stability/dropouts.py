@@ -47,6 +47,9 @@ def _law(cfg: Config):
     if cfg["control.method"] != "l2":
         raise ValueError(f"control.method = {cfg['control.method']!r}: the dropout bounds are for the linear L2 "
                          "law (control.method = l2); the ℓ1 law is measured by `cosim ppc`")
+    if cfg["control.delay_compensation"] != "none":
+        raise ValueError(f"control.delay_compensation = {cfg['control.delay_compensation']!r}: the dropout bounds "
+                         "assume ideal timing (a plan acts from its period's start); set it to 'none'")
     plant, basis, dac = build_plant_model(cfg)
     ctrl = Controller(PeriodModel(plant, dac), control_settings(cfg), reference_function(cfg), cfg["sim.seed"])
     real = PeriodModel.shared(plant, replace(dac, basis=replace(basis, kind="real")))

@@ -83,3 +83,5 @@ def test_the_command_prints_a_line_per_d_and_writes_the_json(tmp_path, capsys):
     rows = json.loads((tmp_path / "stability_dropouts.json").read_text())["rows"]
     assert [r["max_dropouts"] for r in rows] == [0, 4] and rows[0]["verdict"] == "proven stable"
     assert main(["stability", "--method", "l1", "--max-dropouts", "1"]) == 2
+    assert main(["stability", "--set", "control.delay_compensation=fixed", "--max-dropouts", "1"]) == 2
+    assert "assume ideal timing" in capsys.readouterr().err
