@@ -14,7 +14,12 @@ is lost (``channel.dropout = hold`` once the plan has run out).  Three families:
   threshold of ``THRESHOLDS`` (1e9: send only when the plant's plan has run out), at each loss of
   ``TRIGGER_LOSSES``; its periodic reference is the loss family's cell of the same H and loss;
 
-and **fmu**: a few cells of the other families re-run on the plant FMU (``FMU_CELLS``), the same seeds.
+and **fmu**: a few cells of the other families re-run on the plant FMU (``FMU_CELLS``), the same seeds; and
+**unstable**: the case where the plans matter, the ``unstable`` preset (poles +0.1 and −5: hold alone does not keep
+it), each law of ``UNSTABLE_LAWS`` (ℓ1 at each μ, ``L1_ITERATIONS`` iterations; L2 at the default μ₂) × H ∈
+``HORIZONS`` × Bernoulli p ∈ ``BERNOULLI``, the same seeds: how many runs diverged (verdict ``unstable``: ‖x‖ above
+``sim.divergence_bound``, the run stops there) and the RMS of the others, beside the L2 loop's proven dropout bounds
+(``cosim.studies.stability.dropouts``, computed when the report is rendered: ``proven``).
 
 One CSV row per (cell, seed), ``run_task`` run on the sweep engine's workers (``cosim.sweep.engine``) or
 here; ``render`` writes docs/ppc.md from the rows read back from the CSV (tables and findings, every number
@@ -22,6 +27,7 @@ computed from the rows) and ``plot`` the figures.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 from typing import Any, Callable, Iterable, Sequence
@@ -42,13 +48,20 @@ THRESHOLDS = (0.0, 0.02, 0.05, 0.1, 0.2, 1e9)
 TRIGGER_HORIZONS = (1, 4)
 TRIGGER_LOSSES = (0.0, 0.2)
 FMU_SEEDS = 2
+#: the unstable plant's laws: (control.method, control.mu; None: the default μ₂ of L2)
+UNSTABLE_LAWS = (("l1", 0.0005), ("l1", 0.002), ("l1", 0.008), ("l2", None))
+#: the L2 dropout bounds in the report: H, the most consecutive lost plans D, products up to this length
+BOUND_HORIZONS = (1, 2, 4)
+BOUND_DROPOUTS = (0, 1, 2, 4, 8)
+BOUND_LENGTH = 4
+STABILITY_COMMAND = "cosim stability unstable --set plant.model=exact --horizon H --max-dropouts D"
 #: RMS within this fraction of the periodic loop's counts as "equal RMS" for the event trigger's findings
 EQUAL_RMS = 0.05
 
 
 @dataclass(frozen=True)
 class Task:
-    study: str                    # loss | iterations | trigger | fmu
+    study: str                    # loss | iterations | trigger | fmu | unstable
     method: str                   # l1 | l2
     horizon: int
     iterations: int | None        # ℓ1's FISTA iterations (None for L2)
@@ -58,6 +71,8 @@ class Task:
     seed: int
     plant: str = "exact"
     periods: int = PERIODS
+    preset: str = "paper"         # paper | unstable
+    mu: float | None = None       # ℓ1's control.mu; None: the preset's default
 
 
 @dataclass(frozen=True)
@@ -73,18 +88,27 @@ class Grid:
     seeds: tuple = SEEDS
     fmu_seeds: int = FMU_SEEDS
     fmu_count: int = 5
+    unstable_laws: tuple = UNSTABLE_LAWS
+    unstable_horizons: tuple = HORIZONS
+    unstable_losses: tuple = BERNOULLI
     periods: int = PERIODS
 
 
-#: ``cosim ppc --quick``: two horizons, two Bernoulli losses, one burst length, two seeds, 20 periods
+#: ``cosim ppc --quick``: two horizons, two Bernoulli losses, one burst length, one unstable cell, two seeds,
+#: 20 periods
 QUICK = Grid(horizons=(1, 2), bernoulli=(0.0, 0.3), bursts=(4.0,), few_horizons=(2,), trigger_horizons=(2,),
              thresholds=(0.1, 1e9), trigger_losses=(0.0,), seeds=(1, 2), fmu_seeds=1, fmu_count=2,
-             periods=20)
+             unstable_laws=(("l2", None),), unstable_horizons=(2,), unstable_losses=(0.3,), periods=20)
 
 
 def l1(horizon: int, loss: float, burst: float | None, seed: int, periods: int, study: str = "loss",
        threshold: float | None = None, iterations: int = L1_ITERATIONS) -> Task:
     return Task(study, "l1", horizon, iterations, loss, burst, threshold, seed, periods=periods)
+
+
+def unstable(method: str, mu: float | None, horizon: int, loss: float, seed: int, periods: int) -> Task:
+    return Task("unstable", method, horizon, L1_ITERATIONS if method == "l1" else None, loss, None, None, seed,
+                periods=periods, preset="unstable", mu=mu)
 
 
 def fmu_cells(grid: Grid) -> list[Task]:
@@ -114,13 +138,15 @@ def tasks(grid: Grid = Grid()) -> list[Task]:
             out += [l1(H, p, None, s, P, "iterations", iterations=FEW_ITERATIONS) for p in grid.bernoulli]
         for H in grid.trigger_horizons:
             out += [l1(H, p, None, s, P, "trigger", th) for p in grid.trigger_losses for th in grid.thresholds]
+        out += [unstable(m, mu, H, p, s, P) for m, mu in grid.unstable_laws for H in grid.unstable_horizons
+                for p in grid.unstable_losses]
     return out + fmu_cells(grid)
 
 
 def task_of(row: dict[str, Any]) -> Task:
     """The task a CSV row came from."""
     return Task(row["study"], row["method"], row["horizon"], row["iterations"], row["loss"], row["burst"],
-                row["threshold"], row["seed"], row["plant"], row["periods"])
+                row["threshold"], row["seed"], row["plant"], row["periods"], row["preset"], row["mu"])
 
 
 def burst_chain(loss: float, burst: float) -> tuple[float, float]:
@@ -135,6 +161,8 @@ def overrides(t: Task) -> dict[str, Any]:
                          "control.method": t.method, "control.horizon": t.horizon}
     if t.iterations is not None:
         o["control.iterations"] = t.iterations
+    if t.mu is not None:
+        o["control.mu"] = t.mu
     if t.burst is None:
         o["channel.loss"] = t.loss
     else:
@@ -146,7 +174,7 @@ def overrides(t: Task) -> dict[str, Any]:
 
 def config_of(t: Task):
     from ..config import resolve
-    return resolve("paper", overrides=overrides(t))
+    return resolve(t.preset, overrides=overrides(t))
 
 
 def run_task(t: Task) -> dict[str, Any]:
@@ -163,7 +191,8 @@ def run_task(t: Task) -> dict[str, Any]:
     state = ch.get("state", {}).get("link", {})
     plan, trig = s.get("plan", {}), s.get("trigger", {})
     sent = int(trig.get("periods_sent", res.periods))
-    return {"study": t.study, "method": t.method, "horizon": t.horizon, "iterations": t.iterations,
+    return {"study": t.study, "preset": t.preset, "method": t.method, "horizon": t.horizon,
+            "iterations": t.iterations, "mu": t.mu,
             "channel": "bernoulli" if t.burst is None else "gilbert-elliott", "loss": t.loss, "burst": t.burst,
             "sending": "periodic" if t.threshold is None else "event", "threshold": t.threshold, "plant": t.plant,
             "seed": t.seed, "periods": t.periods, "verdict": res.verdict, "periods_completed": res.periods,
@@ -174,6 +203,7 @@ def run_task(t: Task) -> dict[str, Any]:
             "nonzero_groups": float(ch.get("mean_nonzero_groups", math.nan)),
             "first_applied": first_applied(s),
             "packets_sent": sent, "packets_applied": int(frames.get("periods_by_status", {}).get("applied", 0)),
+            "longest_gap": longest_gap(s),
             "datagrams_sent": int(link.get("sent", 0)), "datagrams_lost": int(link.get("lost", 0)),
             "dropout_periods": int(ch.get("dropout_periods", 0)),
             "buffered_periods": int(plan.get("periods_on_buffered_plan", 0)),
@@ -187,18 +217,32 @@ def first_applied(summary: dict[str, Any]) -> int | None:
     return next((k for k, st in enumerate(status) if st == "applied"), None)
 
 
+def longest_gap(summary: dict[str, Any]) -> int | None:
+    """The most consecutive periods without a plan applied after the first one applied (a run that diverged: up
+    to where it stopped), the D of ``cosim stability --max-dropouts`` the run went through; None: none applied."""
+    status = summary.get("period_columns", {}).get("status", [])
+    first, longest, gap = first_applied(summary), 0, 0
+    if first is None:
+        return None
+    for st in status[first:]:
+        gap = 0 if st == "applied" else gap + 1
+        longest = max(longest, gap)
+    return longest
+
+
 # -- the study on an engine ---------------------------------------------------------------------------------
-COLUMNS = ("study", "method", "horizon", "iterations", "channel", "loss", "burst", "sending", "threshold", "plant",
-           "seed", "periods", "verdict", "periods_completed", "rms", "payload_bits", "wire_bits", "frame_bytes",
-           "nonzero_groups", "first_applied", "packets_sent", "packets_applied", "datagrams_sent", "datagrams_lost",
-           "dropout_periods", "buffered_periods", "exhausted_periods", "state_wire_bits")
-TEXT = ("study", "method", "channel", "sending", "plant", "verdict")
+COLUMNS = ("study", "preset", "method", "horizon", "iterations", "mu", "channel", "loss", "burst", "sending",
+           "threshold", "plant", "seed", "periods", "verdict", "periods_completed", "rms", "payload_bits",
+           "wire_bits", "frame_bytes", "nonzero_groups", "first_applied", "packets_sent", "packets_applied",
+           "longest_gap", "datagrams_sent", "datagrams_lost", "dropout_periods", "buffered_periods",
+           "exhausted_periods", "state_wire_bits")
+TEXT = ("study", "preset", "method", "channel", "sending", "plant", "verdict")
 INTEGERS = ("horizon", "iterations", "seed", "periods", "periods_completed", "first_applied", "packets_sent",
-            "packets_applied", "datagrams_sent", "datagrams_lost", "dropout_periods", "buffered_periods",
-            "exhausted_periods")
-#: what a cell is: every column that is not the seed or a measurement
-KEY = ("study", "method", "horizon", "iterations", "channel", "loss", "burst", "sending", "threshold", "plant",
-       "periods")
+            "packets_applied", "longest_gap", "datagrams_sent", "datagrams_lost", "dropout_periods",
+            "buffered_periods", "exhausted_periods")
+#: what a cell is: every column that is not the seed or a measurement (the plant and the periods last)
+KEY = ("study", "preset", "method", "horizon", "iterations", "mu", "channel", "loss", "burst", "sending",
+       "threshold", "plant", "periods")
 
 
 def cost(t: Task) -> float:
@@ -253,15 +297,25 @@ class View:
         self.trigger_losses = sorted({r["loss"] for r in trig})
         self.thresholds = sorted({r["threshold"] for r in trig})
         self.few = sorted({r["horizon"] for r in rows if r["study"] == "iterations"})
+        uns = [r for r in rows if r["study"] == "unstable"]
+        self.laws = sorted({(r["method"], r["mu"]) for r in uns}, key=lambda law: (law[0], law[1] or 0.0))
+        self.unstable_horizons = sorted({r["horizon"] for r in uns})
+        self.unstable_losses = sorted({r["loss"] for r in uns})
+        self.unstable_seeds = sorted({r["seed"] for r in uns})
 
     def get(self, study: str, method: str, horizon: int, loss: float, burst: float | None = None,
-            threshold: float | None = None, iterations: int | None = None, plant: str = "exact") -> list[dict]:
+            threshold: float | None = None, iterations: int | None = None, plant: str = "exact",
+            preset: str = "paper", mu: float | None = None) -> list[dict]:
         if method == "l1" and iterations is None:
             iterations = L1_ITERATIONS
         channel = "bernoulli" if burst is None else "gilbert-elliott"
         sending = "periodic" if threshold is None else "event"
-        return self.cells.get((study, method, horizon, iterations if method == "l1" else None, channel, loss, burst,
-                               sending, threshold, plant, self.periods), [])
+        return self.cells.get((study, preset, method, horizon, iterations if method == "l1" else None, mu, channel,
+                               loss, burst, sending, threshold, plant, self.periods), [])
+
+    def unstable(self, law: tuple[str, float | None], horizon: int, loss: float) -> list[dict]:
+        """The unstable plant's cell of ``law`` = (method, μ)."""
+        return self.get("unstable", law[0], horizon, loss, preset="unstable", mu=law[1])
 
     def loss_cell(self, method, horizon, loss, burst=None, iterations=None) -> list[dict]:
         return self.get("iterations" if iterations == FEW_ITERATIONS else "loss", method, horizon, loss, burst,
@@ -559,10 +613,169 @@ def finding_fmu(v: View) -> list[str]:
         + (", with the same payload bits" if same else "") + ": the exact path stands for the FMU here."]
 
 
+# -- the unstable plant -------------------------------------------------------------------------------------
+def bounded(cell: Sequence[dict]) -> list[dict]:
+    """The runs that did not diverge (within the periods run)."""
+    return [r for r in cell if r["verdict"] in ("ok", "poor")]
+
+
+def diverged(cell: Sequence[dict]) -> list[dict]:
+    """The runs whose state diverged (verdict ``unstable``: ‖x‖ above ``sim.divergence_bound``; the run stopped)."""
+    return [r for r in cell if r["verdict"] == "unstable"]
+
+
+def at_rest(cell: Sequence[dict]) -> list[dict]:
+    """The bounded runs whose plant applied no plan: it stayed at x = 0, bounded because nothing moved it."""
+    return [r for r in bounded(cell) if r["packets_applied"] == 0]
+
+
+def held(cell: Sequence[dict]) -> int:
+    """How many runs applied a plan and stayed bounded."""
+    return len(bounded(cell)) - len(at_rest(cell))
+
+
+def diverged_text(cell: Sequence[dict]) -> str:
+    rest = len(at_rest(cell))
+    return f"{len(diverged(cell))}" + (f" ({rest} at rest)" if rest else "") if cell else "–"
+
+
+@functools.lru_cache(maxsize=None)
+def unstable_defaults() -> tuple[float, float]:
+    """(the L2 law's μ₂, ``sim.divergence_bound``) of the ``unstable`` preset."""
+    from ..config import resolve
+    cfg = resolve("unstable")
+    return cfg["control.mu2"], cfg["sim.divergence_bound"]
+
+
+def law_label(law: tuple[str, float | None]) -> str:
+    return f"ℓ1 μ = {law[1]:g}" if law[0] == "l1" else f"L2 μ₂ = {unstable_defaults()[0]:g}"
+
+
+@functools.lru_cache(maxsize=None)
+def proven(horizon: int, dropouts: int):
+    """The L2 loop's dropout bounds on the unstable plant (``cosim.studies.stability.dropouts.Bounds``), as
+    ``STABILITY_COMMAND`` computes them, over the products up to length ``BOUND_LENGTH``."""
+    from ..config import resolve
+    from .stability.dropouts import bounds, interval_maps
+    cfg = resolve("unstable", overrides={"plant.model": "exact", "control.method": "l2", "control.horizon": horizon})
+    return bounds(interval_maps(cfg, dropouts), max_length=BOUND_LENGTH)
+
+
+def bound_horizons(v: View) -> list[int]:
+    return [H for H in BOUND_HORIZONS if H in v.unstable_horizons] if ("l2", None) in v.laws else []
+
+
+def stable_up_to(horizon: int) -> int | None:
+    """The largest D of ``BOUND_DROPOUTS`` up to which every D is proven stable (None: not even the first)."""
+    out = None
+    for D in BOUND_DROPOUTS:
+        if proven(horizon, D).verdict != "proven stable":
+            break
+        out = D
+    return out
+
+
+def bounds_text(horizon: int) -> str:
+    verdicts = {D: proven(horizon, D).verdict for D in BOUND_DROPOUTS}
+    up = stable_up_to(horizon)
+    bad = [D for D, x in verdicts.items() if x == "proven unstable"]
+    open_ = [D for D, x in verdicts.items() if x == "not proven"]
+    return (f"H = {horizon}: " + ("proven stable for no D" if up is None else
+                                  "proven stable without loss (D = 0) only" if up == 0 else
+                                  f"proven stable up to D = {up}")
+            + (f", proven unstable from D = {bad[0]}" if bad else "")
+            + (f", not proven at D = {', '.join(map(str, open_))}" if open_ else ""))
+
+
+def finding_unstable(v: View) -> list[str]:
+    lossy = [p for p in v.unstable_losses if p > 0]
+    if not v.laws or not lossy:
+        return []
+    n, hs, h1 = len(v.unstable_seeds), v.unstable_horizons, v.unstable_horizons[0]
+    parts = []
+    for law in v.laws:
+        cell = functools.partial(v.unstable, law)
+        gain = {(p, H): held(cell(H, p)) - held(cell(h1, p)) for p in lossy for H in hs[1:]}
+        total = (f" (over p = {', '.join(f'{p:g}' for p in lossy)}: " + ", ".join(
+            f"{sum(len(diverged(cell(H, p))) for p in lossy)} (H = {H})" for H in hs) + f" of {len(lossy) * n} "
+            "runs diverged)")
+        if not gain:
+            parts.append(f"{law_label(law)}: H = {h1} diverged in " + ", ".join(
+                f"{diverged_text(cell(h1, p))} of {n} (p = {p:g})" for p in lossy))
+        elif max(gain.values()) > 0:
+            p, best = max(gain, key=gain.get)
+            parts.append(f"{law_label(law)}: at p = {p:g}, H = {h1} diverged in {len(diverged(cell(h1, p)))} of {n} "
+                         "seeds, " + ", ".join(f"H = {H} in {diverged_text(cell(H, p))}" for H in hs[1:])
+                         + f"; the bounded runs' mean RMS at H = {best} is {mean(bounded(cell(best, p)), 'rms'):.4g}"
+                         + (f" against {mean(cell(best, 0.0), 'rms'):.4g} at p = 0" if cell(best, 0.0) else "")
+                         + total)
+        else:
+            parts.append(f"{law_label(law)}: no horizon kept more runs bounded with a plan applied than H = {h1} at "
+                         f"any loss; at p = {lossy[-1]:g} H = {h1} diverged in {len(diverged(cell(h1, lossy[-1])))} "
+                         f"of {n}, " + ", ".join(f"H = {H} in {diverged_text(cell(H, lossy[-1]))}" for H in hs[1:])
+                         + total)
+    out = [f"**The unstable plant, where the plans matter** (poles +0.1 and −5; diverged: ‖x‖ above "
+           f"{unstable_defaults()[1]:g}, the run stopped; at rest: the plant applied no plan and never left x = 0): "
+           + "; ".join(parts) + ". Bounded is not tracking: see the bounded runs' RMS below."]
+    l1s = [law for law in v.laws if law[0] == "l1"]
+    if l1s and ("l2", None) in v.laws and 0.0 in v.unstable_losses:
+        dense = {H: mean(v.unstable(("l2", None), H, 0.0), "payload_bits") for H in hs}
+        ratio = {(law, H): mean(v.unstable(law, H, 0.0), "payload_bits") / dense[H] for law in l1s for H in hs}
+        rest = [r for law in v.laws for H in hs for p in v.unstable_losses for r in at_rest(v.unstable(law, H, p))]
+        text = (f"**ℓ1 on the unstable plant at {L1_ITERATIONS} FISTA iterations:** at p = 0 its mean RMS is "
+                + "; ".join(f"μ = {law[1]:g}: " + ", ".join(f"{mean(v.unstable(law, H, 0.0), 'rms'):.4g}" for H in hs)
+                            for law in l1s) + f" (H = {', '.join(map(str, hs))}), L2's " + ", ".join(
+                    f"{mean(v.unstable(('l2', None), H, 0.0), 'rms'):.4g}" for H in hs)
+                + "; its payload per period over the dense L2 plan's is "
+                + "; ".join(f"μ = {law[1]:g}: " + ", ".join(f"{ratio[(law, H)]:.2f}" for H in hs) for law in l1s)
+                + ".")
+        if len(hs) > 1:
+            low = min(ratio[(law, H)] for law in l1s for H in hs[1:])
+            text += (f" At H ≥ {hs[1]} every ℓ1 plan is at least {low:.0%} of the dense plan's bits: FISTA has not "
+                     f"made it sparse in {L1_ITERATIONS} iterations, and it fragments into about as many datagrams."
+                     if low >= 0.5 else "")
+            if rest:
+                still = all(mean(v.unstable(law, H, 0.0), "rms") >= (1 - EQUAL_RMS) * mean(rest, "rms")
+                            for law in l1s for H in hs[1:])
+                text += (f" A run at rest has RMS {mean(rest, 'rms'):.4g} (the reference's own)"
+                         + (f": without loss the ℓ1 plans of H ≥ {hs[1]} track within {EQUAL_RMS:.0%} of that, no "
+                            "better than the plant at rest." if still else "."))
+        out.append(text)
+    hb = bound_horizons(v)
+    if hb:
+        l2 = functools.partial(v.unstable, ("l2", None))
+        p, q0 = lossy[len(lossy) // 2], v.unstable_losses[0]
+        per = {H: mean(l2(H, q0), "datagrams_sent") / mean(l2(H, q0), "packets_sent") for H in hb}
+        groups = []
+        for H in hb:
+            D = stable_up_to(H)
+            runs = [r for q in v.unstable_losses for r in l2(H, q) if r["longest_gap"] is not None]
+            within = [D is not None and r["longest_gap"] <= D for r in runs]
+            groups.append((H, D, [r for r, w in zip(runs, within) if w], [r for r, w in zip(runs, within) if not w]))
+        text = (f"**The L2 runs against the proven bounds:** `{STABILITY_COMMAND}` bounds the L2 loop's joint spectral "
+                "radius over every pattern of at most D consecutive lost plans (the table below, products up to "
+                f"length {BOUND_LENGTH}): " + "; ".join(bounds_text(H) for H in hb) + ". Those are lost plans; here "
+                "loss is per datagram and the L2 plan is " + ", ".join(f"{per[H]:.3g}" for H in hb)
+                + f" datagrams (H = {', '.join(map(str, hb))}), so at p = {p:g} the plant applied "
+                + ", ".join(f"{applied_share(l2(H, p)):.0%}" for H in hb) + " of the plans sent. By each run's longest "
+                "gap after its first plan (`longest_gap`: the most consecutive periods without a plan applied), over "
+                "every loss: " + "; ".join(
+                    f"H = {H}: " + (f"{len(diverged(ins))} of the {len(ins)} runs whose gaps stayed within the proven "
+                                    f"D = {D} diverged, " if D is not None else "")
+                    + f"{len(diverged(outs))} of the {len(outs)} with longer gaps" for H, D, ins, outs in groups)
+                + ".")
+        if any(ins for _, _, ins, _ in groups):
+            text += (" No run within its proven bound diverged." if not any(diverged(ins) for _, _, ins, _ in groups)
+                     else " Some runs within their proven bound diverged: the bounds and the runs disagree.")
+        out.append(text)
+    return out
+
+
 def findings(rows: Sequence[dict[str, Any]]) -> list[str]:
     v = View(rows)
     return [*finding_where_ppc_helps(v), *finding_startup(v), *finding_bits(v), *finding_sparsity_claim(v),
-            *finding_l2(v), *finding_bursts(v), *finding_iterations(v), *finding_trigger(v), *finding_fmu(v)]
+            *finding_l2(v), *finding_bursts(v), *finding_iterations(v), *finding_trigger(v), *finding_fmu(v),
+            *finding_unstable(v)]
 
 
 # -- the report ---------------------------------------------------------------------------------------------
@@ -578,7 +791,8 @@ def render(rows: Sequence[dict[str, Any]], command: str) -> str:
     lines = [
         "# Sparse packetized predictive control under packet loss", "",
         f"Generated by `{command}` from `ppc.csv` (beside this file; `cosim.studies.ppc`). Every cell is the paper's "
-        f"preset on the exact path (the FMU spot checks excepted), {v.periods} periods, {len(v.seeds)} seeds "
+        "preset on the exact path (the FMU spot checks and the unstable plant's section excepted), "
+        f"{v.periods} periods, {len(v.seeds)} seeds "
         "(`sim.seed`: the ℓ1 samples and the link's losses); mean [min, max] over the seeds. Each period the "
         "controller sends one plan of H periods "
         "(`control.horizon`; H = 1 is the paper's loop) as one packet, which the plant buffers and plays on when "
@@ -635,10 +849,48 @@ def render(rows: Sequence[dict[str, Any]], command: str) -> str:
                        ([describe(f), str(f["seed"]), f"{e['rms']:.10g}", f"{f['rms']:.10g}",
                          f"{f['rms'] / e['rms'] - 1:.2g}", f"{e['payload_bits']:.0f} / {f['payload_bits']:.0f}"]
                         for f, e in pairs))
+    lines += render_unstable(v)
     lines += ["", "![RMS against loss and bits against H](ppc.png)"]
     if v.trigger_horizons:
         lines += ["", "![the event trigger against its threshold](ppc_trigger.png)"]
+    if v.laws:
+        lines += ["", "![the unstable plant: runs that diverged against loss](ppc_unstable.png)"]
     return "\n".join(lines) + "\n"
+
+
+def render_unstable(v: View) -> list[str]:
+    """The unstable plant's tables: runs that diverged, the bounded runs' RMS, the L2 loop's proven bounds."""
+    if not v.laws:
+        return []
+    n, heads = len(v.unstable_seeds), [f"p = {p:g}" for p in v.unstable_losses]
+    q0 = v.unstable_losses[0]
+    rows_ = [(law, H) for law in v.laws for H in v.unstable_horizons]
+    lines = ["", f"## Unstable plant: runs that diverged (of {n} seeds)", "",
+             "The `unstable` preset (the paper's loop with poles +0.1 and −5: open-loop unstable) on the exact path, "
+             f"Bernoulli loss per datagram, {v.periods} periods, the same {n} seeds; ℓ1 at {L1_ITERATIONS} FISTA "
+             "iterations and each μ (`control.mu`), L2 at the default μ₂. A run diverged when ‖x‖ exceeded "
+             f"`sim.divergence_bound` = {unstable_defaults()[1]:g} (verdict `unstable`; the run stops there); at rest: "
+             "a run that did not diverge because its plant applied no plan at all and stayed at x = 0. Payload bits "
+             f"and datagrams per plan at p = {q0:g}, mean over the seeds.", ""]
+    lines += table(["law", "H", *heads, f"payload bits (p = {q0:g})", "datagrams per plan"],
+                   ([law_label(law), str(H), *(diverged_text(v.unstable(law, H, p)) for p in v.unstable_losses),
+                     bits_text(c), f"{mean(c, 'datagrams_sent') / mean(c, 'packets_sent'):.3g}"]
+                    for law, H in rows_ for c in [v.unstable(law, H, q0)]))
+    lines += ["", "## Unstable plant: RMS of the runs that did not diverge", "",
+              "Mean [min, max] over the bounded runs of each cell, at rest included (–: every run diverged).", ""]
+    lines += table(["law", "H", *heads], ([law_label(law), str(H), *(rms_text(bounded(v.unstable(law, H, p)))
+                                                                      for p in v.unstable_losses)] for law, H in rows_))
+    hb = bound_horizons(v)
+    if hb:
+        lines += ["", "## The L2 loop's proven dropout bounds (unstable plant)", "",
+                  f"`{STABILITY_COMMAND}`: the joint spectral radius ρ̂ of the L2 loop's maps from one applied plan to "
+                  "the next under every pattern of at most D consecutive lost plans (the plant playing the buffered "
+                  f"plan, then hold), over the products up to length {BOUND_LENGTH} (the command's default goes "
+                  "further and tightens the bounds); computed when this report is rendered.", ""]
+        lines += table(["H", *(f"D = {D}" for D in BOUND_DROPOUTS)],
+                       ([str(H), *(f"{b.verdict} ({b.lower:.3g} ≤ ρ̂ ≤ {b.upper:.3g})"
+                                   for b in (proven(H, D) for D in BOUND_DROPOUTS))] for H in hb))
+    return lines
 
 
 def describe(r: dict[str, Any]) -> str:
@@ -731,6 +983,28 @@ def plot_trigger(rows: Sequence[dict[str, Any]], path):
     return _save(plt, fig, path)
 
 
+def plot_unstable(rows: Sequence[dict[str, Any]], path):
+    """ppc_unstable.png: the share of the seeds that diverged against Bernoulli loss per H, one panel per law
+    (dotted: diverged or at rest)."""
+    from .figures import _plt, _save
+    plt = _plt()
+    v = View(rows)
+    fig, axes = plt.subplots(1, len(v.laws), figsize=(3.6 * len(v.laws) + 1, 4.2), squeeze=False)
+    for ax, law in zip(axes[0], v.laws):
+        for H in v.unstable_horizons:
+            cs = [v.unstable(law, H, p) for p in v.unstable_losses]
+            line, = ax.plot(v.unstable_losses, [len(diverged(c)) / len(c) for c in cs], marker="o", ms=3,
+                            label=f"H = {H}")
+            ax.plot(v.unstable_losses, [(len(diverged(c)) + len(at_rest(c))) / len(c) for c in cs], ":",
+                    color=line.get_color())
+        ax.set(xlabel="Bernoulli loss probability p (per datagram)", ylim=(-0.03, 1.03),
+               title=f"unstable plant, {law_label(law)}")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0][0].set_ylabel("share of the seeds that diverged (dotted: or at rest)")
+    return _save(plt, fig, path)
+
+
 def write_all(rows: Sequence[dict[str, Any]], out, command: str) -> dict[str, Any]:
     from pathlib import Path
     from . import summary_csv
@@ -742,4 +1016,6 @@ def write_all(rows: Sequence[dict[str, Any]], out, command: str) -> dict[str, An
     paths = {"csv": csv_path, "md": md, "png": plot(back, out / "ppc.png")}
     if View(back).trigger_horizons:
         paths["trigger_png"] = plot_trigger(back, out / "ppc_trigger.png")
+    if View(back).laws:
+        paths["unstable_png"] = plot_unstable(back, out / "ppc_unstable.png")
     return paths

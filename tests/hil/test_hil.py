@@ -136,9 +136,11 @@ def test_plans_under_loss_agree_with_single_process_run(tmp_path, trigger):
     """Packetized predictive control (H = 4) on a link that loses 30 % of the datagrams (the forwarder's link
     has the single-process link's seed, so the same datagrams are lost), with periodic and with event-triggered
     sending (a threshold nothing reaches: it sends when the plant's reported plan has run out): the same plans, the same entries played in the periods whose plan was lost, θ, θ̂ and x bit for
-    bit, and the same switch knots — within the tolerance of ``test_agrees_with_single_process_run`` (the
-    2.05-knot delay, 75 ms of wall time per period at time scale 8)."""
-    L, n = 10, 16
+    bit, and the same switch knots, as long as the real latency stays under 0.95 knot on top of the 2.05-knot
+    delay: 0.95 τ / 4 = 150 ms of wall time per period at time scale 4 (twice the margin of
+    ``test_agrees_with_single_process_run``: this one fails at time scale 8 on a loaded suite, a spike of
+    more than 75 ms in one of 16 periods)."""
+    L, n = 10, 12
     tau = T / L
     cfg = cfg_of(**{"sim.periods": n, "sim.steps_per_period": L, "channel.delay_s": 2.05 * tau,
                     "control.horizon": 4, "control.iterations": 50, "channel.loss": 0.3, "sim.seed": 2,
@@ -146,7 +148,7 @@ def test_plans_under_loss_agree_with_single_process_run(tmp_path, trigger):
     ref = run(cfg, keep="traces")
     lost = [k for k, st in enumerate(ref.extra["period_columns"]["status"]) if st not in ("applied", "not_sent")]
     assert lost and any(src is not None and src[1] > 0 for src in ref.plan_source), "seed 2 loses plans"
-    res = run_hil(cfg, tmp_path, settings(cfg, time_scale=8, deadline_s=T / 8), quiet=True,
+    res = run_hil(cfg, tmp_path, settings(cfg, time_scale=4, deadline_s=T / 4), quiet=True,
                   stderr=subprocess.DEVNULL)
     assert_children_gone(tmp_path)
     h = res.extra["hil"]

@@ -1,5 +1,6 @@
 """The PPC study (cosim/studies/ppc.py, `cosim ppc`) and its committed report docs/ppc.md: the report against
-its CSV, three cells recomputed, the FMU spot checks present, a quick study end to end through the command.
+its CSV, three cells recomputed, the FMU spot checks present, one cell of the unstable plant recomputed, a quick
+study end to end through the command.
 
 The recomputed RMS is compared to 1e-7 relative (the CSV keeps 10 digits; another CPU's last digits move a
 run's RMS by ~1e-14), the packet counts exactly."""
@@ -33,9 +34,29 @@ def test_docs_ppc_md_is_what_the_code_renders_from_the_csv():
     assert v.horizons == [1, 2, 4, 8] and v.methods == ["l1", "l2"]
     assert v.bernoulli == list(ppc.BERNOULLI) and v.bursts == list(ppc.BURSTS)
     assert v.thresholds == list(ppc.THRESHOLDS) and v.trigger_horizons == [1, 4]
+    assert v.laws == list(ppc.UNSTABLE_LAWS) and v.unstable_horizons == list(ppc.HORIZONS)
+    assert v.unstable_losses == list(ppc.BERNOULLI) and v.unstable_seeds == list(ppc.SEEDS)
     for key, cell in v.cells.items():                         # every cell's table entry is in the report
-        if key[0] != "fmu":
+        if key[0] == "unstable":
+            assert ppc.rms_text(ppc.bounded(cell)) in text, key
+        elif key[0] != "fmu":
             assert ppc.rms_text(cell) in text, key
+    assert f"## Unstable plant: runs that diverged (of {len(ppc.SEEDS)} seeds)" in text
+    assert ppc.STABILITY_COMMAND in text
+
+
+def test_an_unstable_plant_cell_is_what_the_code_computes():
+    """L2, H = 4, p = 0.3 on the unstable preset, the first two seeds: which runs diverged, the bounded runs' RMS."""
+    rows = [r for r in committed() if r["study"] == "unstable" and r["method"] == "l2" and r["horizon"] == 4
+            and r["loss"] == 0.3 and r["seed"] in ppc.SEEDS[:2]]
+    assert len(rows) == 2 and {r["preset"] for r in rows} == {"unstable"}
+    got = [ppc.run_task(ppc.task_of(r)) for r in rows]
+    assert len(ppc.diverged(got)) == len(ppc.diverged(rows))
+    for g, r in zip(got, rows):
+        for k in ("verdict", "periods_completed", "packets_applied", "longest_gap", "datagrams_lost"):
+            assert g[k] == r[k], k
+        assert g["rms"] == pytest.approx(r["rms"], rel=1e-7)
+    assert ppc.mean(ppc.bounded(got), "rms") == pytest.approx(ppc.mean(ppc.bounded(rows), "rms"), rel=1e-7)
 
 
 @pytest.mark.parametrize("match", [
@@ -74,18 +95,19 @@ def test_a_quick_study_writes_its_files_and_its_findings_follow_from_its_numbers
         assert next(csv.reader(f)) == list(ppc.COLUMNS)
     rows = summary_csv.read(tmp_path / "ppc.csv", ppc.COLUMNS, ppc.TEXT, ppc.INTEGERS)
     assert sorted(map(ppc.task_of, rows), key=repr) == sorted(ppc.tasks(ppc.QUICK), key=repr)
-    for png in ("ppc.png", "ppc_trigger.png"):
+    for png in ("ppc.png", "ppc_trigger.png", "ppc_unstable.png"):
         assert (tmp_path / png).stat().st_size > 20_000
     md = (tmp_path / "ppc.md").read_text()
     assert md == ppc.render(rows, f"cosim ppc --out {tmp_path} --quick")
     v = ppc.View(rows)
     for key, cell in v.cells.items():
         if key[0] != "fmu":
-            assert ppc.rms_text(cell) in md, key
+            assert ppc.rms_text(ppc.bounded(cell) if key[0] == "unstable" else cell) in md, key
+    assert v.laws == [("l2", None)] and "## The L2 loop's proven dropout bounds (unstable plant)" in md
     # the bits finding: H = 2's ℓ1 payload per period against H = 1's, at p = 0
     pay = [ppc.mean(v.loss_cell("l1", H, 0.0), "payload_bits") for H in (1, 2)]
     assert f"{pay[1]:.0f} (H = 2, ×{pay[1] / pay[0]:.2f})" in md
     # the dense plan's payload is H vectors of float32 pairs, whatever the loss
     l2 = [r for r in rows if r["method"] == "l2"]
     assert {r["payload_bits"] / r["horizon"] for r in l2} == {l2[0]["payload_bits"] / l2[0]["horizon"]}
-    assert all(r["verdict"] in ("ok", "poor") for r in rows)
+    assert all(r["verdict"] in ("ok", "poor") for r in rows if r["preset"] == "paper")
