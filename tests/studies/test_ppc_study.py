@@ -46,7 +46,12 @@ def test_docs_ppc_md_is_what_the_code_renders_from_the_csv():
 
 
 def test_an_unstable_plant_cell_is_what_the_code_computes():
-    """L2, H = 4, p = 0.3 on the unstable preset, the first two seeds: which runs diverged, the bounded runs' RMS."""
+    """L2, H = 4, p = 0.3 on the unstable preset, the first two seeds: which runs diverged, the bounded runs' RMS.
+
+    The counts are exact; the RMS to 1e-5 relative, not the paper plant's 1e-7: on the unstable plant a bounded
+    run's state grows to ~1e3 before the plans catch it, and that growth amplifies the BLAS kernel's rounding
+    (measured: 1.7e-7 relative between OpenBLAS's Prescott and Haswell kernels on this cell)."""
+    rel = 1e-5
     rows = [r for r in committed() if r["study"] == "unstable" and r["method"] == "l2" and r["horizon"] == 4
             and r["loss"] == 0.3 and r["seed"] in ppc.SEEDS[:2]]
     assert len(rows) == 2 and {r["preset"] for r in rows} == {"unstable"}
@@ -55,8 +60,8 @@ def test_an_unstable_plant_cell_is_what_the_code_computes():
     for g, r in zip(got, rows):
         for k in ("verdict", "periods_completed", "packets_applied", "longest_gap", "datagrams_lost"):
             assert g[k] == r[k], k
-        assert g["rms"] == pytest.approx(r["rms"], rel=1e-7)
-    assert ppc.mean(ppc.bounded(got), "rms") == pytest.approx(ppc.mean(ppc.bounded(rows), "rms"), rel=1e-7)
+        assert g["rms"] == pytest.approx(r["rms"], rel=rel)
+    assert ppc.mean(ppc.bounded(got), "rms") == pytest.approx(ppc.mean(ppc.bounded(rows), "rms"), rel=rel)
 
 
 @pytest.mark.parametrize("match", [
