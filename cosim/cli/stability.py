@@ -117,27 +117,47 @@ def dropout_report(cfg, dropouts: list[int], max_length: int | None, out: Path |
     return 0
 
 
+def stable_set_words(intervals: list[tuple[int, int]], step: float, L: int, stride: int) -> str:
+    """The stable set as knot intervals and the delays that switch there, rounded towards the stable side."""
+    from ..studies.stability.delay import delay_range
+    scanned = "" if stride == 1 else f" (every {stride}th knot scanned)"
+    if not intervals:
+        return f"unstable at every knot 0–{L}{scanned}"
+    if intervals == [(0, L)]:
+        return f"stable at every knot 0–{L} (every delay up to the whole period){scanned}"
+    parts = []
+    for lo, hi in intervals:
+        d_lo, d_hi = delay_range(lo, hi, step)
+        knots = f"knot {lo}" if lo == hi else f"knots {lo}–{hi}"
+        parts.append(f"{knots} (d = 0)" if hi == 0 else f"{knots} (d ≤ {d_hi:g} s)" if lo == 0 else
+                     f"{knots} ({d_lo:g} ≤ d ≤ {d_hi:g} s)")
+    if len(parts) > 8:                                 # a comb of pockets: its ends, and how many
+        parts = parts[:5] + [f"… {len(parts) - 7} more …"] + parts[-2:]
+    n = sum(hi - lo + 1 for lo, hi in intervals) if stride == 1 else None
+    count = f"{n} of the {L + 1} knots" if n is not None else "the scanned knots"
+    return (f"stable on {count} in {len(intervals)} interval{'s' if len(intervals) > 1 else ''}: " + ", ".join(parts)
+            + f"; unstable on the others{scanned}")
+
+
 def delay_report(cfg, out: Path | None) -> dict:
     """ρ(F(μ₂, d)) of ``cosim.studies.stability.delay``: the curve at control.mu2 and a μ₂ × d grid."""
     import csv
     import numpy as np
     from ..studies.stability.delay import (DelayedL2LoopMap, largest_stable_delay, plot_radius_vs_delay,
-                                           radius_vs_delay)
+                                           radius_vs_delay, stable_intervals)
     loop = DelayedL2LoopMap(cfg)
     L = cfg["sim.steps_per_period"]
-    knots = np.arange(0, L + 1, max(1, L // 1000))          # every knot up to L = 1000 (where the actuator switches)
-    delays = knots * (cfg["sim.period"] / L)
+    stride = max(1, L // 1000)
+    knots = np.arange(0, L + 1, stride)                   # every knot up to L = 1000 (where the actuator switches)
+    step = cfg["sim.period"] / L
+    delays = knots * step
     mu2 = cfg["control.mu2"]
     curves, limits = {}, {}
     for label, comp in (("uncompensated", False), (f"compensated ({cfg['control.delay_window']} window)", True)):
         rho = radius_vs_delay(loop, mu2, knots, comp)
         curves[label], limits[label] = rho, largest_stable_delay(delays, rho)
-        lim = limits[label]
         print(f"delay, {label:34s}: ρ(F) at μ₂ = {mu2:g} from {rho[0]:.4f} (d = 0) to {rho.max():.4f} (max); "
-              + ("unstable already at d = 0" if lim is None else
-                 f"stable at d = 0 only, unstable from {delays[1]:.4g} s (one knot)" if lim == 0.0 else
-                 f"stable for every scanned d ≤ {lim:.4g} s" + (" (the whole period)" if lim >= delays[-1] else
-                                                              f", first unstable at {delays[np.argmax(rho >= 1)]:.4g} s")))
+              + stable_set_words(stable_intervals(knots, rho), step, L, stride))
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         mus = np.logspace(-5, 0, 11)
@@ -152,7 +172,8 @@ def delay_report(cfg, out: Path | None) -> dict:
                                 f"{loop.spectral_radius(m, int(j), True):.6g}"])
         plot_radius_vs_delay(out / "stability_delay.png", delays, curves, mu2)
         print(f"wrote {out / 'stability_delay.csv'}, {out / 'stability_delay.png'}")
-    return {"mu2": mu2, "largest_stable_delay_s": limits}
+    return {"mu2": mu2, "largest_stable_delay_s": limits,
+            "stable_knots": {label: stable_intervals(knots, rho) for label, rho in curves.items()}}
 
 
 def l1_report(cfg, out: Path | None) -> int:

@@ -85,6 +85,34 @@ def largest_stable_delay(delays: np.ndarray, rho: np.ndarray) -> float | None:
     return float(delays[-1] if not first_bad.size else delays[first_bad[0] - 1])
 
 
+def stable_intervals(knots: np.ndarray, rho: np.ndarray) -> list[tuple[int, int]]:
+    """The stable set of a scan as (first knot, last knot) runs of consecutive scanned knots with ρ < 1."""
+    out: list[tuple[int, int]] = []
+    for j, r in zip(knots.tolist(), (rho < 1.0).tolist()):
+        if r and out and out[-1][2]:
+            out[-1] = (out[-1][0], j, True)
+        else:
+            out.append((j, j, r))
+    return [(lo, hi) for lo, hi, ok in out if ok]
+
+
+def delay_range(lo: int, hi: int, step: float) -> tuple[float, float]:
+    """The delays d whose θ̂ switches at a knot in lo..hi (the first knot at or after d,
+    ``cosim.model.delay.switch_knot``): d in (step·(lo − 1), step·hi], and d = 0 for knot 0 — returned as the
+    closed range (low, high) rounded towards the inside: every printed d in it switches at one of those knots."""
+    from ...model.delay import switch_knot
+    digits = max(4, int(np.ceil(-np.log10(step))) + 2)
+    scale = 10.0 ** digits
+    L = hi + 1                                         # any bound ≥ hi: switch_knot clips at it
+    low = 0.0 if lo == 0 else float(np.ceil(step * (lo - 1) * scale) / scale)
+    while lo > 0 and switch_knot(low, step, L) < lo:   # the printed value itself must switch at lo or later
+        low = round(low + 1.0 / scale, digits)
+    high = float(np.floor(step * hi * scale) / scale)
+    while high > 0 and switch_knot(high, step, L) > hi:
+        high = round(high - 1.0 / scale, digits)
+    return low, high
+
+
 def plot_radius_vs_delay(path: Path, delays: np.ndarray, curves: dict[str, np.ndarray], mu2: float) -> None:
     import matplotlib
     matplotlib.use("Agg")

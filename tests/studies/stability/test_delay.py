@@ -76,7 +76,46 @@ def test_cli_reports_the_stable_delay(tmp_path, capsys):
     assert cli(["stability", "--set", "plant.model=exact", "sim.steps_per_period=80", "--delay",
                 "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "delay, uncompensated" in out and "stable for every scanned d ≤" in out
+    assert "delay, uncompensated" in out and "stable at every knot 0–80" in out and "of the 81 knots in" in out
     rows = (tmp_path / "stability_delay.csv").read_text().splitlines()
     assert rows[0] == "mu2,delay_s,rho_uncompensated,rho_compensated" and len(rows) > 100
     assert (tmp_path / "stability_delay.png").stat().st_size > 10_000
+
+
+def test_the_stable_set_is_its_intervals_of_knots():
+    from cosim.studies.stability.delay import stable_intervals
+    knots = np.arange(10)
+    rho = np.array([0.9, 0.95, 1.1, 1.2, 0.99, 1.0, 0.5, 0.6, 0.7, 2.0])
+    assert stable_intervals(knots, rho) == [(0, 1), (4, 4), (6, 8)]
+    assert stable_intervals(knots, np.full(10, 1.5)) == []
+
+
+def test_the_printed_delays_switch_at_the_stable_knots():
+    """Every d in the printed range of knots lo..hi, rounded towards the inside, switches (the first knot at or
+    after d) at a knot in lo..hi — also the printed ends themselves."""
+    import random
+    from cosim.model.delay import switch_knot
+    from cosim.studies.stability.delay import delay_range
+    rnd = random.Random(0)
+    for _ in range(2000):
+        L = rnd.choice((10, 40, 800, 1000, 5000))
+        step = rnd.choice((2 * np.pi, 1.0, 0.1)) / L
+        lo = rnd.randrange(L + 1)
+        hi = rnd.randrange(lo, L + 1)
+        d_lo, d_hi = delay_range(lo, hi, step)
+        for d in (d_lo, d_hi, 0.5 * (d_lo + d_hi)):
+            if lo == 0 and d == 0.0 or d_lo <= d <= d_hi:
+                assert lo <= switch_knot(d, step, L) <= hi, (L, step, lo, hi, d)
+
+
+def test_cosim_stability_delay_names_every_stable_interval(capsys):
+    """The paper's L2 loop at μ₂ = 5e-4 (ρ is at least 4e-4 away from 1 at every knot, so the sets do not
+    depend on the rounding): uncompensated, stable up to knot 722 (d ≤ 5.67057 s — the next knot, 723, is not)
+    and in two pockets; compensated, on 345 of the 801 knots in 103 intervals — not "at d = 0 only"."""
+    from cosim.cli import main
+    assert main(["stability", "--set", "plant.model=exact", "--delay"]) == 0
+    out = capsys.readouterr().out
+    assert ("stable on 733 of the 801 knots in 3 intervals: knots 0–722 (d ≤ 5.67057 s), knots 731–735 "
+            "(5.73341 ≤ d ≤ 5.77267 s), knots 796–800 (6.24392 ≤ d ≤ 6.28318 s); unstable on the others") in out
+    assert "stable on 345 of the 801 knots in 103 intervals: knot 0 (d = 0), knots 3–5 (0.01571 ≤ d ≤ 0.03926 s)" in out
+    assert "d = 0 only" not in out
