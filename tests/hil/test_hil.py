@@ -139,15 +139,17 @@ def test_plans_under_loss_agree_with_single_process_run(tmp_path, trigger):
     bit, and the same switch knots, as long as the real latency stays under 0.95 knot on top of the 2.05-knot
     delay: 0.95 τ / 4 = 150 ms of wall time per period at time scale 4 (twice the margin of
     ``test_agrees_with_single_process_run``: this one fails at time scale 8 on a loaded suite, a spike of
-    more than 75 ms in one of 16 periods)."""
+    more than 75 ms in one of 16 periods).  N = 21 keeps a plan to two datagrams: with the paper's N = 101 a plan
+    is eight, and on a loaded suite the eighth arrived 0.9 s of wall time late once."""
     L, n = 10, 12
     tau = T / L
     cfg = cfg_of(**{"sim.periods": n, "sim.steps_per_period": L, "channel.delay_s": 2.05 * tau,
-                    "control.horizon": 4, "control.iterations": 50, "channel.loss": 0.3, "sim.seed": 2,
+                    "basis.harmonics": 10, "control.samples": 11,        # plans of 2 datagrams, not 8
+                    "control.horizon": 4, "control.iterations": 50, "channel.loss": 0.3, "sim.seed": 1,
                     "channel.trigger": trigger, "channel.trigger_threshold": 1e9})
     ref = run(cfg, keep="traces")
     lost = [k for k, st in enumerate(ref.extra["period_columns"]["status"]) if st not in ("applied", "not_sent")]
-    assert lost and any(src is not None and src[1] > 0 for src in ref.plan_source), "seed 2 loses plans"
+    assert lost and any(src is not None and src[1] > 0 for src in ref.plan_source), "seed 1 loses plans"
     res = run_hil(cfg, tmp_path, settings(cfg, time_scale=4, deadline_s=T / 4), quiet=True,
                   stderr=subprocess.DEVNULL)
     assert_children_gone(tmp_path)
