@@ -424,7 +424,8 @@ def _cross_checks(v: dict[str, Any]):
                           f"(basis.harmonics = {v['basis.harmonics']})")
     if v["sim.steps_per_period"] % 2:
         raise ConfigError(f"sim.steps_per_period = {v['sim.steps_per_period']}: must be even "
-                          "(the period error integral uses Simpson's rule)")
+                          "(the period error integral is Simpson's rule on pairs of steps where u does not jump; "
+                          "cosim.model.metrics)")
     nx = len(v["plant.A"])
     for key in ("plant.b", "plant.c", "plant.x0"):
         if len(v[key]) != nx:

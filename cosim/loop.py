@@ -33,7 +33,7 @@ from .results import KEEP, Result, Timing
 from .plant.errors import FmuError, UnfitModelError
 from .verdict import judge_run
 from .plant.actuator import Actuator
-from .model.metrics import nonzeros, simpson_weights
+from .model.metrics import PeriodError, nonzeros
 
 
 def diverged(k: int, x_next: np.ndarray, e: np.ndarray, bound: float) -> str | None:
@@ -102,7 +102,7 @@ class LoopProcess:
         basis, dac, reference, plant = setup.basis, setup.dac, setup.reference, setup.plant
         controller = self.controller
         L, T = dac.steps_per_period, basis.period
-        weights = simpson_weights(L, dac.step)
+        period_error = PeriodError(dac, setup.model.feedthrough)
         grid = dac.knot_times
         bound = cfg["sim.divergence_bound"]
         count = cfg["metrics.nonzero_count"]
@@ -179,7 +179,7 @@ class LoopProcess:
                 result.nonzeros.append(nonzeros(theta, count))
                 result.groups.append(int(np.count_nonzero(group_sizes(real_coordinates(theta, basis.kind),
                                                                       basis.kind))))
-                self.last_error_sq = float(weights @ (e * e))
+                self.last_error_sq = period_error(e, trace.u, trace.u_left, u.switch)
                 result.error_sq.append(self.last_error_sq)
                 x = x_next
                 self.x = x

@@ -4,7 +4,7 @@ A run that completes is not yet a loop that works.  Two measured facts decide it
 
 * **the open loop**: the same plant node (the same FMU, interface, DAC and steps, or the exact map),
   from the same initial state, driven with u = 0 for the same periods; its error e = y − r has
-  RMS_open (paper eq. for the RMS, Simpson weights).  A loop whose RMS is not clearly below RMS_open
+  RMS_open (paper eq. for the RMS, the loop's own period integral).  A loop whose RMS is not clearly below RMS_open
   (by less than ``CLEARLY``, 10 %) does little more than sending nothing — an output limiter that
   caps y far below r gives 0.987 against 1.0;
 * **the error's trend**: with P ≥ ``MIN_PERIODS`` periods, the mean ‖e_k‖² of the last quarter against
@@ -19,7 +19,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .model.metrics import rms, simpson_weights
+from .model.metrics import PeriodError, rms
 from .plant.interface import DacOutput
 
 #: the loop must bring the RMS below this share of the open loop's to count as controlling
@@ -33,13 +33,14 @@ MIN_PERIODS = 8
 def open_loop(plant, dac, reference: Callable[[np.ndarray], np.ndarray], periods: int) -> list[float]:
     """‖e_k‖² with u = 0 on ``plant`` (a fresh plant node), period by period; stops once not finite."""
     L, T = dac.steps_per_period, dac.basis.period
-    weights = simpson_weights(L, dac.step)
+    period_error = PeriodError(dac)          # u = 0 throughout: no jump, whatever the feedthrough
     zero = DacOutput.of(dac, np.zeros(dac.basis.n_coeffs))
     out: list[float] = []
     with np.errstate(all="ignore"):
         for k in range(periods):
-            e = plant.advance(k, zero).y - reference(k * T + dac.knot_times)
-            out.append(float(weights @ (e * e)))
+            trace = plant.advance(k, zero)
+            e = trace.y - reference(k * T + dac.knot_times)
+            out.append(period_error(e, trace.u, trace.u_left))
             if not np.isfinite(out[-1]):
                 break
     return out

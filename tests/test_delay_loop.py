@@ -98,8 +98,8 @@ def test_fmu_me_ideal_dac_matches_exact_under_delay(rule):
         assert np.max(np.abs(me.traces[k].y - ex.traces[k].y)) < tol * np.max(np.abs(ex.traces[k].y))
         j = round(ex.timing[k][3] / (T / 100))
         assert j == 21                              # 1.3 s = 20.7 τ: the knot after it
-        if k:                                       # the switch is visible in u: it jumps at knot j
-            assert ex.traces[k].u[j] != pytest.approx(ex.traces[k].u[j + 1], abs=1e-3)
+        if k:                                       # the switch is visible in u: its two limits at knot j
+            assert ex.traces[k].u_left[j] != pytest.approx(ex.traces[k].u[j], abs=1e-3)
 
 
 # -- the controller's delayed model ------------------------------------------------------------------------
@@ -176,6 +176,7 @@ def test_recording_marks_the_delayed_switches(tmp_path):
         rec.finish(res, ch)
     rb = read_back(tmp_path / "run.rrd")
     assert rb["entities"]["signals/switch"]["rows"] == 6
+    assert rb["entities"]["signals/u_left"]["rows"] == 6      # FOH: u jumps at the switch knot only
     assert rb["entities"]["metrics/actuation_delay_s"]["rows"] == 6
 
 

@@ -164,3 +164,14 @@ def test_the_fleet_example_prints_what_the_readme_shows(tmp_path):
     for f in queued:      # the frame just before it on the line is its loop's, sent at the same instant
         before = frames[int(f["frame"]) - 1]
         assert f["direction"] == "control" and (before["loop"], before["sent_s"]) == (f["loop"], f["sent_s"])
+
+
+def test_what_a_kept_trace_costs_is_measured():
+    """keep="traces": the arrays of one period's PeriodTrace, counted from a run (not a guess)."""
+    from cosim.config import resolve
+    from cosim.loop import run
+    res = run(resolve("paper", overrides={"plant.model": "exact", "sim.periods": 3}), keep="traces")
+    tr = res.traces[-1]
+    kept = sum(a.nbytes for a in (tr.y, tr.u, tr.u_left, tr.y_extra) if a is not None)
+    L = res.config["sim.steps_per_period"]
+    says(f"({kept / 1000:.1f} KB of arrays per period at L = {L}: y, u and u's left limits, {L + 1} doubles each)")

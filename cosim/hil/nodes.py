@@ -72,7 +72,7 @@ from ..control.controller import Controller, group_sizes
 from ..loop import diverged
 from ..model.basis import real_coordinates
 from ..model.lti import PeriodModel
-from ..model.metrics import nonzeros, simpson_weights
+from ..model.metrics import PeriodError, nonzeros
 from ..plant.errors import FmuError
 from ..plant.actuator import Actuator
 from ..network.settings import CONTROLLER_ID, SENSOR_ID, codec_config
@@ -123,6 +123,7 @@ class PlantNode:
         self.records, self.mirror, self.peer_lost_periods = records, mirror, peer_lost_periods
         self.time_scale = float(time_scale)
         plant_ss, self.basis, self.dac = build_plant_model(cfg)
+        self.feedthrough = plant_ss.d       # the period error's jump of y at a jump of u (the loop's model's d)
         self.T = self.basis.period
         self.Tw = self.T / self.time_scale
         deadline_s = self.T if cfg["channel.deadline_s"] is None else cfg["channel.deadline_s"]
@@ -186,7 +187,7 @@ class PlantNode:
     def run(self) -> str:
         cfg, T, Tw, s = self.cfg, self.T, self.Tw, self.time_scale
         L = self.dac.steps_per_period
-        weights = simpson_weights(L, self.dac.step)
+        period_error = PeriodError(self.dac, self.feedthrough)
         grid = self.dac.knot_times
         bound = cfg["sim.divergence_bound"]
         verdict, message = "ok", ""
@@ -259,7 +260,8 @@ class PlantNode:
                         slack_s=None if t_done is None else deadline - t_done, advance_s=advance_s,
                         peer_lost=peer_lost, x=vec(x), x_next=vec(x_next), theta_hat=vec(applied),
                         arrival_s=arrival_s, actuation_delay_s=self.actuator.actuation_delay_s,
-                        error_sq=float(weights @ (e * e)), y=trace.y.tolist(), u=trace.u.tolist(),
+                        error_sq=period_error(e, trace.u, trace.u_left, dac_output.switch), y=trace.y.tolist(),
+                        u=trace.u.tolist(), u_left=trace.u_left.tolist(),
                         **({"plan_first": None if src is None else src[0], "plan_entry": None if src is None
                             else src[1]} if self.planned else {}))
                     x = x_next

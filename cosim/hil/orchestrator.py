@@ -328,7 +328,7 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
         res.theta_hat.append(unvec(p["theta_hat"]))
         res.x.append(unvec(p["x"]))
         res.error_sq.append(p["error_sq"])
-        res.traces.append(PeriodTrace(y=np.array(p["y"]), u=np.array(p["u"])))
+        res.traces.append(PeriodTrace(y=np.array(p["y"]), u=np.array(p["u"]), u_left=np.array(p["u_left"])))
         if "plan_entry" in p:                          # plans or event triggering: what played (cosim.loop)
             res.plan_source.append(None if p["plan_first"] is None else (p["plan_first"], p["plan_entry"]))
         if c is not None and "trigger" in c:

@@ -102,6 +102,11 @@ class PeriodModel:
         self._memo: dict[tuple, np.ndarray] = {}
         self.delayed = None         # its DelayedPeriodModel, kept with it by ``cosim.model.delay.delayed_of``
 
+    @property
+    def feedthrough(self) -> float:
+        """d: how much a jump of u moves y at once (``cosim.model.metrics.PeriodError``)."""
+        return self.plant.d
+
     @classmethod
     def shared(cls, plant: StateSpace, dac: Dac) -> "PeriodModel":
         """The process's model of (plant, DAC), made on first use."""

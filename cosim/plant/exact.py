@@ -47,7 +47,8 @@ class ExactPlant:
             y_post, x_post = self.delayed.post_on_knots(u.switch, theta - pre, self.G_grid)
             y = self.H_grid @ self.x + self.G_grid @ pre + y_post
             self.x = self.A_T @ self.x + self.Gamma_T @ pre + x_post
-        return PeriodTrace(y=y, u=u.input_at(u.dac.knot_times))
+        u_right, u_left = u.knot_limits()
+        return PeriodTrace(y=y, u=u_right, u_left=u_left)
 
     def close(self):
         pass

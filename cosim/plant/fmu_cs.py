@@ -20,7 +20,7 @@ def advance_cs(plant, k: int, u: DacOutput, extra_times) -> PeriodTrace:
     ``extra_times`` relative to the period start, splitting steps if the FMU can vary its step)."""
     L, tau = u.dac.steps_per_period, u.dac.step
     foh = u.dac.kind == "foh"
-    u_grid = np.append(u.values, u.values[-1] + u.slopes[-1] * tau)
+    u_right, u_left = u.knot_limits()
     splits: dict[int, list[tuple[float, int]]] = {}
     on_grid: list[tuple[int, int]] = []
     if extra_times is not None:
@@ -45,7 +45,7 @@ def advance_cs(plant, k: int, u: DacOutput, extra_times) -> PeriodTrace:
                            hint=f"at communication step {e.step} of {L} (t = {(k * L + e.step) * tau:.6g})") from None
         for j, i in on_grid:
             y_extra[j] = y[i]
-        return PeriodTrace(y=y, u=u_grid, y_extra=None if extra_times is None else y_extra)
+        return PeriodTrace(y=y, u=u_right, u_left=u_left, y_extra=None if extra_times is None else y_extra)
     y = np.empty(L + 1)
     ub, yb = plant.u_buf, plant.y_buf
     values, slopes = u.values.tolist(), u.slopes.tolist()
@@ -78,4 +78,4 @@ def advance_cs(plant, k: int, u: DacOutput, extra_times) -> PeriodTrace:
         y[i + 1] = yb[0]
     for j, i in on_grid:
         y_extra[j] = y[i]
-    return PeriodTrace(y=y, u=u_grid, y_extra=None if extra_times is None else y_extra)
+    return PeriodTrace(y=y, u=u_right, u_left=u_left, y_extra=None if extra_times is None else y_extra)

@@ -266,4 +266,5 @@ def advance_me(plant, k: int, u: DacOutput, extra_times) -> PeriodTrace:
     y_extra = None
     if extra_times is not None:
         y_extra = y_all[np.searchsorted(rel, np.clip(np.asarray(extra_times, dtype=float), 0.0, T))]
-    return PeriodTrace(y=y_all[grid_idx], u=u.input_at(np.arange(L + 1) * tau), y_extra=y_extra)
+    u_right, u_left = u.knot_limits()
+    return PeriodTrace(y=y_all[grid_idx], u=u_right, u_left=u_left, y_extra=y_extra)

@@ -73,6 +73,12 @@ class IdentifiedModel:
         self.A_T, self.Gamma_T = A_T, Gamma_T
         self.report = report
 
+    @property
+    def feedthrough(self) -> float:
+        """d̂ = y(0⁺)/u(0⁺) from zero state under the constant probe θ = e₀ (u = 1/√T): G's row at t = 0,
+        column 0, times √T — exact for a linear plant (``cosim.model.metrics.PeriodError``)."""
+        return float(self.G(np.zeros(1))[0, 0] * np.sqrt(self.basis.period))
+
     def real_coordinates(self) -> "IdentifiedModel":
         """The model in real cos/sin coordinates (already so)."""
         return self

@@ -60,6 +60,32 @@ class DacOutput:
         pre, t_switch = self.dac.evaluator(self.pre_real), self.switch_time
         return lambda t: pre(t) if t <= t_switch else post(t)
 
+    def knot_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(u(iτ⁺), u(iτ⁻)) on the knots i = 0..L: the one convention of ``PeriodTrace.u`` and ``u_left``.
+
+        Right limits: the value each step starts from (the value a Co-Simulation FMU is set to at t_i), and at
+        i = L, which starts no step of this period, u(T⁻).  Left limits: the value each step ends on, and at
+        i = 0, which ends no step of this period, u(0⁺).  They differ where the DAC jumps: at the switch knot
+        (θ̂[k] replaces the pre-arrival command) and, for a ZOH DAC, at every knot whose held value changes.
+        """
+        L, j = self.dac.steps_per_period, self.switch
+        if self.dac.kind == "ideal":
+            left = self.input_at(self.dac.knot_times)
+            right = left.copy()
+            if 0 < j < L:                             # θ̂ from knot j on: its value there, not the command before
+                right[j] = self.dac.input_at(self.theta_real, self.dac.knot_times[j:j + 1])[0]
+            return right, left
+        end = self.values[-1] + self.slopes[-1] * self.dac.step            # u(T⁻)
+        right = np.append(self.values, end)
+        if self.dac.kind == "zoh":
+            left = np.concatenate(([self.values[0]], self.values))
+            left[-1] = end
+        else:                                          # FOH is continuous but at the switch: the same values
+            left = right.copy()
+            if 0 < j < L:
+                left[j] = self.values[j - 1] + self.slopes[j - 1] * self.dac.step
+        return right, left
+
     def input_at(self, t: np.ndarray) -> np.ndarray:
         """u at times t ∈ [0, T] of the period (left limits at knots, see ``Dac.segment_of``)."""
         t = np.asarray(t, dtype=float)
@@ -74,11 +100,15 @@ class DacOutput:
 
 @dataclass
 class PeriodTrace:
-    """y and u on the communication grid of one period, i = 0..L (u at i = L is the left limit).
+    """y and u on the communication grid of one period, i = 0..L, the same on every plant path.
 
+    ``y``: y(0⁺) at i = 0, then y(iτ⁻), the value at the end of each step (what a Co-Simulation FMU reports
+    after doStep).  ``u``: the right limits u(iτ⁺), i < L, and u(T⁻) at i = L; ``u_left``: the left limits
+    u(iτ⁻), i ≥ 1, and u(0⁺) at i = 0 (``DacOutput.knot_limits``; they differ only where the DAC jumps).
     ``y_extra``: y at the ``extra_times`` asked of ``advance`` (None otherwise).
     """
 
     y: np.ndarray
     u: np.ndarray
+    u_left: np.ndarray | None = None
     y_extra: np.ndarray | None = None

@@ -30,7 +30,7 @@ def blueprint(period: float = 2 * math.pi, window_periods: float = 3.0) -> rrb.B
 
     signals = rrb.Vertical(
         ts("y and r (× link events)", ["/signals/y", "/signals/r", "/signals/events"], window),
-        ts("u (DAC output; ◆ θ̂[k] takes over)", ["/signals/u", "/signals/switch"], window),
+        ts("u (DAC output; ◆ θ̂[k] takes over)", ["/signals/u", "/signals/u_left", "/signals/switch"], window),
         ts("e = y − r", ["/signals/e"], window),
         row_shares=[2, 1, 1],
     )

@@ -128,7 +128,7 @@ class Recorder:
         self._finished = False
         self._buf: dict[str, list[tuple[int, float]]] = {}
         self._metrics: list[tuple] = []                       # (k, ‖θ‖₀, groups, ‖e‖², µs, d_k) per period
-        self._sig: list[tuple[np.ndarray, ...]] = []          # (t, y, u) per buffered period
+        self._sig: list[tuple[np.ndarray, ...]] = []          # (t, y, u, t_left, u_left) per buffered period
         self._bars_k: list[int] = []
         self._bars_rows: dict[str, list[np.ndarray]] = {"theta": [], "theta_hat": []}
         self._y0: list[float] = []        # y(kT) per period: where a link event's marker sits
@@ -161,8 +161,8 @@ class Recorder:
 
     def _send_buffer(self) -> None:
         if self._sig:
-            t, y, u = (np.concatenate([p[j] for p in self._sig]) for j in range(3))
-            self.sink.signals(t, y, self.reference(t), u)
+            t, y, u, tl, ul = (np.concatenate([p[j] for p in self._sig]) for j in range(5))
+            self.sink.signals(t, y, self.reference(t), u, left=(tl, ul))
             self._sig = []
         if self._bars_k:
             ks = np.array(self._bars_k, dtype=np.int64)
@@ -202,8 +202,14 @@ class Recorder:
             self.channel = channel
         theta, theta_hat, trace = result.vectors(k)
         y = np.asarray(trace.y, dtype=float)
-        self._sig.append((k * self.T + self._t_offsets, y[self.signal_idx],
-                          np.asarray(trace.u, dtype=float)[self.signal_idx]))
+        u = np.asarray(trace.u, dtype=float)
+        u_left = u if trace.u_left is None else np.asarray(trace.u_left, dtype=float)
+        delay = result.timing[k].actuation_delay_s if k < len(result.timing) else None
+        jumps = self.signal_idx[u_left[self.signal_idx] != u[self.signal_idx]]
+        if delay is not None and delay > 0:          # the switch knot, sampled or not
+            jumps = np.union1d(jumps, [min(int(round(delay / (self.T / self.L))), self.L)])
+        self._sig.append((k * self.T + self._t_offsets, y[self.signal_idx], u[self.signal_idx],
+                          k * self.T + jumps * (self.T / self.L), u_left[jumps]))
         while len(self._y0) <= k:
             self._y0.append(0.0)
         self._y0[k] = float(y[0])
@@ -211,7 +217,6 @@ class Recorder:
         self._bars_rows["theta"].append(self._bars(theta))
         self._bars_rows["theta_hat"].append(self._bars(theta_hat))
         us = result.controller_us[k] if k < len(result.controller_us) else math.nan
-        delay = result.timing[k].actuation_delay_s if k < len(result.timing) else None
         self._metrics.append((k, result.nonzeros[k], result.groups[k], result.error_sq[k], us,
                               math.nan if delay is None else delay))
         if delay is not None and delay > 0:
@@ -268,7 +273,7 @@ class Recorder:
         j = int(round(delay / (self.T / self.L)))
         self.sink.text("link/events", k, f"period k={k}: θ̂[{k}] took over at kT + {delay:.6g} s (knot {j} of "
                                          f"{self.L}); the previous command played before", "DEBUG")
-        self.sink.point("signals/switch", k, float(trace.u[min(j + 1, self.L)]), t_s=k * self.T + delay)
+        self.sink.point("signals/switch", k, float(trace.u[min(j, self.L)]), t_s=k * self.T + delay)
 
     def _event(self, result: Any, k: int, text: str, level: str) -> None:
         self.sink.text("link/events", k, text, level)

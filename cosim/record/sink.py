@@ -91,6 +91,8 @@ class RerunSink:
             proto = rr.BarChart(np.zeros(abscissa.size), abscissa=abscissa, color=COLORS[name])
             log(f"coefficients/{name}", [b for b in proto.as_component_batches()
                                          if not str(b.component_descriptor()).endswith(":values")], static=True)
+        log("signals/u_left", rr.SeriesPoints(colors=COLORS["u"], names="u left limit (where the DAC jumps)",
+                                              markers="circle", marker_sizes=3.0), static=True)
         log("signals/switch", rr.SeriesPoints(colors=COLORS["switch"], names="θ̂[k] takes over",
                                               markers="diamond", marker_sizes=8.0), static=True)
         log("signals/events", rr.SeriesPoints(colors=COLORS["events"], names="link event",
@@ -142,12 +144,20 @@ class RerunSink:
         return [rr.TimeColumn("period", sequence=ks), rr.TimeColumn("sim_time", duration=phase + ks * T)]
 
     # -- batches (``scope``: a fleet's loop, see the module docstring; times are the loop's own)
-    def signals(self, t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray, scope: str = "") -> None:
-        """y, r and u at the times t (s), and e = y − r."""
-        idx = [rr.TimeColumn("sim_time", duration=self._scopes[scope][1] + np.asarray(t, dtype=np.float64))]
-        for name, v in (("y", y), ("r", r), ("u", u), ("e", y - r)):
-            self.rec.send_columns(self._in(scope, f"signals/{name}"), indexes=idx,
-                                  columns=rr.Scalars.columns(scalars=v), strict=self.strict or None)
+    def signals(self, t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray, scope: str = "",
+                left: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """y, r and u (its right limits) at the times t (s), and e = y − r; ``left``: (times, u's left limits)
+        where they differ from u (``PeriodTrace``)."""
+        phase = self._scopes[scope][1]
+        idx = [rr.TimeColumn("sim_time", duration=phase + np.asarray(t, dtype=np.float64))]
+        series = [("y", idx, y), ("r", idx, r), ("u", idx, u), ("e", idx, y - r)]
+        if left is not None and len(left[0]):
+            series.append(("u_left", [rr.TimeColumn("sim_time", duration=phase + np.asarray(left[0], np.float64))],
+                           left[1]))
+        for name, index, v in series:
+            self.rec.send_columns(self._in(scope, f"signals/{name}"), indexes=index,
+                                  columns=rr.Scalars.columns(scalars=np.asarray(v, dtype=np.float64)),
+                                  strict=self.strict or None)
 
     def scalars(self, path: str, ks: np.ndarray, values: np.ndarray, scope: str = "") -> None:
         """One value per period k on ``path`` (timelines period and sim_time = kT)."""
