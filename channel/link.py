@@ -173,16 +173,26 @@ class _Event:
         self.held = held
 
 
+def same_instant(t: float) -> float:
+    """How far apart two times may be and still be one instant: 1e-12 relative (at least 1e-12 s).  Times
+    here are sums of floats — kT + T and (k+1)T differ by an ulp — so a deadline kT + T holds a frame sent at
+    kT with a delay of T whichever way the sums round (``cosim.network.channel``), and a send at (k+1)T is
+    not "before" a horizon that rounding put an ulp later."""
+    return 1e-12 * max(1.0, abs(t))
+
+
+
 def checked_send_time(t: float, last_send: float, horizon: float, who: str) -> float:
     """``t`` as a float, or ValueError: a send time is finite, not before the previous send (``who`` must
     send in time order) and not before the ``deliver_until`` horizon, so that nothing arrives in a past
-    that was already reported."""
+    that was already reported — up to rounding: a time within twice ``same_instant`` of the horizon is at it
+    (what it sends arrives no earlier than the deliveries already reported, as far as times can tell)."""
     t = float(t)
     if not math.isfinite(t):
         raise ValueError(f"send time must be finite, got {t!r}")
     if t < last_send:
         raise ValueError(f"send time {t!r} is before the previous send at {last_send!r}: {who} in time order")
-    if t < horizon:
+    if t < horizon - 2.0 * same_instant(horizon):
         raise ValueError(f"send time {t!r} is before deliver_until's horizon {horizon!r}: "
                          "send everything due at a time before asking for deliveries past it")
     return t

@@ -198,3 +198,17 @@ def test_a_slow_link_costs_tracking_and_compensation_wins_where_the_study_shows_
 def test_hil_refuses_measured_compensation(tmp_path, capsys):
     assert cli(["hil", "--set", "control.delay_compensation=measured", "--out", str(tmp_path / "h")]) == 2
     assert "control.delay_compensation" in capsys.readouterr().err and not (tmp_path / "h").exists()
+
+
+@pytest.mark.parametrize("extra,lost", [(0.0, 0), (1e-6, 101)])
+def test_a_delay_of_one_period_arrives_at_the_last_knot_in_every_period(extra, lost):
+    """d = T: θ̂[k] arrives at kT + T, the deadline, whichever way the float sums kT + T and (k+1)T round
+    (before: 7 of these 101 periods, 35 of the study's 505, counted lost); d = T + 1 µs is late every time."""
+    from cosim.assemble import make_channel
+    cfg = resolve(overrides={"plant.model": "exact", "channel.delay_s": T + extra, "channel.value_coding": "float32"})
+    ch = make_channel(cfg)
+    res = run(cfg, channel=ch)
+    assert sum(t.actuation_delay_s is None for t in res.timing) == lost
+    assert sum(p.status != "applied" for p in ch.periods) == lost
+    if not lost:
+        assert {round(t.actuation_delay_s / (T / 800)) for t in res.timing} == {800}

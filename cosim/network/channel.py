@@ -52,7 +52,7 @@ import numpy as np
 
 from channel.codec import CodecConfig, EncodedPacket, empty_packet_bits, encode, index_space
 from channel.framing import FrameCodec
-from channel.link import Link, LinkConfig
+from channel.link import Link, LinkConfig, same_instant
 from channel.receive import Expected, Receiver
 
 from .accounting import FATES, FrameRecord, PeriodRecord
@@ -175,9 +175,12 @@ class NetworkChannel:
         return self.transfer_collect(k)
 
     def transfer_deadline(self, k: int) -> float:
-        """When period k's θ̂ is decided: kT + deadline_s (min(): with deadline_s = T the horizon must not
-        pass the next send time (k+1)T by rounding)."""
-        return min(k * self.period_s + self.deadline_s, (k + 1) * self.period_s)
+        """When period k's θ̂ is decided: kT + deadline_s, up to rounding (``channel.link.same_instant``), so a
+        frame sent at kT with a delay of deadline_s is on time whichever way the sums of floats round (it
+        switches at knot L).  Before, the horizon was min(kT + deadline_s, (k+1)T), which rounding put an ulp
+        before such an arrival in 35 of 505 periods at a fixed delay of T."""
+        t = k * self.period_s + self.deadline_s
+        return t + same_instant(t)
 
     def transfer_send(self, k: int, theta: np.ndarray, send_s: float = 0.0) -> None:
         """The first half of ``transfer``: θ[k]'s frames handed to the link at kT + ``send_s``."""
@@ -289,7 +292,9 @@ class NetworkChannel:
         return self.sense_collect(k, self.sense_deadline(k))
 
     def sense_deadline(self, k: int) -> float:
-        return min(k * self.period_s + self.state_deadline_s, (k + 1) * self.period_s)
+        """kT + state_deadline_s, up to rounding (as ``transfer_deadline``)."""
+        t = k * self.period_s + self.state_deadline_s
+        return t + same_instant(t)
 
     def sense_send(self, k: int, x: np.ndarray, plan_first: int | None = None) -> None:
         """The first half of ``sense``: x[k]'s frame handed to the state link at kT (with ``plan_first``, the

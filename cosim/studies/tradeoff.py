@@ -152,9 +152,13 @@ def headline(f: dict[str, Any]) -> list[str]:
            + ", ".join(f"{k} for μ = {_g(mu)}" for mu, k in knees.items())
            + ": below it the quantiser's error, not the sparsity, sets the RMS."]
     if paper and paper["rms"] > best["rms"]:
+        cheapest = min((c for c in front if c["rms"] < paper["rms"]), key=lambda c: c["payload_bits"])
+        share = lambda c: f"{c['payload_bits'] / paper['payload_bits']:.1%}"     # noqa: E731
         out.insert(1, f"- **Against the paper's packets** (ℓ1 with float32 values, no budget): their best is "
-                      f"{describe(paper)}, RMS {_pm(paper)} at {paper['payload_bits']:.1f} bits; the front reaches a "
-                      f"lower RMS with {best['payload_bits'] / paper['payload_bits']:.0%} of those bits.")
+                      f"{describe(paper)}, RMS {_pm(paper)} at {paper['payload_bits']:.1f} bits. The front beats it "
+                      f"from {cheapest['payload_bits']:.1f} bits on, {share(cheapest)} of those bits "
+                      f"({describe(cheapest)}, RMS {_pm(cheapest)}); its best tracking takes {share(best)} "
+                      f"({best['payload_bits']:.1f} bits, RMS {_pm(best)}).")
     if ratios and trunc and dense:
         out.insert(2, f"- **Against the baselines:** at every budget where a baseline fits, the best ℓ1 configuration's "
                       f"RMS is {min(ratios):.2f}–{max(ratios):.2f}× lower. The best truncated L2 is {describe(trunc)} "

@@ -87,3 +87,14 @@ def test_from_sweeps_to_the_report(tmp_path):
     text = paths["report"].read_text()
     assert "## Findings" in text and "L2 truncated" in text and "(not run: --no-fmu)" in text
     assert len(read_summary(paths["summary"])) == 12
+
+
+def test_the_paper_comparison_names_the_cheapest_point_that_beats_it():
+    """Not only the front's best (45 % of the paper's bits) but the first that beats the paper (31 bits, 18.5 %)."""
+    configs = read_summary(ROOT / "docs" / "tradeoff" / "summary.csv")
+    paper = min((c for c in configs if c["family"] == "ℓ1 float32" and c["channel.budget_bits"] is None
+                 and c["completed"] == c["seeds"]), key=lambda c: c["rms"])
+    cheapest = min((c for c in pareto(configs) if c["rms"] < paper["rms"]), key=lambda c: c["payload_bits"])
+    text = (ROOT / "docs" / "tradeoff.md").read_text()
+    assert f"at {paper['payload_bits']:.1f} bits. The front beats it from {cheapest['payload_bits']:.1f} bits on, " \
+           f"{cheapest['payload_bits'] / paper['payload_bits']:.1%} of those bits" in text
