@@ -175,3 +175,26 @@ def test_what_a_kept_trace_costs_is_measured():
     kept = sum(a.nbytes for a in (tr.y, tr.u, tr.u_left, tr.y_extra) if a is not None)
     L = res.config["sim.steps_per_period"]
     says(f"({kept / 1000:.1f} KB of arrays per period at L = {L}: y, u and u's left limits, {L + 1} doubles each)")
+
+
+def test_the_mavlogdump_lines_are_what_it_prints(tmp_path):
+    """README's mavlogdump block: pymavlink's mavlogdump.py on `cosim run --set sim.periods=3 --capture`."""
+    import subprocess
+    import sys
+
+    from channel.dialect.tools import install
+    from cosim.cli import main
+    install()
+    cap = tmp_path / "capture"
+    assert main(["run", "--set", "sim.periods=3", "--no-rerun", "--quiet", "--out", str(tmp_path / "run"),
+                 "--capture", str(cap)]) == 0
+    script = Path(sys.executable).parent / "mavlogdump.py"
+    got = subprocess.run([sys.executable, str(script), "--dialect", "cosim_ncs", "--types",
+                          "SPARSE_CONTROL,PLANT_STATE", str(cap / "control_sent.tlog")],
+                         capture_output=True, text=True, check=True).stdout.splitlines()
+    text = (ROOT / "README.md").read_text()
+    block = text.split("The second command prints, per frame (cut here after the first fields):\n\n```\n", 1)[1]
+    shown = block.split("```", 1)[0].strip().splitlines()
+    assert len(shown) == len(got) == 3
+    for s, g in zip(shown, got):
+        assert s.endswith(", …") and g.startswith(s[:-len(" …")])

@@ -19,6 +19,9 @@ def register(subparsers) -> None:
                                                 "(default out/<preset or file name>)")
     r.add_argument("--no-rerun", action="store_true", help="do not write the rerun recording run.rrd")
     r.add_argument("--view", action="store_true", help="open the rerun viewer on the recording afterwards")
+    r.add_argument("--capture", metavar="DIR", help="write every datagram of both directions, as sent and as "
+                   "received, to DIR/{control,state}_{sent,received}.{tlog,pcapng} (MAVLink telemetry logs and "
+                   "IPv4/UDP packet captures, simulated time; needs channel.enabled = true)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
 
@@ -35,6 +38,10 @@ def cmd_run(args) -> int:
         prestart()              # the recording's writer imports rerun while the run is prepared
     out = Path(args.out) if args.out else Path("out") / Path(cfg.source).stem
     channel = make_channel(cfg)
+    if args.capture and not hasattr(channel, "capture"):
+        print(f"cosim run {cfg.source}: --capture needs a network channel, and channel.enabled = false (the ideal "
+              "channel sends no datagrams): add --set channel.enabled=true (nothing written)", file=sys.stderr)
+        return 2
     probing = work_progress("identifying the plant", "probe period", args.quiet)
     try:   # every check that can be made before the run, before any file is written
         setup = prepare(cfg, progress=probing)
@@ -52,6 +59,9 @@ def cmd_run(args) -> int:
         out.mkdir(parents=True, exist_ok=True)
         recorder = Recorder(out / "run.rrd", cfg, channel=channel)
     recording_failed = None
+    if args.capture:
+        from channel.capture import LinkCapture
+        channel.capture = LinkCapture(args.capture)
     try:
         result = run(cfg, channel=channel, progress=progress.update_to if progress else None,
                      on_period=recorder.period if recorder else None, setup=setup, keep="scalars")
@@ -67,6 +77,10 @@ def cmd_run(args) -> int:
                 recording_failed = err
         if progress:
             progress.close()
+        if args.capture:
+            channel.capture.close()         # what was captured stays, also when the run stopped half-way
+    if args.capture:
+        result.extra["capture"] = {"directory": str(args.capture), "files": channel.capture.counts()}
     s = result.summary()
     print(f"cosim run {cfg.source}: method {cfg['control.method']}, plant {cfg['plant.model']}"
           f"{'' if cfg['plant.model'] == 'exact' else ' (' + cfg['plant.interface'] + ')'}, "
@@ -104,6 +118,11 @@ def cmd_run(args) -> int:
     elif recorder:
         paths["recording"] = out / "run.rrd"
     print("  wrote " + ", ".join(str(p) for p in paths.values()))
+    if args.capture:
+        counts = channel.capture.counts()
+        print(f"  captured {counts['control_sent']['datagrams']} control and {counts['state_sent']['datagrams']} "
+              f"state datagrams as sent and as received in {args.capture}/ (.tlog and .pcapng; README: The wire "
+              "in standard tools)")
     if args.view and recorder:
         from ..record.viewer import view
         view(paths["recording"])

@@ -64,6 +64,12 @@ _FATE_OF = {"complete": "delivered", "accepted": "delivered", "ignored": "delive
             "rejected": "rejected", "foreign": "rejected"}
 
 
+def _outcome(kind: str, reason: str | None, d) -> str:
+    """The receive path's verdict on one datagram copy, as a capture comment."""
+    text = kind if reason is None else f"{kind}: {reason}"
+    return text + (" (a duplicate copy)" if d.duplicate else "") + (" (corrupted on the link)" if d.corrupted else "")
+
+
 def _check_deadline(name: str, value: float, period_s: float) -> float:
     value = float(value)
     if not (math.isfinite(value) and 0.0 <= value <= period_s):
@@ -120,6 +126,7 @@ class NetworkChannel:
         self.periods: list[PeriodRecord] = []
         self.duplicates: dict[str, int] = {}           # link copies: receiver outcome -> count
         self.foreign: dict[str, int] = {}              # datagrams not sent by the controller
+        self.capture = None                            # a channel.capture.LinkCapture: every datagram to files
         # sensor direction
         self._sense_k = -1
         self._x_last: np.ndarray | None = None
@@ -221,6 +228,8 @@ class NetworkChannel:
             if fr is not None:
                 self._set_fate(fr, "rejected", why, fr.t_arrival)
         self._settle_lost()
+        if self.capture is not None:
+            self._capture_settle()
         arrived = self._complete_at
         self.periods.append(rec)
         if theta_hat is None:
@@ -245,6 +254,8 @@ class NetworkChannel:
         overhead = self.link.cfg.overhead_bytes
         for i, frame in enumerate(frames):
             id_ = self.link.send(t_send, frame, tag=("control", k, i))
+            if self.capture is not None:
+                self.capture.sent("control", t_send, frame, id_)
             fr = FrameRecord(id=id_, k=k, frag_index=i, n_bytes=len(frame))
             self._frames[id_] = fr
             self._pending.add(id_)
@@ -257,6 +268,8 @@ class NetworkChannel:
         """One datagram copy through the receive path; accounting by the link's id."""
         out = self._rx.feed(d.data, tag=d.id)
         kind, reason = out.kind, out.reason
+        if self.capture is not None:
+            self.capture.received("control", d.t_arrival, d.data, _outcome(kind, reason, d))
         if kind == "complete":
             self._complete_at = d.t_arrival
         key = kind if reason is None else f"{kind}:{reason}"
@@ -272,6 +285,20 @@ class NetworkChannel:
             kind, reason = self._copy_first.pop(d.id, ("ignored", None))
         self._copy_first.pop(d.id, None)
         self._set_fate(fr, _FATE_OF[kind], reason, d.t_arrival)
+
+    def _capture_settle(self) -> None:
+        """Tell the capture the fates known now (the sender's comments), then let it write what is settled."""
+        cap = self.capture
+        for id_ in cap.pending("control"):
+            fr = self._frames.get(id_)
+            if fr is not None and fr.fate != "pending":
+                cap.settle("control", id_, None if fr.fate == "delivered" else
+                           fr.fate + (f": {fr.reason}" if fr.reason else ""))
+        for id_ in cap.pending("state"):
+            f = self.state_link.fate(id_)
+            if f.state != "in_flight":
+                cap.settle("state", id_, None if f.state == "delivered" else f"{f.state}: {f.cause}")
+        cap.flush()
 
     def _set_fate(self, fr: FrameRecord, fate: str, reason: str | None, t: float | None) -> None:
         fr.fate, fr.reason, fr.t_arrival = fate, reason, t
@@ -309,7 +336,10 @@ class NetworkChannel:
                                       self._signing_clock, self._replay_window)
         self._state_rx.window(0, k)                    # any state of a period that has begun
         self._now = t_k
-        self.state_link.send(t_k, self._sensor_tx.state_frame(k, x, plan_first), tag=("state", k))
+        frame = self._sensor_tx.state_frame(k, x, plan_first)
+        id_ = self.state_link.send(t_k, frame, tag=("state", k))
+        if self.capture is not None:
+            self.capture.sent("state", t_k, frame, id_)
         self.state_counts["sent"] += 1
         self._sensing = (x, None)                      # x[k] as sent, and when its frame arrived
 
@@ -323,6 +353,8 @@ class NetworkChannel:
         for d in self.state_link.deliver_until(min(until, deadline)):
             self._now = d.t_arrival
             out = self._state_rx.feed(d.data)
+            if self.capture is not None:
+                self.capture.received("state", d.t_arrival, d.data, _outcome(out.kind, out.reason, d))
             if d.duplicate:
                 self.state_counts["duplicate"] += 1
             if out.kind in ("rejected", "foreign"):

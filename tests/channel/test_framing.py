@@ -103,8 +103,8 @@ def test_golden_frames_parse_with_pymavlink_itself():
 
 
 def test_regenerating_the_dialect_reproduces_the_committed_module(tmp_path):
-    from tools.gen_dialect import generate
-    out = generate(tmp_path / "cosim_ncs.py")
+    from channel.dialect.tools import generate
+    out = generate("python", tmp_path / "cosim_ncs.py")
     assert out.read_bytes() == (ROOT / "channel" / "dialect" / "cosim_ncs.py").read_bytes()
 
 
