@@ -44,6 +44,9 @@ row's m = 0 (every j ≡ 0 mod n) carries one value.  ``EncodedPacket.horizon`` 
 row's N, and ``decode`` returns the H × N plan.  H = 1 is the one-vector packet above.
 
 Decoding treats the packet as untrusted: any inconsistency raises CodecError naming the field.
+
+This docstring is the layout's specification: tests/c/decode_frames.c decodes packets from it alone (with
+mavgen's C headers), and tests/channel/test_c_decoder.py holds it to ``decode``, bit for bit.
 """
 from __future__ import annotations
 
