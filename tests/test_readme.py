@@ -198,3 +198,22 @@ def test_the_mavlogdump_lines_are_what_it_prints(tmp_path):
     assert len(shown) == len(got) == 3
     for s, g in zip(shown, got):
         assert s.endswith(", …") and g.startswith(s[:-len(" …")])
+
+
+def test_the_bits_of_theta_50_are_what_cosim_frame_explain_prints(capsys):
+    import re as _re
+
+    from cosim.cli import main
+    assert main(["frame", "--explain"]) == 0
+    text = capsys.readouterr().out
+    payload = int(text.split("payload ")[1].split(" bits")[0])
+    summary = next(line for line in text.splitlines() if "bits in" in line and "header 80" in line)
+    total_bits, frame_bytes = (int(v) for v in _re.match(r"\s*(\d+) bits in (\d+) bytes", summary).groups())
+    index = next(line for line in text.splitlines() if "  index  " in line and "enumerative rank" in line)
+    index_bits = int(index.split()[1])
+    values = [line for line in text.splitlines() if "  value  " in line]
+    js = sorted({int(v.split("j=")[1].split()[0]) for v in values})
+    coding = values[0].split("(")[1].split(")")[0]
+    says(f"θ[50] of the paper run takes {payload} payload bits, an {index_bits}-bit enumerative rank and "
+         f"{len(values)} {coding} values (Re and Im of θ_{js[0]} and θ_{js[1]}), in a {frame_bytes}-byte frame "
+         f"whose other {total_bits - payload} bits are MAVLink's header, the message's fields, padding and CRC")
