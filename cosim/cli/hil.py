@@ -32,6 +32,9 @@ def register(subparsers) -> None:
     h.add_argument("--link-port", type=int, default=None, help="hil.link_port (the forwarder)")
     h.add_argument("--state-link", choices=["direct", "forwarder"], default=None, help="hil.state_link")
     h.add_argument("--mirror", metavar="HOST:PORT", help="copy every frame to a watcher (pymavlink.mavutil)")
+    h.add_argument("--capture", metavar="DIR", help="every datagram as sent and as received, each node its own two "
+                   "sides, to DIR/{control,state}_{sent,received}.{tlog,pcapng} (wall-clock time; the senders' "
+                   "files commented with the fates the receivers' show)")
     h.add_argument("--fleet", metavar="SPEC.toml", help="run a fleet spec (see `cosim fleet --help`): a plant and a "
                    "controller process per loop, every frame through one forwarder applying the spec's medium")
     h.add_argument("--no-alone", action="store_true", help="--fleet: skip each loop's run alone on an ideal link "
@@ -71,7 +74,8 @@ def cmd_hil(args) -> int:
     out = Path(args.out) if args.out else Path(time.strftime("hil-%Y%m%d-%H%M%S"))
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        result = run_hil(cfg, out, hs, mirror=args.mirror, quiet=args.quiet, record=not args.no_rerun)
+        result = run_hil(cfg, out, hs, mirror=args.mirror, quiet=args.quiet, record=not args.no_rerun,
+                         capture=Path(args.capture) if args.capture else None)
     except HilError as e:
         print(f"cosim hil: error: {e}", file=sys.stderr)
         return 2
@@ -99,6 +103,7 @@ def cmd_hil_fleet(args) -> int:
     from .fleet import write_fleet
     flags = {"hil.time_scale": args.time_scale, "hil.deadline_s": args.deadline}
     given = [f for f, v in (("CONFIG", args.config), ("--set", args.set), ("--mirror", args.mirror),
+                            ("--capture", args.capture),
                             ("--plant-port", args.plant_port), ("--controller-port", args.controller_port),
                             ("--link-port", args.link_port), ("--state-link", args.state_link)) if v]
     try:

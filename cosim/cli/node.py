@@ -56,6 +56,9 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time-scale", type=float, default=None, help="hil.time_scale: simulated s per wall s")
     p.add_argument("--deadline", type=float, default=None, help="hil.deadline_s: wall-clock allowance, s")
     p.add_argument("--records", metavar="FILE", help="append one JSON line per period to FILE (flushed)")
+    p.add_argument("--capture", metavar="DIR", help="write this node's datagrams, as sent and as received, to "
+                   "DIR/<direction>_<side>.{tlog,pcapng} (wall-clock time; the plant: state_sent and "
+                   "control_received, the controller: control_sent and state_received)")
 
 
 def _node_socket(args, what: str) -> socket.socket:
@@ -127,6 +130,15 @@ def cmd_node(args) -> int:
         print(f"cosim node {args.role}: error: {e}", file=sys.stderr)
         return 2
     host, port = sock.getsockname()
+    if args.capture:
+        from channel.capture import LinkCapture
+        own = (host, port)
+        if args.role == "plant":
+            node.capture = LinkCapture(args.capture, controller=node.state_to, plant=own, clock="wall",
+                                       files=(("state", "sent"), ("control", "received")), hold_sent=False)
+        else:
+            node.capture = LinkCapture(args.capture, controller=own, plant=node.control_to, clock="wall",
+                                       files=(("control", "sent"), ("state", "received")), hold_sent=False)
     print(f"READY {args.role} {host}:{port}", flush=True)
     try:
         if args.wait_go:
@@ -135,5 +147,7 @@ def cmd_node(args) -> int:
     finally:
         records.close()
         sock.close()
+        if node.capture is not None:
+            node.capture.close()        # what was captured stays, whatever ended the run
     print(f"cosim node {args.role}: {verdict}", file=sys.stderr, flush=True)
     return {"ok": 0, "interrupted": 130}.get(verdict, 1)

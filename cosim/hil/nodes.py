@@ -62,6 +62,7 @@ from typing import Any
 
 import numpy as np
 
+from channel.capture import outcome_text
 from channel.codec import encode
 from channel.framing import FrameCodec
 from channel.receive import Expected, Receiver
@@ -121,6 +122,7 @@ class PlantNode:
                  control_from: tuple[str, int] | None = None, t0: float | None = None):
         self.cfg, self.sock, self.state_to, self.stop = cfg, sock, state_to, stop
         self.records, self.mirror, self.peer_lost_periods = records, mirror, peer_lost_periods
+        self.capture = None                   # a channel.capture.LinkCapture of this node's two sides (--capture)
         self.time_scale = float(time_scale)
         plant_ss, self.basis, self.dac = build_plant_model(cfg)
         self.feedthrough = plant_ss.d       # the period error's jump of y at a jump of u (the loop's model's d)
@@ -156,6 +158,8 @@ class PlantNode:
         except OSError:          # e.g. ECONNREFUSED echoed by an earlier send: the peer is gone, keep going
             pass
         self._mirror_copy(data)
+        if self.capture is not None:
+            self.capture.sent("state", time.time(), data, dst=to)
 
     def _mirror_copy(self, data: bytes) -> None:
         """A copy of every datagram sent or received to the watcher (--mirror), if any; never fails the node."""
@@ -172,6 +176,8 @@ class PlantNode:
         def handle(data: bytes, source, t: float) -> bool:
             self._mirror_copy(data)
             out = self.rx.feed(data, source=source)
+            if self.capture is not None:
+                self.capture.received("control", time.time(), data, outcome_text(out.kind, out.reason), src=source)
             if out.kind in SIGNS_OF_LIFE:
                 self.peer_frames += 1
             if out.kind == "complete":
@@ -289,6 +295,7 @@ class ControllerNode:
                  records: Records, stop: StopFlag, peer_lost_periods: int = 3, signing_key: bytes | None = None,
                  state_from: tuple[str, int] | None = None, t0: float | None = None, allowance_s: float = 0.0):
         self.cfg, self.sock, self.control_to, self.records, self.stop = cfg, sock, control_to, records, stop
+        self.capture = None                   # a channel.capture.LinkCapture of this node's two sides (--capture)
         plant_ss, basis, dac = build_plant_model(cfg)
         settings = control_settings(cfg)
         schedule = None
@@ -387,6 +394,8 @@ class ControllerNode:
                     counts["frames_sent"] += 1
                 except OSError:
                     counts["send_errors"] += 1
+                if self.capture is not None:
+                    self.capture.sent("control", time.time(), f, dst=self.control_to)
             rec.update(status="sent", t_tx=t_tx, n_frames=len(frames), frame_bytes=sum(map(len, frames)),
                        payload_bits=packet.data_bits, groups_sent=packet.n_support)
         self.records.write(**rec)
@@ -414,6 +423,9 @@ class ControllerNode:
                 def handle(data: bytes, source, t: float) -> bool:
                     self.rx.window(next_k, self._newest_begun(t, last))
                     out = self.rx.feed(data, source=source)
+                    if self.capture is not None:
+                        self.capture.received("state", time.time(), data, outcome_text(out.kind, out.reason),
+                                              src=source)
                     if out.kind in SIGNS_OF_LIFE:
                         got[:] = [(out, t)]
                     return out.kind == "accepted" or bool(self.stop)

@@ -170,9 +170,10 @@ def stop_all(procs: list[subprocess.Popen]) -> None:
 
 
 def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = None, quiet: bool = False,
-            stderr=None, record: bool = True) -> Result:
+            stderr=None, record: bool = True, capture: Path | None = None) -> Result:
     """Run the two-node loop; returns the assembled Result (also written to ``out``, with run.rrd
-    unless ``record`` is false)."""
+    unless ``record`` is false).  ``capture``: each node writes its sides there (``cosim node --capture``),
+    then the senders' files get the fates the receivers' show (``channel.capture.annotate_sent``)."""
     from channel.udp_forwarder import PortInUseError, UdpForwarder
     from .transport import bind_udp
     from ..network.channel import NetworkChannel
@@ -210,7 +211,7 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
             raise HilError(e.strerror) from None
         info.update(plant=f"{HOST}:{plant_sock.getsockname()[1]}", controller=f"{HOST}:{ctrl_sock.getsockname()[1]}",
                     link=f"{HOST}:{fwd.address[1]}")
-        common = node_arguments(out / "config.json", hs)
+        common = node_arguments(out / "config.json", hs) + (["--capture", str(capture)] if capture else [])
         ctrl = start_node("controller", ctrl_sock, common, ["--control-to", f"{HOST}:{fwd.address[1]}",
                                                             "--peer", f"{state_from[0]}:{state_from[1]}",
                                                             "--records", str(out / "controller.jsonl")], key, stderr)
@@ -261,6 +262,14 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
             info["exit_codes"] = {"controller": procs[0].returncode, "plant": procs[1].returncode}
         if frozen:
             gc.unfreeze()
+    if capture is not None:
+        from channel.capture import annotate_sent
+        info["capture"] = {"directory": str(capture)}
+        for direction in ("control", "state"):
+            try:
+                info["capture"][direction] = annotate_sent(capture, direction)
+            except FileNotFoundError as err:       # a node that never started wrote nothing
+                info["capture"][direction] = {"error": f"{err.filename} missing"}
     result = assemble(cfg, out, scale, hs, info, interrupted)
     result.wall_s = time.perf_counter() - t_start
     write_run(result, out)

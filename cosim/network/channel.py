@@ -65,9 +65,8 @@ _FATE_OF = {"complete": "delivered", "accepted": "delivered", "ignored": "delive
 
 
 def _outcome(kind: str, reason: str | None, d) -> str:
-    """The receive path's verdict on one datagram copy, as a capture comment."""
-    text = kind if reason is None else f"{kind}: {reason}"
-    return text + (" (a duplicate copy)" if d.duplicate else "") + (" (corrupted on the link)" if d.corrupted else "")
+    from channel.capture import outcome_text
+    return outcome_text(kind, reason, d.duplicate, d.corrupted)
 
 
 def _check_deadline(name: str, value: float, period_s: float) -> float:

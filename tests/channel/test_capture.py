@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from channel.capture import IP_UDP_BYTES, ip_udp
+from channel.capture import IP_UDP_BYTES, ip_udp, read_pcapng
 from channel.framing import FrameCodec
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -42,19 +42,6 @@ def offline_parser(key):
     """Our own parse with the run's key, for frames read back from a file: every signing timestamp is fresh
     (the replay check belongs to the live receive path, not to reading a log)."""
     return FrameCodec(0, 0, signing_key=key, clock=lambda: 2**47, replay_window=2**48)
-
-
-def read_pcapng(path):
-    """(timestamp µs, packet bytes, comment) per packet, with python-pcapng's reader."""
-    from pcapng import FileScanner
-    from pcapng.blocks import EnhancedPacket
-    out = []
-    with open(path, "rb") as f:
-        for block in FileScanner(f):
-            if isinstance(block, EnhancedPacket):
-                comment = block.options.get("opt_comment") if "opt_comment" in block.options else None
-                out.append((block.timestamp, block.packet_data, comment))
-    return out
 
 
 def read_tlog(path, key=None):

@@ -80,8 +80,8 @@ set = {{"plant.model" = "exact", "sim.periods" = 20}}
     assert "is not an FMU: it is not a zip archive" in df.loc[2, "message"] and str(notzip) in df.loc[2, "message"]
     # the signal, when the pool let its exit status be read first (a loaded machine can reap it before)
     death = df.loc[3, "message"]
-    assert "worker process died under this item (signal SIGABRT)" in death or \
-        death == "the worker process died under this item", death
+    assert death.startswith("WorkerDied: the worker process died under this item"), death
+    assert "(signal SIGABRT)" in death or death == "WorkerDied: the worker process died under this item", death
     assert df.loc[[0, 4], "rms"].notna().all() and pd.isna(df.loc[3, "rms"])
 
 
