@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from channel.capture import IP_UDP_BYTES, ip_udp, read_pcapng
@@ -160,24 +161,33 @@ def test_tshark_decodes_every_frame_with_the_generated_dissector(captured, tmp_p
     _, cap, key = captured
     ours = offline_parser(key)
     p = "mavlink_proto."
-    rows = tshark_fields(cap / "control_sent.pcapng", lua,
-                         ["ip.checksum.status", "udp.checksum.status", p + "msgid", p + "SPARSE_CONTROL_k",
-                          p + "SPARSE_CONTROL_n_coeffs", p + "SPARSE_CONTROL_data_bits", p + "SPARSE_CONTROL_frag_index",
-                          p + "SPARSE_CONTROL_frag_count", p + "length", "frame.comment"])
+    sc = [p + "SPARSE_CONTROL_" + f for f in ("k", "n_coeffs", "basis", "index_coding", "value_coding", "value_bits",
+                                              "n_support", "scale", "data_bits", "frag_index", "frag_count")]
+    rows = tshark_fields(cap / "control_sent.pcapng", lua, ["ip.checksum.status", "udp.checksum.status",
+                                                           p + "msgid", *sc, p + "length", "frame.comment"])
     packets = read_pcapng(cap / "control_sent.pcapng")
     assert len(rows) == len(packets) > 0
+    from channel.codec import BASES, INDEX_CODINGS, VALUE_CODINGS
     for row, (_, pkt, comment) in zip(rows, packets):
         mine = ours.parse(pkt[IP_UDP_BYTES:])
-        frag = mine.fragment
+        fr = mine.fragment
         assert row[:2] == ["1", "1"]                      # 1 = good: tshark verified both checksums (0 bad, 2 unverified)
         assert int(row[2]) == 42100
-        assert [int(v) for v in row[3:8]] == [mine.k, frag.n_coeffs, frag.data_bits, frag.frag_index, frag.frag_count]
-        assert int(row[8]) == pkt[IP_UDP_BYTES + 1]
-        assert (row[9] or None) == comment
+        f = row[3:3 + len(sc)]
+        assert [int(v) for v in f[:2]] == [mine.k, fr.n_coeffs]
+        assert (BASES[int(f[2])], INDEX_CODINGS[int(f[3])], VALUE_CODINGS[int(f[4])]) == \
+            (fr.basis, fr.index_coding, fr.value_coding)
+        assert [int(f[5]), int(f[6])] == [fr.value_bits, fr.n_support] and float(f[7]) == fr.scale
+        assert [int(v) for v in f[8:]] == [fr.data_bits, fr.frag_index, fr.frag_count]
+        assert int(row[-2]) == pkt[IP_UDP_BYTES + 1]
+        assert (row[-1] or None) == comment
     states = tshark_fields(cap / "state_received.pcapng", lua,
-                           [p + "msgid", p + "PLANT_STATE_k", p + "PLANT_STATE_n_states", p + "PLANT_STATE_x_0"])
+                           [p + "msgid", p + "PLANT_STATE_k", p + "PLANT_STATE_n_states", p + "PLANT_STATE_plan_first"]
+                           + [p + f"PLANT_STATE_x_{i}" for i in range(16)])
     got = [m for m in read_tlog(cap / "state_received.tlog")]
     assert len(states) == len(got) > 0
     for row, msg in zip(states, got):
         assert int(row[0]) == 42101 and int(row[1]) == msg.k and int(row[2]) == msg.n_states
-        assert float(row[3]) == pytest.approx(msg.x[0], rel=1e-12, abs=1e-300)
+        assert int(row[3] or 0) == msg.plan_first
+        # tshark prints a double with 15 significant digits (DBL_DIG): equal to half a unit in the 15th digit
+        np.testing.assert_allclose([float(v) for v in row[4:]], msg.x, rtol=1e-14, atol=0)
