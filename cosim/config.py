@@ -463,9 +463,12 @@ def _cross_checks(v: dict[str, Any]):
             raise ConfigError(f"channel.budget_bits = {v['channel.budget_bits']}: even an empty packet needs {empty} "
                               f"bits with channel.index_coding = {v['channel.index_coding']!r} (n = {m}): raise the "
                               "budget, or use index_coding = 'auto'")
-    if v["channel.signing_key_file"] and not Path(v["channel.signing_key_file"]).is_file():
-        raise ConfigError(f"channel.signing_key_file = {v['channel.signing_key_file']!r}: no such file "
-                          "(expected 32 raw bytes or 64 hex characters)")
+    if v["channel.signing_key_file"] and v["channel.signing_passphrase_file"]:
+        raise ConfigError("channel.signing_key_file and channel.signing_passphrase_file are both set: give one")
+    for key, what in (("channel.signing_key_file", "32 raw bytes or 64 hex characters"),
+                      ("channel.signing_passphrase_file", "a passphrase")):
+        if v[key] and not Path(v[key]).exists():
+            raise ConfigError(f"{key} = {v[key]!r}: no such file (expected {what}, mode 600)")
     if v["plant.model"] == "fmu":
         if v["plant.fmu"] and not Path(v["plant.fmu"]).is_file():
             raise ConfigError(f"plant.fmu = {v['plant.fmu']!r}: no such file (give the path of an .fmu, or "

@@ -61,8 +61,8 @@ def cmd_hil(args) -> int:
                                           args.controller_port, "hil.link_port": args.link_port,
                                           "hil.state_link": args.state_link})
         hs["insecure"] = args.insecure
-        if args.insecure and cfg["channel.signing_key_file"]:
-            raise ConfigError("--insecure contradicts channel.signing_key_file: give one of them")
+        if args.insecure and (cfg["channel.signing_key_file"] or cfg["channel.signing_passphrase_file"]):
+            raise ConfigError("--insecure contradicts channel.signing_key_file / signing_passphrase_file: give one")
     except ConfigError as e:
         print(f"cosim: configuration error: {e}", file=sys.stderr)
         return 2
@@ -115,7 +115,7 @@ def cmd_hil_fleet(args) -> int:
         for lp in spec.loops:
             hs = hil_settings(lp.config, flags)
             hs["insecure"] = args.insecure
-            if args.insecure and lp.config["channel.signing_key_file"]:
+            if args.insecure and (lp.config["channel.signing_key_file"] or lp.config["channel.signing_passphrase_file"]):
                 raise ConfigError(f"[[loop]] {lp.index}: --insecure contradicts its channel.signing_key_file")
             settings.append(hs)
         out = Path(args.out) if args.out else Path(time.strftime("hil-fleet-%Y%m%d-%H%M%S"))

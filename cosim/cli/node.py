@@ -35,6 +35,8 @@ def register(subparsers) -> None:
         p.add_argument("--peer", metavar="HOST:PORT", help="accept datagrams only from this UDP address (the "
                        + ("link forwarder or the controller" if role == "plant" else "plant or the state forwarder")
                        + "); others are counted as foreign")
+        p.add_argument("--allow-remote", action="store_true", help="accept a --listen address that is not loopback "
+                       "(the node is then reachable from the network; signed only: refused with --insecure)")
         p.add_argument("--insecure", action="store_true", help="run unsigned (no channel.signing_key_file): "
                        "anyone who can reach the port can steer the node")
         p.add_argument("--signing-key-fd", type=int, default=None, help=argparse.SUPPRESS)
@@ -67,27 +69,77 @@ def _node_socket(args, what: str) -> socket.socket:
         return socket.socket(fileno=args.listen_fd)
     if not args.listen:
         raise ValueError(f"{what}: give --listen HOST:PORT")
-    return bind_udp(parse_address(args.listen), what)
+    host, port = parse_address(args.listen)
+    if args.allow_remote and args.insecure:
+        raise ValueError(f"{what}: --allow-remote with --insecure would let anyone on the network steer the node; "
+                         "sign the frames (channel.signing_key_file) to listen beyond loopback")
+    if not args.allow_remote:
+        from channel.address import loopback
+        loopback(host, "--listen", f"{what} (without --allow-remote)")
+    return bind_udp((host, port), what)
 
 
-def _signing_key(args, cfg) -> bytes | None:
-    """The node's key: an inherited pipe (cosim hil), else channel.signing_key_file; None only with --insecure."""
-    from ..network.settings import load_signing_key
+#: how long a node waits for its key on --signing-key-fd before giving up
+KEY_FD_TIMEOUT_S = 10.0
+
+
+def _signing_key(args, cfg, stop=None) -> bytes | None:
+    """The node's key: an inherited pipe (cosim hil), else the configured key or passphrase file; None only
+    with --insecure, which contradicts either.  The pipe is read bounded and non-blocking, in steps that see a
+    stop request (SIGTERM, SIGINT) at once: a writer that never writes or never closes cannot hold the node."""
+    from ..network.settings import signing_secret
+    configured = cfg["channel.signing_key_file"] or cfg["channel.signing_passphrase_file"]
+    if args.insecure and (args.signing_key_fd is not None or configured):
+        raise ValueError("--insecure contradicts " + ("--signing-key-fd" if args.signing_key_fd is not None else
+                                                      "channel.signing_key_file / signing_passphrase_file")
+                         + ": give one of them")
     if args.signing_key_fd is not None:
-        with open(args.signing_key_fd, "rb", closefd=True) as f:
-            key = f.read(33)
-        if len(key) != 32:
-            raise ValueError(f"--signing-key-fd {args.signing_key_fd}: read {len(key)} bytes, expected a 32-byte key")
-        return key
-    if cfg["channel.signing_key_file"]:
-        if args.insecure:
-            raise ValueError("--insecure contradicts channel.signing_key_file: give one of them")
-        return load_signing_key(cfg["channel.signing_key_file"])
+        return _read_key_fd(args.signing_key_fd, stop)
+    if configured:
+        return signing_secret(cfg.values, "channel.")
     if not args.insecure:
         raise ValueError("signing is required on the wire: give --set channel.signing_key_file=FILE (a 32-byte key, "
                          "the same file for both nodes; e.g. head -c 32 /dev/urandom > key && chmod 600 key), or "
                          "--insecure to run unsigned")
     return None
+
+
+def _read_key_fd(fd: int, stop=None) -> bytes:
+    """32 bytes from ``fd`` (a pipe the parent wrote and closed); not stdin, stdout or stderr."""
+    import os
+    import time
+    if fd < 3:
+        raise ValueError(f"--signing-key-fd {fd}: 0, 1 and 2 are stdin, stdout and stderr, never a key pipe")
+    try:
+        os.set_blocking(fd, False)
+    except OSError as err:
+        raise ValueError(f"--signing-key-fd {fd}: not an open file descriptor ({err.strerror})") from None
+    key, until = b"", time.monotonic() + KEY_FD_TIMEOUT_S
+    try:
+        while len(key) <= 32:
+            if stop:
+                raise ValueError(f"--signing-key-fd {fd}: stopped while waiting for the key")
+            left = until - time.monotonic()
+            if left <= 0:
+                raise ValueError(f"--signing-key-fd {fd}: no complete key within {KEY_FD_TIMEOUT_S:g} s (the writer "
+                                 f"sent {len(key)} bytes and did not close the pipe)")
+            if not select.select([fd], [], [], min(0.05, left))[0]:
+                continue
+            try:
+                chunk = os.read(fd, 33 - len(key))
+            except BlockingIOError:
+                continue
+            if not chunk:                              # the writer closed: that is the whole key
+                break
+            key += chunk
+    finally:
+        os.close(fd)
+    if len(key) != 32:
+        raise ValueError(f"--signing-key-fd {fd}: read {len(key)}{'+' if len(key) > 32 else ''} bytes, expected a "
+                         "32-byte key")
+    if not any(key):
+        raise ValueError(f"--signing-key-fd {fd}: an all-zero key")
+    return key
 
 
 def _wait_go(stop) -> float | None:
@@ -111,7 +163,7 @@ def cmd_node(args) -> int:
         cfg = config_from_args(args)
         hs = hil_settings(cfg, {"hil.time_scale": args.time_scale,
                                 "hil.deadline_s": args.deadline})
-        key = _signing_key(args, cfg)
+        key = _signing_key(args, cfg, stop)
         peer = parse_address(args.peer) if args.peer else None
         sock = _node_socket(args, f"cosim node {args.role}")
         records = Records(args.records)

@@ -111,11 +111,12 @@ def _stop(procs: list[subprocess.Popen], grace: float = 3.0) -> None:
 
 
 def signing_key(cfg: Config, insecure: bool) -> bytes | None:
-    """The run's key: ``channel.signing_key_file``'s, else a fresh random one; None when ``insecure``."""
+    """The run's key: ``channel.signing_key_file``'s or the passphrase's, else a fresh random one; None when
+    ``insecure``."""
     if insecure:
         return None
-    from ..network.settings import load_signing_key
-    return load_signing_key(cfg["channel.signing_key_file"]) if cfg["channel.signing_key_file"] else os.urandom(32)
+    from ..network.settings import signing_secret
+    return signing_secret(cfg.values, "channel.") or os.urandom(32)
 
 
 def node_arguments(config_json: Path, hs: dict[str, Any]) -> list[str]:

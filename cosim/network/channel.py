@@ -58,7 +58,7 @@ from channel.receive import Expected, Receiver
 from .accounting import FATES, FrameRecord, PeriodRecord
 from .ideal import Arrival, Sensed
 from .settings import (CHANNEL_KEYS, CONTROLLER_ID, DROPOUT_POLICIES, SENSOR_ID, SIGNING_T0, bad_value,
-                       check_channel_key, codec_config, load_signing_key)
+                       check_channel_key, codec_config, signing_secret)
 
 _FATE_OF = {"complete": "delivered", "accepted": "delivered", "ignored": "delivered", "late": "late",
             "rejected": "rejected", "foreign": "rejected"}
@@ -158,7 +158,7 @@ class NetworkChannel:
                           duplicate=v["duplicate"], reorder=v["reorder"], reorder_delay_s=v["reorder_delay_s"],
                           corrupt=v["corrupt"], seed=int(seed))
         codec = codec_config(v)
-        key = load_signing_key(v["signing_key_file"]) if v["signing_key_file"] else None
+        key = signing_secret(v)
         state_link = LinkConfig(rate_bps=v["state_rate_bps"], delay_s=v["state_delay_s"], loss=v["state_loss"],
                                 seed=int(seed) + 1)
         return cls(n_coeffs, basis_kind, period_s, codec=codec, link=link, state_link=state_link,

@@ -18,7 +18,7 @@ CHANNEL_KEYS: dict[str, Any] = {
     "enabled": False, "rate_bps": None, "delay_s": 0.0, "jitter_s": 0.0, "loss": 0.0, "burst": None,
     "loss_bad": 1.0, "duplicate": 0.0, "reorder": 0.0, "reorder_delay_s": 0.0, "corrupt": 0.0,
     "queue_bytes": None, "index_coding": "auto", "value_coding": "float32", "value_bits": 12,
-    "budget_bits": None, "signing_key_file": "", "dropout": "hold", "deadline_s": None,
+    "budget_bits": None, "signing_key_file": "", "signing_passphrase_file": "", "dropout": "hold", "deadline_s": None,
     "state_rate_bps": None, "state_delay_s": 0.0, "state_loss": 0.0, "state_deadline_s": None,
     "trigger": "periodic", "trigger_threshold": 0.1,
 }
@@ -40,7 +40,9 @@ CHANNEL_HELP: dict[str, str] = {
     "value_coding": "value coding: float32, float16 or uniform",
     "value_bits": "bits per value b for uniform value coding (2..24)",
     "budget_bits": "payload bit budget per period (smallest coefficients dropped); none = unlimited",
-    "signing_key_file": "MAVLink 2 signing key file (32 raw bytes or 64 hex chars); empty = unsigned",
+    "signing_key_file": "MAVLink 2 signing key file (32 raw bytes or 64 hex chars, mode 600); empty = unsigned",
+    "signing_passphrase_file": "a file holding a passphrase (mode 600) whose SHA-256 is the signing key, as MAVProxy's "
+                               "`signing setup` derives it; instead of signing_key_file",
     "dropout": "what the actuator plays until θ̂[k] has arrived (all period if it never does): hold (the last "
                "command's waveform goes on), last_value (its last u held) or zero",
     "deadline_s": "θ̂[k] acts from its arrival (the knot at or after it) if all its frames arrived by kT + "
@@ -89,25 +91,98 @@ def codec_config(values: dict[str, Any]) -> CodecConfig:
         raise ValueError(f"channel.{err}") from None
 
 
-def load_signing_key(path: str | Path) -> bytes:
-    """32-byte key from a file holding 32 raw bytes or 64 hex digits (surrounding whitespace allowed)."""
-    p = Path(path)
-    expected = "32 raw bytes or 64 hexadecimal characters"
+#: the largest key file: 64 hex digits and a little whitespace (a larger file is not a key: /dev/zero, a log)
+MAX_KEY_FILE_BYTES = 128
+#: the largest passphrase file, and the shortest passphrase
+MAX_PASSPHRASE_BYTES, MIN_PASSPHRASE_CHARS = 4096, 8
+
+
+def read_secret_file(path: str | Path, key: str, limit: int) -> bytes:
+    """The bytes of a secret file, refused as ssh refuses a private key: not a regular file (a FIFO would block,
+    a device never end), readable or writable by group or others, or larger than ``limit``.  Opened
+    non-blocking and read once, bounded: nothing here can hang or exhaust memory."""
+    import os
+    import stat
+    p = str(path)
     try:
-        raw = p.read_bytes()
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except OSError as err:
-        raise ValueError(f"channel.signing_key_file = {str(p)!r}: cannot read it ({err.strerror}); "
-                         f"expected a file of {expected}") from None
+        raise ValueError(f"channel.{key} = {p!r}: cannot open it ({err.strerror})") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise ValueError(f"channel.{key} = {p!r}: not a regular file (a FIFO, a device or a directory); a secret "
+                             "must be a file of its own")
+        if st.st_mode & 0o077:
+            raise ValueError(f"channel.{key} = {p!r}: readable or writable by group or others (mode "
+                             f"{stat.S_IMODE(st.st_mode):03o}); a secret must be private: chmod 600 {p}")
+        if st.st_size > limit:
+            raise ValueError(f"channel.{key} = {p!r}: {st.st_size} bytes, more than a secret of this kind "
+                             f"({limit} at most)")
+        return os.read(fd, limit + 1)[:limit + 1]
+    finally:
+        os.close(fd)
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """32-byte key from a private regular file holding 32 raw bytes or 64 hex digits (surrounding whitespace
+    allowed; ``read_secret_file``'s checks).  Refused: an all-zero key, and 32 bytes that are printable text
+    ending in a newline — a passphrase, which ``channel.signing_passphrase_file`` takes."""
+    p = str(path)
+    expected = "32 raw bytes or 64 hexadecimal characters"
+    raw = read_secret_file(p, "signing_key_file", MAX_KEY_FILE_BYTES)
+    key = None
     if len(raw) == 32:
-        return raw
-    text = raw.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    raise ValueError(f"channel.signing_key_file = {str(p)!r}: holds {len(raw)} bytes that are not a key; "
-                     f"expected {expected}")
+        if raw.endswith(b"\n") and all(32 <= c < 127 or c in b"\t\r\n" for c in raw):
+            raise ValueError(f"channel.signing_key_file = {p!r}: 32 bytes of printable text ending in a newline "
+                             "look like a passphrase, not a random key: give the file as channel.signing_passphrase_file "
+                             "(its SHA-256 becomes the key), or write a key: head -c 32 /dev/urandom > key")
+        key = raw
+    else:
+        text = raw.strip()
+        if len(text) == 64:
+            try:
+                key = bytes.fromhex(text.decode("ascii"))
+            except (UnicodeDecodeError, ValueError):
+                pass
+    if key is None:
+        raise ValueError(f"channel.signing_key_file = {p!r}: holds {len(raw)} bytes that are not a key; "
+                         f"expected {expected}")
+    if not any(key):
+        raise ValueError(f"channel.signing_key_file = {p!r}: an all-zero key (MAVLink's 'signing disabled'); "
+                         "write a random one: head -c 32 /dev/urandom > key && chmod 600 key")
+    return key
+
+
+def load_signing_passphrase(path: str | Path) -> bytes:
+    """The key of a passphrase file: SHA-256 of the passphrase (UTF-8, one trailing newline dropped), the
+    derivation MAVProxy's ``signing setup PASSPHRASE`` uses, so a link set up there verifies here."""
+    import hashlib
+    p = str(path)
+    raw = read_secret_file(p, "signing_passphrase_file", MAX_PASSPHRASE_BYTES)
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"channel.signing_passphrase_file = {p!r}: not UTF-8 text") from None
+    text = text[:-1] if text.endswith("\n") else text
+    text = text[:-1] if text.endswith("\r") else text
+    if len(text) < MIN_PASSPHRASE_CHARS:
+        raise ValueError(f"channel.signing_passphrase_file = {p!r}: a passphrase of {len(text)} characters; at least "
+                         f"{MIN_PASSPHRASE_CHARS} are needed")
+    return hashlib.sha256(text.encode("utf-8")).digest()
+
+
+def signing_secret(values: dict[str, Any], prefix: str = "") -> bytes | None:
+    """The run's signing key from the channel keys (``prefix`` "channel." for a flat config): the key file's,
+    the passphrase file's, or None (unsigned); both given is an error."""
+    key_file, phrase_file = values.get(prefix + "signing_key_file"), values.get(prefix + "signing_passphrase_file")
+    if key_file and phrase_file:
+        raise ValueError("channel.signing_key_file and channel.signing_passphrase_file are both set: give one")
+    if key_file:
+        return load_signing_key(key_file)
+    if phrase_file:
+        return load_signing_passphrase(phrase_file)
+    return None
 
 
 def check_channel_key(key: str, value: Any) -> Any:
@@ -166,11 +241,11 @@ def check_channel_key(key: str, value: Any) -> Any:
         if not 2 <= v <= 24:
             raise bad_value(key, value, "an integer in [2, 24]")
         return v
-    if key == "signing_key_file":
+    if key in ("signing_key_file", "signing_passphrase_file"):
         if not isinstance(value, str):
             raise bad_value(key, value, "a file path (string), or empty for unsigned frames")
         if value:
-            load_signing_key(value)
+            (load_signing_key if key == "signing_key_file" else load_signing_passphrase)(value)
         return value
     if key == "dropout":
         if value not in DROPOUT_POLICIES:

@@ -20,6 +20,7 @@ import pytest
 from channel.codec import decode
 from channel.framing import FrameCodec, FrameError
 from channel.receive import Reassembler
+from tests.keys import write_key
 
 ROOT = Path(__file__).resolve().parents[2]
 SOURCE = ROOT / "tests" / "c" / "decode_frames.c"
@@ -54,8 +55,7 @@ def captured_run(tmp: Path, name: str, sets: list[str]):
     key = None
     extra = []
     if name.endswith("signed"):
-        key = os.urandom(32)
-        (tmp / "key").write_text(key.hex())
+        key = write_key(tmp / "key", hex_text=True)
         extra = [f"channel.signing_key_file={tmp / 'key'}"]
     assert main(["run", "paper", "--set", "plant.model=exact", "sim.periods=12", *sets, *extra, "--no-rerun",
                  "--quiet", "--out", str(tmp / "run"), "--capture", str(tmp / "cap")]) == 0

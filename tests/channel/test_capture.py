@@ -18,6 +18,7 @@ import pytest
 
 from channel.capture import IP_UDP_BYTES, ip_udp, read_pcapng
 from channel.framing import FrameCodec
+from tests.keys import write_key
 
 ROOT = Path(__file__).resolve().parents[2]
 TSHARK_HELP = ("tshark is not installed: the Wireshark dissector test is skipped. Install it with "
@@ -29,7 +30,7 @@ def captured(tmp_path_factory):
     from cosim.cli import main
     tmp = tmp_path_factory.mktemp("capture")
     key = tmp / "key"
-    key.write_text(os.urandom(32).hex())
+    write_key(key, hex_text=True)
     out, cap = tmp / "run", tmp / "cap"
     sets = ["plant.model=exact", "sim.periods=40", "control.method=l2", "channel.enabled=true",
             "channel.rate_bps=20000", "channel.loss=0.15", "channel.duplicate=0.1", "channel.corrupt=0.15",

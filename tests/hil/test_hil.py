@@ -25,6 +25,7 @@ from cosim.config import resolve
 from cosim.hil.orchestrator import HIL_KEYS, assemble, hil_settings, run_hil
 from cosim.hil.transport import read_records
 from cosim.loop import run
+from tests.keys import write_key
 
 LO = "127.0.0.1"
 PY = sys.executable
@@ -206,7 +207,7 @@ def test_controller_restart_is_survived(tmp_path):
     The second controller is started before the first is killed (on the same socket, held behind
     ``--wait-go``), so its start-up — 0.7 s idle, over 3 s on a loaded machine — is not raced against the
     plant's remaining periods: it takes over at once when told to, 6 periods after the kill."""
-    (tmp_path / "key").write_bytes(os.urandom(32))           # signed, as nodes started by hand must be
+    write_key(tmp_path / "key")           # signed, as nodes started by hand must be
     cfg = cfg_of(**{"sim.periods": 70, "channel.signing_key_file": str(tmp_path / "key")})
     (tmp_path / "config.json").write_text(json.dumps(cfg.values))
     scale = 100.0

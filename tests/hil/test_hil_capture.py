@@ -14,6 +14,7 @@ import numpy as np
 from channel.capture import IP_UDP_BYTES, read_pcapng
 from channel.framing import FrameCodec
 from tests.hil.test_hostile import attack_stats, attacker, free_ports
+from tests.keys import write_key
 
 PY = sys.executable
 T = 2 * np.pi
@@ -22,7 +23,7 @@ T = 2 * np.pi
 def test_an_attacked_lossy_hil_run_is_captured_on_both_nodes(tmp_path):
     n, scale = 12, 8.0
     key = tmp_path / "key"
-    key.write_bytes(os.urandom(32))
+    write_key(key)
     plant_port, ctrl_port, link_port = free_ports(3)
     out, cap = tmp_path / "hil", tmp_path / "cap"
     cmd = [PY, "-m", "cosim", "hil", "--set", "plant.model=exact", f"sim.periods={n}", "channel.loss=0.25",

@@ -27,6 +27,7 @@ from cosim.hil.orchestrator import _frame_accounts, _node_problems, assemble, hi
 from cosim.hil.transport import Records, StopFlag, read_records
 from cosim.loop import run
 from cosim.network.settings import SENSOR_ID
+from tests.keys import write_key
 
 LO = "127.0.0.1"
 PY = sys.executable
@@ -202,7 +203,7 @@ def _hand_started_under_attack(tmp_path: Path, cfg, scale: float, key: bool, rat
     both nodes attacked from before the start to after the end."""
     n = cfg["sim.periods"]
     if key:
-        (tmp_path / "key").write_bytes(os.urandom(32))
+        write_key(tmp_path / "key")
         cfg = cfg.replace(**{"channel.signing_key_file": str(tmp_path / "key")})
     (tmp_path / "config.json").write_text(json.dumps(cfg.values))
     pport, cport = free_ports(2)

@@ -21,6 +21,7 @@ import pytest
 
 from cosim.config import resolve
 from cosim.hil.orchestrator import assemble, hil_settings
+from tests.keys import write_key
 
 PY = sys.executable
 TAG = f"{os.getpid() % 100000}"
@@ -148,7 +149,7 @@ def test_netem_shaped_link_between_namespaces(namespaces, tmp_path):
 
     # 2. the closed loop, nodes in their namespaces, control frames over the shaped direction
     periods, scale = 40, 100.0
-    (tmp_path / "key").write_bytes(os.urandom(32))          # signed, as nodes started by hand must be
+    write_key(tmp_path / "key")          # signed, as nodes started by hand must be
     cfg = resolve(overrides={"plant.model": "exact", "sim.periods": periods,
                              "channel.signing_key_file": str(tmp_path / "key")})
     (tmp_path / "config.json").write_text(json.dumps(cfg.values))
@@ -157,12 +158,12 @@ def test_netem_shaped_link_between_namespaces(namespaces, tmp_path):
     procs = []
     try:
         ctrl = subprocess.Popen(["ip", "netns", "exec", NS_C, PY, *opts, "controller", *common,
-                                 "--listen", f"{IP_C}:47002", "--control-to", f"{IP_P}:47001",
+                                 "--listen", f"{IP_C}:47002", "--allow-remote", "--control-to", f"{IP_P}:47001",
                                  "--records", str(tmp_path / "controller.jsonl")],
                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         procs.append(ctrl)
         plant = subprocess.Popen(["ip", "netns", "exec", NS_P, PY, *opts, "plant", *common,
-                                  "--listen", f"{IP_P}:47001", "--state-to", f"{IP_C}:47002", "--wait-go",
+                                  "--listen", f"{IP_P}:47001", "--allow-remote", "--state-to", f"{IP_C}:47002", "--wait-go",
                                   "--deadline", str(2 * np.pi / scale), "--records", str(tmp_path / "plant.jsonl")],
                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         procs.append(plant)
