@@ -99,6 +99,7 @@ class FrameErrorReason(str, enum.Enum):
     BAD_SIGNATURE = "bad_signature"
     UNSIGNED = "unsigned"
     REPLAY = "replay"
+    LATE = "late"
     DUPLICATE = "duplicate"
     BAD_FIELD = "bad_field"
 
@@ -159,9 +160,17 @@ class ParsedFrame:
                              plan_first=plan_first)
 
 
+#: the wall clock read once, with the monotonic clock beside it: signing time = that wall time plus the
+#: monotonic time since, so it never steps back within a process whatever the wall clock does
+_ANCHOR = (time.time(), time.monotonic())
+
+
 def signing_time_now() -> int:
-    """Current MAVLink signing timestamp (10 us units since 2015-01-01 UTC)."""
-    return int((time.time() - _EPOCH_2015) * 100_000)
+    """Current MAVLink signing timestamp (10 us units since 2015-01-01 UTC): the wall clock at this process's
+    start, advanced by the monotonic clock (``_ANCHOR``) — a step of the system clock during a run neither
+    moves it back (which would lock the link out until the clock caught up) nor forward."""
+    wall, mono = _ANCHOR
+    return int((wall + (time.monotonic() - mono) - _EPOCH_2015) * 100_000)
 
 
 def frag_count_for(data_bits: int, chunk: int = CHUNK_BYTES) -> int:
@@ -364,15 +373,21 @@ class FrameCodec:
         return frame
 
     def _check_fresh(self, window: ReplayWindow | None, ts: int) -> None:
+        """Called on a verified signature only: a timestamp older than the window is a genuine frame that came
+        too late to be taken (LATE: delayed past the window, or replayed after it — not taken either way);
+        one ahead of the window is refused (REPLAY: no genuine clock is that far ahead)."""
         now, w = self.clock(), self.replay_window
-        if ts < now - w or ts > now + w:
-            raise FrameError(FrameErrorReason.REPLAY, "timestamp", f"{ts} is {(ts - now) / 1e5:+.6g} s from the "
-                             f"local clock, outside the ±{w / 1e5:g} s window")
+        if ts < now - w:
+            raise FrameError(FrameErrorReason.LATE, "timestamp", f"{ts} is {(now - ts) / 1e5:.6g} s behind the local "
+                             f"clock, older than the {w / 1e5:g} s window")
+        if ts > now + w:
+            raise FrameError(FrameErrorReason.REPLAY, "timestamp", f"{ts} is {(ts - now) / 1e5:.6g} s ahead of the "
+                             f"local clock, beyond the {w / 1e5:g} s window")
         why = window.refuse(ts) if window is not None else None
         if why == "duplicate":
             raise FrameError(FrameErrorReason.DUPLICATE, "timestamp", f"{ts} already accepted on this stream")
         if why is not None:
-            raise FrameError(FrameErrorReason.REPLAY, "timestamp", f"{ts} is behind this stream's window "
+            raise FrameError(FrameErrorReason.LATE, "timestamp", f"{ts} is behind this stream's window "
                              f"(newest {window.top})")
 
 

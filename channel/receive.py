@@ -228,6 +228,8 @@ class Receiver:
         except FrameError as err:
             if err.reason is FrameErrorReason.DUPLICATE:
                 return self._out("duplicate")
+            if err.reason is FrameErrorReason.LATE:     # a verified signature, a timestamp past the window
+                return self._out("late", "timestamp")
             return self._out("rejected", f"{err.reason.value}({err.field})")
         if frame.message != e.wire_message:
             return self._out("rejected", "unexpected_message")

@@ -379,6 +379,7 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
         res.verdict = "interrupted"
     if info.get("timeout"):
         res.verdict, res.message = "failed", info["timeout"]
+    period_wall = cfg["sim.period"] / time_scale
     held = {k for k, c in ctrl.items() if c.get("status") == "not_sent"}     # not sent on purpose: no miss
     misses = sum(p["status"] != "applied" and p["k"] not in held for p in periods)
     start = next((r for r in plant_recs if r.get("event") == "start"), {})
@@ -389,14 +390,26 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
     problems += _integrity_problems(cfg, periods, ctrl)
     if frames.get("balanced") is False:
         problems.append(("degraded", f"the control frames do not balance: {frames['unaccounted']} of {sent} sent "
-                                     "are neither delivered, late, rejected, lost on the link nor in flight "
-                                     "(dropped by a socket buffer?)"))
+                                     "are neither delivered, late, corrupted on the link, lost on the link nor in "
+                                     "flight (dropped by a socket buffer?)"))
+    notes = []
+    if frames.get("forged"):
+        notes.append(f"{frames['forged']} datagrams that reached the plant from the peer's address failed "
+                     "authentication or checks (" + ", ".join(f"{r} {n}" for r, n in frames["rejected_by"].items())
+                     + "): forged, not the controller's frames; nothing of them was applied")
+    stall = [(p["k"], p["lag_s"]) for p in periods if p.get("lag_s") is not None and p["lag_s"] > period_wall]
+    if stall:      # named, not a verdict of its own: the periods it cost are already deadline misses
+        k, worst_lag = max(stall, key=lambda kv: kv[1])
+        notes.append(f"the plant node stalled: {len(stall)} periods began more than a period ({period_wall:.3g} s "
+                     f"of wall time) late, the worst k={k} by {worst_lag:.3g} s")
     if problems and res.verdict in ("ok", "interrupted"):
         worst = "failed" if any(level == "failed" for level, _ in problems) else "degraded"
         if res.verdict == "ok" or worst == "failed":
             res.verdict, res.message = worst, "; ".join(msg for _, msg in problems)
     if res.verdict == "ok" and res.periods:
         judge_run(res)      # does the loop control: the open loop on the same plant path, the trend
+    if notes:               # named with the verdict, whatever it is
+        res.message = "; ".join(m for m in (res.message, *notes) if m)
     hil = {
         "time_scale": time_scale, "period_wall_s": cfg["sim.period"] / time_scale,
         "deadline_wall_s": start.get("budget_s"), "allowance_s": hs["deadline_s"],
@@ -407,7 +420,7 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
         "controller_periods": len(ctrl), "controller_starts": sum(r.get("event") == "start" and r.get("node") ==
                                                                   "controller" for r in ctrl_recs),
         "signed": info.get("signed", start.get("signed")), "frames": frames,
-        "problems": [msg for _, msg in problems],
+        "problems": [msg for _, msg in problems], "notes": notes,
         "controller_rx": next((r.get("rx") for r in reversed(ctrl_recs) if r.get("event") == "end"), None),
         "events": [{k: v for k, v in e.items() if k != "theta"} for e in events if e["event"] not in ("start", "end")],
         **{k: v for k, v in info.items() if k != "timeout"},
@@ -423,7 +436,8 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
         f"frames              controller sent {sent}; plant took {frames.get('delivered', 'n/a')}, late "
         f"{frames.get('late', 'n/a')}, rejected {frames.get('rejected', 'n/a')}, lost {frames.get('lost', 'n/a')}; "
         f"foreign datagrams {frames.get('foreign', 'n/a')}; {'signed' if hil['signed'] else 'UNSIGNED'}",
-    ] + [f"problem             {msg.splitlines()[0]}" for _, msg in problems]
+    ] + [f"problem             {msg.splitlines()[0]}" for _, msg in problems] + \
+        [f"note                {msg}" for msg in notes]
     from ..loop import attach_plan_report, attach_trigger_report
     if res.triggered:                  # event triggering and plans: the same accounting as cosim.loop
         attach_trigger_report(res)
@@ -433,19 +447,27 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
 
 
 def _frame_accounts(sent: int, rx: dict[str, Any], forwarders: list[dict] | None) -> dict[str, Any]:
-    """The controller's frames by fate at the plant, ``sent = delivered + late + rejected + lost`` with lost
-    = what is left (never clamped), checked against what the link forwarder saw lost, in flight or
-    dropped (``unaccounted`` ≠ 0 means datagrams vanished outside the link, e.g. a full socket buffer)."""
+    """The controller's frames by fate at the plant: ``sent = delivered + late + corrupted + lost``, where
+    only what the plant could attribute to the controller counts — frames taken or late (a verified
+    signature, or unsigned every check passed) and the ones the link itself corrupted (the forwarder counts
+    them).  Every other rejection came from outside, whatever address it bore (a forger with a raw socket can
+    use the peer's): it is ``forged`` with its reasons and never enters the balance, so it can neither make a
+    clean run look unbalanced nor cancel a real loss.  ``lost`` is what is left (never clamped), checked
+    against what the forwarder saw lost, in flight or dropped (``unaccounted`` ≠ 0: datagrams vanished outside
+    the link, e.g. a full socket buffer)."""
     if not rx:
         return {"sent": sent}
     delivered = sum(rx.get(k, 0) for k in ("complete", "accepted", "ignored"))
+    f = forwarders[0] if forwarders else None               # the control link
+    corrupted = f["link"].get("corrupted", 0) if f else 0
+    rejected = rx.get("rejected", 0)
     out: dict[str, Any] = {"sent": sent, "delivered": delivered, "late": rx.get("late", 0),
-                           "rejected": rx.get("rejected", 0), "rejected_by": rx.get("rejected_by", {}),
+                           "corrupted": min(corrupted, rejected), "rejected": rejected,
+                           "rejected_by": rx.get("rejected_by", {}), "forged": max(rejected - corrupted, 0),
                            "duplicate": rx.get("duplicate", 0), "foreign": rx.get("foreign", 0),
                            "foreign_by": dict(rx.get("foreign_by", {}))}
-    out["lost"] = sent - delivered - out["late"] - out["rejected"]
-    if forwarders:
-        f = forwarders[0]                    # the control link
+    out["lost"] = sent - delivered - out["late"] - out["corrupted"]
+    if f:
         out["foreign"] += f.get("foreign", 0)
         if f.get("foreign"):
             out["foreign_by"]["at_forwarder"] = f["foreign"]

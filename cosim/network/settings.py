@@ -97,7 +97,7 @@ MAX_KEY_FILE_BYTES = 128
 MAX_PASSPHRASE_BYTES, MIN_PASSPHRASE_CHARS = 4096, 8
 
 
-def read_secret_file(path: str | Path, key: str, limit: int) -> bytes:
+def read_secret_file(path: str | Path, key: str, limit: int, expected: str = "a secret") -> bytes:
     """The bytes of a secret file, refused as ssh refuses a private key: not a regular file (a FIFO would block,
     a device never end), readable or writable by group or others, or larger than ``limit``.  Opened
     non-blocking and read once, bounded: nothing here can hang or exhaust memory."""
@@ -107,7 +107,8 @@ def read_secret_file(path: str | Path, key: str, limit: int) -> bytes:
     try:
         fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except OSError as err:
-        raise ValueError(f"channel.{key} = {p!r}: cannot open it ({err.strerror})") from None
+        raise ValueError(f"channel.{key} = {p!r}: cannot open it ({err.strerror}); expected a file of "
+                         f"{expected}") from None
     try:
         st = os.fstat(fd)
         if not stat.S_ISREG(st.st_mode):
@@ -130,7 +131,7 @@ def load_signing_key(path: str | Path) -> bytes:
     ending in a newline — a passphrase, which ``channel.signing_passphrase_file`` takes."""
     p = str(path)
     expected = "32 raw bytes or 64 hexadecimal characters"
-    raw = read_secret_file(p, "signing_key_file", MAX_KEY_FILE_BYTES)
+    raw = read_secret_file(p, "signing_key_file", MAX_KEY_FILE_BYTES, expected)
     key = None
     if len(raw) == 32:
         if raw.endswith(b"\n") and all(32 <= c < 127 or c in b"\t\r\n" for c in raw):
@@ -159,7 +160,7 @@ def load_signing_passphrase(path: str | Path) -> bytes:
     derivation MAVProxy's ``signing setup PASSPHRASE`` uses, so a link set up there verifies here."""
     import hashlib
     p = str(path)
-    raw = read_secret_file(p, "signing_passphrase_file", MAX_PASSPHRASE_BYTES)
+    raw = read_secret_file(p, "signing_passphrase_file", MAX_PASSPHRASE_BYTES, "a passphrase")
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:

@@ -269,12 +269,14 @@ def test_signing_rejects_unsigned_wrong_key_tampered_and_replayed():
 
 def test_freshness_against_the_local_clock_survives_restarts():
     """A freshly started receiver refuses frames older (or newer) than its clock ± the window: yesterday's,
-    last year's and timestamp 0; the window is stated in signing units (10 us)."""
+    last year's and timestamp 0 are LATE (genuinely signed, too old to take: delayed or replayed past the
+    window), one ahead of the window is REPLAY; the window is stated in signing units (10 us)."""
     w = 200_000
     now = 10 ** 14                               # ≈ 2046 in signing time
     rx = FrameCodec(signing_key=KEY, clock=at(now), replay_window=w)
-    for ts in (0, 1, now - 86_400 * 100_000, now - 365 * 86_400 * 100_000, now - w - 1, now + w + 1):
-        assert rejects(rx, signed_frames(1, ts=ts)[0]) is R.REPLAY, ts
+    for ts in (0, 1, now - 86_400 * 100_000, now - 365 * 86_400 * 100_000, now - w - 1):
+        assert rejects(rx, signed_frames(1, ts=ts)[0]) is R.LATE, ts
+    assert rejects(rx, signed_frames(1, ts=now + w + 1)[0]) is R.REPLAY
     for ts in (now - w, now + w):
         assert rx.parse(signed_frames(1, ts=ts, link_id=ts % 7)[0]).signed
 
@@ -318,7 +320,32 @@ def test_signing_streams_are_per_sysid_compid_link():
     for f in (a[0], b[1], c[0]):
         assert rejects(rx, f) is R.DUPLICATE
     stale = signed_frames(1, ts=TIMESTAMP - 300_000, link_id=5)[0]   # new stream, 3 s behind the clock
-    assert rejects(rx, stale) is R.REPLAY
+    assert rejects(rx, stale) is R.LATE
+
+
+def test_the_signing_clock_does_not_step_back_with_the_wall_clock(monkeypatch):
+    """Signing time is the wall clock at start plus the monotonic clock since: a wall clock stepped back an
+    hour (or forward) mid-run moves it neither way."""
+    import time as _time
+
+    from channel import framing
+    before = framing.signing_time_now()
+    real = _time.time
+    monkeypatch.setattr(framing.time, "time", lambda: real() - 3600.0)
+    after = framing.signing_time_now()
+    assert 0 <= after - before < 100_000                 # < 1 s of signing units, not −3600 s
+
+
+def test_a_delayed_genuine_frame_is_late_not_a_replay():
+    """A signed frame that arrives after the window (a 2 s stall of a forwarder, say) is counted late."""
+    from channel.receive import Expected, Receiver
+    tx_clock, rx_clock = [TIMESTAMP], [TIMESTAMP]
+    tx = FrameCodec(1, 1, signing_key=KEY, clock=lambda: tx_clock[0])
+    rx = Receiver(Expected("PLANT_STATE", (1, 1), n_states=2), KEY, lambda: rx_clock[0], 200_000)
+    frame = tx.state_frame(0, np.array([1.0, 2.0]))
+    rx_clock[0] += 250_000                               # it arrives 2.5 s later: past the ±2 s window
+    out = rx.feed(frame)
+    assert (out.kind, out.reason) == ("late", "timestamp")
 
 
 def test_wall_clock_signing_timestamps_increase():

@@ -166,7 +166,8 @@ def test_signed_receiver_takes_reordered_fragments_once_and_refuses_old_ones():
     now[0] += 5000                                               # later than the window
     rx.close()
     rx.begin(1)
-    assert rx.feed(frames[1]).reason == "replay(timestamp)"
+    out = rx.feed(frames[1])                                     # genuine, past the window: late, never taken
+    assert (out.kind, out.reason) == ("late", "timestamp")
 
 
 def test_expected_needs_its_shape():

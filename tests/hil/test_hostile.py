@@ -112,14 +112,28 @@ def test_controller_node_refuses_states_that_cannot_be_ours(tmp_path):
 
 
 def test_frame_accounts_balance_and_never_clamp():
-    fwd = [{"foreign": 7, "dropped_full": 1, "link": {"lost": 3, "in_flight": 1}}]
+    fwd = [{"foreign": 7, "dropped_full": 1, "link": {"lost": 3, "in_flight": 1, "corrupted": 2}}]
     rx = {"complete": 0, "accepted": 90, "ignored": 2, "late": 1, "rejected": 2, "duplicate": 5, "foreign": 40,
           "rejected_by": {"crc(checksum)": 2}, "foreign_by": {"source": 40}}
     a = _frame_accounts(100, rx, fwd)
-    assert (a["delivered"], a["lost"], a["foreign"], a["unaccounted"], a["balanced"]) == (92, 5, 47, 0, True)
+    assert (a["delivered"], a["corrupted"], a["lost"], a["foreign"], a["unaccounted"], a["balanced"]) == \
+        (92, 2, 5, 47, 0, True) and a["forged"] == 0
     # more frames seen than sent (foreign frames miscounted as genuine): shown, not clamped to zero
     b = _frame_accounts(90, rx, fwd)
     assert b["lost"] == -5 and b["balanced"] is False
+
+
+def test_forged_rejections_neither_unbalance_nor_cancel_real_losses():
+    """Ten datagrams from the peer's address that fail the checks (a raw-socket forger): before, they were
+    charged to the controller's frames — a clean run did not balance, and ten real losses cancelled them."""
+    fwd = [{"foreign": 0, "dropped_full": 0, "link": {"lost": 3, "in_flight": 1, "corrupted": 2}}]
+    rx = {"accepted": 93, "late": 1, "rejected": 12, "rejected_by": {"crc(checksum)": 2, "bad_signature(signature)": 10}}
+    a = _frame_accounts(100, rx, fwd)
+    assert (a["forged"], a["lost"], a["balanced"]) == (10, 4, True)
+    fwd[0]["link"]["lost"] = 13                            # ten more real losses: still seen as losses
+    rx["accepted"] = 83
+    b = _frame_accounts(100, rx, fwd)
+    assert (b["forged"], b["lost"], b["lost_on_link"], b["balanced"]) == (10, 14, 13, True)
 
 
 def test_node_problems_from_end_records_and_exit_codes():
@@ -340,7 +354,7 @@ def test_soak_lossy_reordering_duplicating_link_memory_flat_accounts_balanced(tm
     assert res.periods == n and res.verdict == "ok", (res.verdict, res.message)
     f = h["frames"]
     assert f["balanced"] and f["lost"] == f["lost_on_link"] + f["in_flight"] + f["dropped_by_forwarder"], f
-    assert f["sent"] == f["delivered"] + f["late"] + f["rejected"] + f["lost"]
+    assert f["sent"] == f["delivered"] + f["late"] + f["corrupted"] + f["lost"]
     assert f["lost_on_link"] > 0.05 * f["sent"] and f["duplicate"] > 0.1 * f["sent"], f
     assert f["rejected"] == 0 and h["signed"], f      # signed, reordered and duplicated: nothing refused
     for role, pid in pids.items():

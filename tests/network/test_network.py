@@ -11,6 +11,7 @@ from channel.framing import FrameCodec
 from channel.link import LinkConfig
 from cosim.network.channel import NetworkChannel
 from cosim.network.settings import CHANNEL_HELP, CHANNEL_KEYS, CONTROLLER_ID, check_channel_key, load_signing_key
+from tests.keys import write_key
 
 T = 2 * math.pi
 N = 101
@@ -237,7 +238,8 @@ def test_command_sent_after_the_state_and_the_compute_time():
 # ------------------------------------------------------------------------------------------ signing
 def test_signing_verified_and_forgeries_rejected():
     """Frames forged with a wrong key (and a huge timestamp) or unsigned are rejected and do not lock out
-    or disturb the genuine stream; a replayed genuine frame is rejected as a replay."""
+    or disturb the genuine stream; a genuine frame replayed after the freshness window is refused as late (its
+    signature verifies, its timestamp is too old: delayed or replayed, it is never taken)."""
     rng = np.random.default_rng(4)
     ch = channel(signing_key=KEY)
     forger = FrameCodec(*CONTROLLER_ID, signing_key=bytes(32 * [7]), timestamp=2**47)
@@ -263,7 +265,7 @@ def test_signing_verified_and_forgeries_rejected():
     t = assert_balanced(ch)
     assert t["delivered"] == t["sent"] == 20
     assert t["foreign"] == {"rejected:bad_signature(signature)": 2, "rejected:unsigned(incompat_flags)": 2,
-                            "rejected:replay(timestamp)": 1}
+                            "late:timestamp": 1}
 
 
 def test_duplicates_counted_never_applied_twice():
@@ -402,9 +404,9 @@ def test_channel_keys_help_and_checks(tmp_path):
 
 def test_signing_key_files(tmp_path):
     raw, hexf, bad = tmp_path / "raw.key", tmp_path / "hex.key", tmp_path / "bad.key"
-    raw.write_bytes(KEY)
-    hexf.write_text(KEY.hex() + "\n")
-    bad.write_text("not a key")
+    write_key(raw, KEY)
+    write_key(hexf, KEY, hex_text=True)
+    write_key(bad, b"not a key")
     assert load_signing_key(raw) == KEY == load_signing_key(hexf)
     for path in (bad, tmp_path / "missing.key"):
         with pytest.raises(ValueError, match=rf"{path.name}.*32 raw bytes or 64 hex"):
