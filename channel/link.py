@@ -198,14 +198,23 @@ def checked_send_time(t: float, last_send: float, horizon: float, who: str) -> f
     return t
 
 
+#: settled fates a ledger keeps by id (behind them, only counts): a long or flooded run holds memory flat
+FATE_WINDOW = 65536
+
+
 class FateLedger:
     """Where each datagram handed to a link stands, by id: its fate, the cause of a loss, the running counters
     that ``stats`` reports, and the heap of pending arrivals.  ``Link`` and a shared medium's ports
-    (``channel.medium.MediumPort``) keep the same ledger, so a ``NetworkChannel`` reads either alike."""
+    (``channel.medium.MediumPort``) keep the same ledger, so a ``NetworkChannel`` reads either alike.
+
+    Bounded: fates are kept for a window of ids — every id from the oldest still in flight on, and at least
+    the last ``FATE_WINDOW``; settled ids behind that are only counted (``ledger`` still tallies every id)."""
 
     def __init__(self) -> None:
         self._events: list[tuple] = []  # heap keyed by arrival time first
-        self._fates: list[str] = []  # indexed by id
+        self._fates: deque[str] = deque()  # by id − self._base
+        self._base = 0                     # the id of _fates[0]
+        self._forgotten = {"delivered": 0, "lost": 0}
         self._causes: dict[int, str] = {}
         self._counts = dict.fromkeys(
             ("sent", "delivered", "lost_random", "lost_burst", "lost_queue", "duplicated", "reordered",
@@ -215,11 +224,30 @@ class FateLedger:
         """Earliest pending arrival (or loss settlement) time, or None if nothing is in flight."""
         return self._events[0][0] if self._events else None
 
+    def _new_id(self) -> int:
+        """The id of a datagram entering the link (in flight); forgets the oldest settled fates beyond the window."""
+        id_ = self._base + len(self._fates)
+        self._fates.append("in_flight")
+        while len(self._fates) > FATE_WINDOW and self._fates[0] != "in_flight":
+            self._forgotten[self._fates.popleft()] += 1
+            self._causes.pop(self._base, None)
+            self._base += 1
+        return id_
+
+    def _set_fate(self, id_: int, state: str, cause: str | None = None) -> None:
+        self._fates[id_ - self._base] = state
+        if cause is not None:
+            self._causes[id_] = cause
+
     def fate(self, id_: int) -> Fate:
         """Current fate of datagram ``id_`` as of the deliver_until horizon."""
-        if not 0 <= id_ < len(self._fates):
-            raise KeyError(f"no datagram with id {id_} (ids 0..{len(self._fates) - 1} were sent)")
-        return Fate(self._fates[id_], self._causes.get(id_))
+        n = self._base + len(self._fates)
+        if not 0 <= id_ < n:
+            raise KeyError(f"no datagram with id {id_} (ids 0..{n - 1} were sent)")
+        if id_ < self._base:
+            raise KeyError(f"datagram {id_} settled long ago: its fate is forgotten (a ledger keeps the last "
+                           f"{FATE_WINDOW} and every one in flight)")
+        return Fate(self._fates[id_ - self._base], self._causes.get(id_))
 
     @property
     def stats(self) -> LinkStats:
@@ -227,7 +255,7 @@ class FateLedger:
 
     def ledger(self) -> dict[str, int]:
         """Fates tallied id by id (independently of the running counters in ``stats``)."""
-        tally = dict.fromkeys(("delivered", "lost", "in_flight"), 0)
+        tally = {**self._forgotten, "in_flight": 0}
         for state in self._fates:
             tally[state] += 1
         return tally
@@ -277,8 +305,7 @@ class Link(FateLedger):
         data = bytes(datagram)
         cfg = self.cfg
         u = self._draw()
-        id_ = len(self._fates)
-        self._fates.append("in_flight")
+        id_ = self._new_id()
         self._counts["sent"] += 1
         self._counts["in_flight"] += 1
         wire = len(data) + cfg.overhead_bytes
@@ -340,12 +367,11 @@ class Link(FateLedger):
         return id_
 
     def _settle(self, id_: int, state: str, cause: str | None = None) -> None:
-        self._fates[id_] = state
+        self._set_fate(id_, state, cause)
         self._counts["in_flight"] -= 1
         if cause is None:
             self._counts["delivered"] += 1
         else:
-            self._causes[id_] = cause
             self._counts["lost_" + cause] += 1
 
     def deliver_until(self, t: float) -> list[Delivery]:

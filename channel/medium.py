@@ -486,9 +486,8 @@ class MediumPort(FateLedger):
         self._floor = -math.inf
 
     def send(self, t: float, datagram: bytes, tag: object = None) -> int:
-        fr_id = len(self._local)
+        fr_id = self._new_id()                         # = len(self._local): the port's frames, numbered
         self._sent_local.append(float(t))              # before the medium decides: _arrive reads it
-        self._fates.append("in_flight")
         self._counts["sent"] += 1
         self._counts["in_flight"] += 1
         self._local.append(self.medium.send(self, self.phase_s + float(t), datagram, (fr_id, tag)))
@@ -524,12 +523,12 @@ class MediumPort(FateLedger):
             _, id_, ev = heapq.heappop(self._events)
             self._counts["in_flight"] -= 1
             if isinstance(ev, Delivery):
-                self._fates[id_] = "delivered"
+                self._set_fate(id_, "delivered")
                 self._counts["delivered"] += 1
                 self._local[id_].timeline.fate = "delivered"
                 out.append(ev)
             else:
-                self._fates[id_], self._causes[id_] = "lost", ev
+                self._set_fate(id_, "lost", ev)
                 self._local[id_].timeline.fate, self._local[id_].timeline.cause = "lost", ev
                 self._counts["lost_random" if ev == "random" else "lost_queue"] += 1
         return out

@@ -104,8 +104,16 @@ class Reassembler:
     possible (each with the tags of its fragments), at most ``MAX_TRIES``: first those whose MAVLink sequence numbers run consecutively
     (one sender numbers a packet's fragments so; a forger does not know the counter — a heuristic for the
     unsigned case, signing is the protection), then the oldest variants first. At most ``MAX_CANDIDATES`` headers are kept:
-    a new one evicts the one holding the fewest fragments (the oldest of those), so a genuine packet whose
-    fragments arrived survives a flood of one-fragment forgeries. ``reset(k)`` starts a new period.
+    a new one evicts the one holding the fewest fragments (the oldest of those). ``reset(k)`` starts a new period.
+
+    What this withstands unsigned, exactly: datagrams from any other address never get here (the source
+    check), and a one-fragment packet completes at once, so only a *fragmented* packet can be poisoned, and
+    only by someone who can send from the controller's address (a raw socket on the host, or a spoofing hop):
+    ``MAX_VARIANTS`` forged variants of an index sent before the genuine fragment keep it out, and
+    ``MAX_CANDIDATES`` one-fragment forged headers sent between two genuine fragments evict the genuine
+    candidate (it is the oldest of those with the fewest fragments).  No eviction rule holds against a sender
+    who can forge the peer's address and mimic its stream; signing does (a forged fragment never passes the
+    signature), and ``cosim hil`` refuses ``--insecure`` with a codec that can fragment unless it is given twice.
     """
 
     def __init__(self) -> None:

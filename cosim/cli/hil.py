@@ -41,8 +41,10 @@ def register(subparsers) -> None:
                    "(the reference of the relative RMS)")
     h.add_argument("--out", metavar="DIR", help="run directory (default ./hil-YYYYmmdd-HHMMSS)")
     h.add_argument("--no-rerun", action="store_true", help="do not write the rerun recording run.rrd")
-    h.add_argument("--insecure", action="store_true", help="send unsigned frames (default: signed with a fresh "
-                   "per-run key; anyone who can reach an unsigned node's port can steer it)")
+    h.add_argument("--insecure", action="count", default=0, help="send unsigned frames (default: signed with a fresh "
+                   "per-run key; anyone who can reach an unsigned node's port can steer it). With a codec whose "
+                   "packets can take several fragments, give it twice: unsigned reassembly can be poisoned from the "
+                   "controller's address (README: what unsigned mode withstands)")
     h.add_argument("--quiet", action="store_true")
     h.set_defaults(func=cmd_hil, config_json=None)
 
@@ -60,9 +62,18 @@ def cmd_hil(args) -> int:
                                           "hil.plant_port": args.plant_port, "hil.controller_port":
                                           args.controller_port, "hil.link_port": args.link_port,
                                           "hil.state_link": args.state_link})
-        hs["insecure"] = args.insecure
+        hs["insecure"] = bool(args.insecure)
         if args.insecure and (cfg["channel.signing_key_file"] or cfg["channel.signing_passphrase_file"]):
             raise ConfigError("--insecure contradicts channel.signing_key_file / signing_passphrase_file: give one")
+        if args.insecure == 1:
+            from ..network.settings import codec_config, worst_fragments
+            frags = worst_fragments(cfg.n_coeffs, cfg["basis.kind"], codec_config(cfg.section("channel")),
+                                    cfg["control.horizon"])
+            if frags > 1:
+                raise ConfigError(f"--insecure with a codec whose packets can take up to {frags} fragments: unsigned, "
+                                  "anyone who can send from the controller's address (a raw socket on the host) can "
+                                  "poison their reassembly. Sign the frames (drop --insecure), cap the packet to one "
+                                  "frame (channel.budget_bits ≤ 1880), or give --insecure twice to run it anyway")
     except ConfigError as e:
         print(f"cosim: configuration error: {e}", file=sys.stderr)
         return 2
@@ -114,7 +125,7 @@ def cmd_hil_fleet(args) -> int:
         settings = []
         for lp in spec.loops:
             hs = hil_settings(lp.config, flags)
-            hs["insecure"] = args.insecure
+            hs["insecure"] = bool(args.insecure)
             if args.insecure and (lp.config["channel.signing_key_file"] or lp.config["channel.signing_passphrase_file"]):
                 raise ConfigError(f"[[loop]] {lp.index}: --insecure contradicts its channel.signing_key_file")
             settings.append(hs)

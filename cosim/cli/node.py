@@ -44,8 +44,9 @@ def register(subparsers) -> None:
                        "plant's clock origin, CLOCK_MONOTONIC seconds)")
         if role == "plant":
             p.add_argument("--state-to", required=True, metavar="HOST:PORT", help="where PLANT_STATE frames go")
-            p.add_argument("--mirror", metavar="HOST:PORT", help="copy every datagram sent/received here "
-                                                                 "(e.g. a pymavlink.mavutil listener)")
+            p.add_argument("--mirror", metavar="HOST:PORT", help="copy every datagram sent, and every one received "
+                                                                 "from the peer's address, here (e.g. a "
+                                                                 "pymavlink.mavutil listener)")
         else:
             p.add_argument("--control-to", required=True, metavar="HOST:PORT",
                            help="where SPARSE_CONTROL frames go (the link forwarder, or the plant)")

@@ -92,9 +92,14 @@ def replay_window(period_wall_s: float, allowance_s: float) -> int:
     return int(max(2 * period_wall_s + allowance_s, MIN_REPLAY_WINDOW_S) * 1e5)
 
 
+#: datagrams read per wake-up before the clock is looked at again: one select() per batch, not per datagram,
+#: so a flood costs a receive call per datagram and the caller is held past ``until`` by one batch at most
+READ_BATCH = 64
+
+
 def drain(sock: socket.socket, until: float, handle) -> bool:
-    """Hand every datagram that arrives before wall time ``until`` to ``handle(data, source, t)``, checking the
-    clock after each one (a flood cannot hold the caller past ``until``); stops early when ``handle``
+    """Hand every datagram that arrives before wall time ``until`` to ``handle(data, source, t)`` (``sock``
+    non-blocking), reading in batches of ``READ_BATCH`` after each wake-up; stops early when ``handle``
     returns True (then True)."""
     while True:
         now = time.monotonic()
@@ -102,14 +107,15 @@ def drain(sock: socket.socket, until: float, handle) -> bool:
             return False
         if not select.select([sock], [], [], min(until - now, POLL_S))[0]:
             return False
-        try:
-            data, source = sock.recvfrom(MAX_DATAGRAM)
-        except (BlockingIOError, InterruptedError):
-            continue
-        except OSError:                              # ICMP port unreachable from an earlier send
-            continue
-        if handle(data, source, time.monotonic()):
-            return True
+        for _ in range(READ_BATCH):
+            try:
+                data, source = sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:                          # ICMP port unreachable from an earlier send
+                continue
+            if handle(data, source, time.monotonic()):
+                return True
 
 
 # ---------------------------------------------------------------------------------------- plant side
@@ -162,7 +168,8 @@ class PlantNode:
             self.capture.sent("state", time.time(), data, dst=to)
 
     def _mirror_copy(self, data: bytes) -> None:
-        """A copy of every datagram sent or received to the watcher (--mirror), if any; never fails the node."""
+        """A copy to the watcher (--mirror), if any, of every datagram sent and every one received from the peer's
+        address (not a flood from elsewhere: the source check comes first); never fails the node."""
         if self._mirror_sock is not None:
             try:
                 self._mirror_sock.sendto(data, self.mirror)
@@ -174,8 +181,9 @@ class PlantNode:
         done: list[float] = []
 
         def handle(data: bytes, source, t: float) -> bool:
-            self._mirror_copy(data)
-            out = self.rx.feed(data, source=source)
+            out = self.rx.feed(data, source=source)      # the source check first: a flood costs little
+            if not (out.kind == "foreign" and out.reason == "source"):
+                self._mirror_copy(data)                  # the watcher sees what came from the peer's address
             if self.capture is not None:
                 self.capture.received("control", time.time(), data, outcome_text(out.kind, out.reason), src=source)
             if out.kind in SIGNS_OF_LIFE:

@@ -262,3 +262,23 @@ def check_channel_key(key: str, value: Any) -> Any:
             raise bad_value(key, value, "a finite number ≥ 0")
         return v
     raise AssertionError(key)  # every key is handled above
+
+
+def worst_fragments(n_coeffs: int, basis: str, codec, horizon: int = 1) -> int:
+    """The most MAVLink fragments one packet of this codec can take (any support size; the budget caps the
+    bits): 1 means every packet fits one frame, so unsigned reassembly has nothing to be poisoned with."""
+    from channel.codec import index_bits, index_space
+    from channel.framing import CHUNK_BYTES, PLAN_CHUNK_BYTES, frag_count_for
+    from channel.index_code import INDEX_CODINGS
+    per = index_space(n_coeffs, basis)
+    n = per * horizon
+    b = {"float32": 32, "float16": 16}.get(codec.value_coding, codec.value_bits)
+    codings = INDEX_CODINGS if codec.index_coding == "auto" else (codec.index_coding,)
+    worst = 0
+    for s in range(n + 1):
+        values = s if basis == "real" else 2 * s - min(s, horizon)
+        bits = min(index_bits(c, n, s) for c in codings) + values * b
+        if codec.budget_bits is not None:
+            bits = min(bits, codec.budget_bits)
+        worst = max(worst, bits)
+    return frag_count_for(worst, CHUNK_BYTES if horizon == 1 else PLAN_CHUNK_BYTES)

@@ -247,3 +247,22 @@ def test_send_in_the_past_rejected():
 def test_bad_config_names_the_field(field, value):
     with pytest.raises(ValueError, match=f"LinkConfig.{field}="):
         LinkConfig(**{field: value})
+
+
+def test_the_fate_ledger_stays_bounded_and_still_tallies_every_datagram():
+    """A long lossy run: fates are kept for a window of ids, the rest only counted (before: a list and a dict
+    that grew by every datagram, 9 and 84 bytes each)."""
+    from channel.link import FATE_WINDOW
+    link = Link(LinkConfig(loss=0.5, delay_s=0.001, seed=4))
+    n = 3 * FATE_WINDOW
+    for i in range(n):
+        link.send(i * 1e-3, b"x" * 20)
+        if i % 1000 == 999:
+            link.deliver_until(i * 1e-3)
+    link.deliver_until(n * 1e-3 + 1)
+    assert len(link._fates) <= FATE_WINDOW and len(link._causes) <= FATE_WINDOW
+    tally, stats = link.ledger(), link.stats
+    assert tally["delivered"] == stats.delivered and tally["lost"] == stats.lost and sum(tally.values()) == n
+    assert link.fate(n - 1).state in ("delivered", "lost")
+    with pytest.raises(KeyError, match="forgotten"):
+        link.fate(0)

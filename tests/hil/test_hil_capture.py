@@ -66,3 +66,46 @@ def test_an_attacked_lossy_hil_run_is_captured_on_both_nodes(tmp_path):
         assert len(sources) >= 2, name                     # the peer and the attacker
         foreign = [c for _, _, c in rows if c.startswith("foreign")]
         assert len(foreign) > 10, (name, [c for _, _, c in rows][:5])
+
+
+def test_the_mirror_copies_only_what_passed_the_source_check(tmp_path):
+    """A garbage flood from another port reaches the plant: the watcher on --mirror gets the run's own
+    datagrams, not the flood (before: 7066 mirrored against 60 genuine under a 1000/s flood)."""
+    import socket
+    import threading
+    n, scale = 10, 8.0
+    plant_port, ctrl_port, link_port, mirror_port = free_ports(4)
+    watcher = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    watcher.bind(("127.0.0.1", mirror_port))
+    watcher.settimeout(0.2)
+    got, stop = [], threading.Event()
+
+    def listen():
+        while not stop.is_set():
+            try:
+                got.append(watcher.recv(2048))
+            except socket.timeout:
+                pass
+    th = threading.Thread(target=listen, daemon=True)
+    th.start()
+    out = tmp_path / "hil"
+    cmd = [PY, "-m", "cosim", "hil", "--set", "plant.model=exact", f"sim.periods={n}", "--time-scale", str(scale),
+           "--deadline", str(T / scale), "--plant-port", str(plant_port), "--controller-port", str(ctrl_port),
+           "--link-port", str(link_port), "--mirror", f"127.0.0.1:{mirror_port}", "--out", str(out), "--no-rerun",
+           "--quiet"]
+    run_s = n * T / scale
+    atk = attacker([plant_port], duration=run_s + 2, rate=500, seed=4, period_wall=T / scale)
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=run_s + 60)
+        sent = sum(attack_stats(atk)["sent"].values())
+    finally:
+        if atk.poll() is None:
+            atk.kill()
+        stop.set()
+        th.join(2)
+        watcher.close()
+    assert r.returncode == 0, r.stdout + r.stderr
+    h = json.loads((out / "summary.json").read_text())["hil"]
+    genuine = n + h["frames"]["delivered"] + h["frames"]["late"] + h["frames"]["duplicate"]
+    assert sent > 1000 and h["frames"]["foreign"] > 500
+    assert genuine <= len(got) <= genuine + 5, (len(got), genuine)

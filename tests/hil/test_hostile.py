@@ -169,7 +169,7 @@ def _hil_under_attack(tmp_path: Path, insecure: bool, n: int = 10, scale: float 
     cmd = [PY, "-m", "cosim", "hil", "--set", "plant.model=exact", *sets, "--time-scale", str(scale),
            *(["--state-link", "forwarder"] if insecure else []),
            "--deadline", str(T / scale), "--plant-port", str(plant_port), "--controller-port", str(ctrl_port),
-           "--link-port", str(link_port), "--out", str(out), "--no-rerun", "--quiet"] + (["--insecure"] if insecure
+           "--link-port", str(link_port), "--out", str(out), "--no-rerun", "--quiet"] + (["--insecure"] * 2 if insecure
                                                                                          else [])
     run_s = n * T / scale
     atk = attacker([plant_port, ctrl_port, link_port], duration=run_s + 3, rate=600, seed=5, period_wall=T / scale)
@@ -308,11 +308,12 @@ def _rss_kb(pid: int) -> int | None:
 
 @pytest.mark.slow
 def test_soak_lossy_reordering_duplicating_link_memory_flat_accounts_balanced(tmp_path):
-    """1500 periods at time scale 200 through a link that loses, reorders and duplicates: both nodes'
-    resident memory is flat after warm-up (< 3 MB growth from 20 % to 95 % of the run, measured on the run's
-    own duration, so a loaded machine that runs slower is judged at the same progress: the receive path's
-    bounded digests and windows fill, nothing else grows), no process is left, and the accounts balance:
-    sent = delivered + late + rejected + lost, with lost = what the link lost.  Wall clock: a period is
+    """1500 periods at time scale 200 through a link that loses, reorders and duplicates, with an attacker
+    flooding both nodes and the forwarder: both nodes' resident memory is flat after warm-up (< 3 MB growth
+    from 20 % to 95 % of the run, measured on the run's own duration, so a loaded machine that runs slower is
+    judged at the same progress: the receive path's bounded digests and windows fill, nothing else grows), and
+    so is this process's, which runs the forwarders (< 2 MB: the link's fate ledger is a window), no process is
+    left, and the accounts balance: sent = delivered + late + corrupted + lost, with lost = what the link lost.  Wall clock: a period is
     31 ms of wall time and θ̂'s deadline 0.4 of it (12.6 ms); a later frame counts as late, and the accounts
     must balance whatever the latency.  (At time scale 300, 21 ms per period, this test failed in two of five
     suites run on pytest-xdist with both cores busy, reason not captured: time scale 200 and the progress-based
@@ -324,6 +325,10 @@ def test_soak_lossy_reordering_duplicating_link_memory_flat_accounts_balanced(tm
     samples: dict[int, list[tuple[float, int]]] = {}
     done = threading.Event()
     t_run = n * T / scale
+    ports = free_ports(3)
+    hs = hil_settings(cfg, {"hil.time_scale": scale, "hil.deadline_s": 0.4 * T / scale, "hil.plant_port": ports[0],
+                            "hil.controller_port": ports[1], "hil.link_port": ports[2]})
+    atk = attacker(ports, duration=t_run + 5, rate=300, seed=9, period_wall=T / scale)
 
     def sample():
         pids_file = tmp_path / "pids.json"
@@ -333,7 +338,7 @@ def test_soak_lossy_reordering_duplicating_link_memory_flat_accounts_balanced(tm
                     pids = json.loads(pids_file.read_text())
                 except json.JSONDecodeError:
                     pids = {}
-                for pid in pids.values():
+                for pid in [*pids.values(), os.getpid()]:
                     rss = _rss_kb(pid)
                     if rss is not None:
                         samples.setdefault(pid, []).append((time.monotonic(), rss))
@@ -341,11 +346,12 @@ def test_soak_lossy_reordering_duplicating_link_memory_flat_accounts_balanced(tm
     th = threading.Thread(target=sample, daemon=True)
     th.start()
     try:
-        res = run_hil(cfg, tmp_path, hil_settings(cfg, {"hil.time_scale": scale, "hil.deadline_s": 0.4 * T / scale}),
-                      quiet=True, stderr=subprocess.DEVNULL, record=False)
+        res = run_hil(cfg, tmp_path, hs, quiet=True, stderr=subprocess.DEVNULL, record=False)
     finally:
         done.set()
         th.join(2)
+        if atk.poll() is None:
+            atk.kill()
     pids = json.loads((tmp_path / "pids.json").read_text())
     for pid in pids.values():
         with pytest.raises(ProcessLookupError):
@@ -357,7 +363,8 @@ def test_soak_lossy_reordering_duplicating_link_memory_flat_accounts_balanced(tm
     assert f["sent"] == f["delivered"] + f["late"] + f["corrupted"] + f["lost"]
     assert f["lost_on_link"] > 0.05 * f["sent"] and f["duplicate"] > 0.1 * f["sent"], f
     assert f["rejected"] == 0 and h["signed"], f      # signed, reordered and duplicated: nothing refused
-    for role, pid in pids.items():
+    assert f["foreign"] > 100, f                       # the flood reached the plant and the forwarder
+    for role, pid in [*pids.items(), ("cosim hil (this process: the forwarders)", os.getpid())]:
         series = samples.get(pid, [])
         t0, span = series[0][0], series[-1][0] - series[0][0]      # the run as it went, not as planned
         assert span > 0.5 * t_run, (role, span, t_run)
@@ -366,7 +373,7 @@ def test_soak_lossy_reordering_duplicating_link_memory_flat_accounts_balanced(tm
         assert early and late, (role, len(series))
         growth_mb = (late[0] - early[0]) / 1024
         print(f"{role}: RSS {early[0] / 1024:.1f} MB at 20 %, {late[0] / 1024:.1f} MB at 95 % of the run")
-        assert growth_mb < 3.0, (role, growth_mb)
+        assert growth_mb < (2.0 if pid == os.getpid() else 3.0), (role, growth_mb)
 
 
 def test_a_vanished_node_fails_the_run_and_its_records_are_kept(tmp_path):

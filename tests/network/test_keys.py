@@ -114,3 +114,19 @@ def test_a_node_listens_on_loopback_unless_allowed_and_never_remote_unsigned(tmp
                          stderr=subprocess.PIPE, text=True)
     out, err = p.communicate(timeout=60)
     assert p.returncode == 2 and "anyone on the network" in err and "READY" not in out
+
+
+def test_cosim_hil_asks_twice_before_unsigned_fragmented_packets(tmp_path, capsys):
+    """Unsigned reassembly can be poisoned from the controller's address: with a codec whose packets can take
+    several fragments, one --insecure is refused (saying how many fragments and what to do); a codec whose
+    packets always fit one frame needs it once."""
+    from cosim.cli import main
+    assert main(["hil", "--set", "plant.model=exact", "sim.periods=2", "--insecure", "--out", str(tmp_path / "a"),
+                 "--no-rerun", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "up to 2 fragments" in err and "--insecure twice" in err and not (tmp_path / "a").exists()
+    from cosim.network.settings import codec_config, worst_fragments
+    cfg = resolve("paper", overrides={"channel.budget_bits": 1880})
+    assert worst_fragments(cfg.n_coeffs, "complex", codec_config(cfg.section("channel"))) == 1
+    cfg = resolve("paper", overrides={"control.method": "l2", "channel.value_coding": "float16"})
+    assert worst_fragments(cfg.n_coeffs, "complex", codec_config(cfg.section("channel"))) == 1   # 101 × 16 bits
