@@ -120,6 +120,17 @@ def feed_all(rnd: random.Random, rxs: list[Receiver], datagram: bytes) -> None:
             r.close()
             r.begin(rnd.choice((1, 2, 3)))
         assert r.feed(datagram).kind in OUTCOMES
+        assert_accounts(r)
+
+
+def assert_accounts(r: Receiver) -> None:
+    """The receive path's invariant, after every datagram: each datagram is one outcome (a packet that fails
+    to decode at close moves its fragments from accepted to rejected, keeping the sum), the reasons add up to
+    their buckets, and no count is negative."""
+    r._fed = getattr(r, "_fed", 0) + 1
+    c = r.counts
+    assert sum(c.values()) == r._fed and min(c.values()) >= 0, (c, r._fed)
+    assert sum(r.rejected_by.values()) == c["rejected"] and sum(r.foreign_by.values()) == c["foreign"]
 
 
 def fuzz(n_cases: int, seed: int) -> None:
