@@ -311,7 +311,7 @@ class FmuPlant:
         if self.interface == "me":
             with self._guard("fmiSetTime"):
                 self.fmu.setTime(0.0)
-            self.me.next_event, self.me.z_signs = self._initial_next_event, None
+            self.me.next_event, self.me.z_signs, self.me.changed = self._initial_next_event, None, True
         if initial_state is not None:
             if self.state_setting != "me":
                 raise FmuSetupError(f"the FMU {self.md.modelName!r} cannot be put into a chosen state "
@@ -336,6 +336,7 @@ class FmuPlant:
             else:
                 self.fmu.fmi2SetContinuousStates(self.fmu.component, buf, n)
         self.me.z_signs = None   # the discrete states may not fit the new x: iterate at the next start
+        self.me.changed = True
 
     def _bind_fast_calls(self):
         """The per-step calls with pre-built ctypes arguments, one foreign call each (fmpy checks each

@@ -62,6 +62,9 @@ class MeMaster:
         self.x_buf = (ctypes.c_double * max(n, 1))()
         self.next_event: float | None = None
         self.z_signs: np.ndarray | None = None     # signs at the last stop; None: unknown (reset, states set)
+        # the master changed the FMU's states (reset, set states) since its last integration: before anything
+        # is read, the event iteration the FMI standard prescribes (its discrete states may not fit the new x)
+        self.changed = True
         self.events = {"initial": 0, "state": 0, "time": 0, "input": 0, "step": 0}
         # the right-hand side and indicators in C (cosim.plant.native.me) or, as the fallback, Python callbacks
         self.kernel, self.stepping = me_kernel(plant, n, nz, stepping)
@@ -243,8 +246,14 @@ def advance_me(plant, k: int, u: DacOutput, extra_times) -> PeriodTrace:
         pieces[-1] = (pieces[-1][0], T, pieces[-1][2])      # the period ends at T exactly
     try:
         me.set_input(**pieces[0][2])
+        changed = me.changed
         me.restart(t0)                    # the states may have been set since the last period
-        me.jump(t0, restart=False)
+        if changed:                       # set by the master: the FMU's modes follow the new x first
+            me.at(t0)
+            me.event_update(t0, "initial")
+            me.changed = False
+        else:
+            me.jump(t0, restart=False)
         record(times[0])
         j = 1
         for i, (a, b, inp) in enumerate(pieces):

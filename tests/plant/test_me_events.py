@@ -101,3 +101,22 @@ def test_time_events_on_a_period_boundary_a_knot_and_at_the_start(limited, t_on,
     y_cs, x_cs, _ = _run(limited, "cs", params)
     assert events["time"] == time_events, events
     assert np.max(np.abs(y_me - y_cs)) < 2e-4 and np.max(np.abs(x_me - x_cs)) < 1e-6
+
+
+def test_a_mode_set_by_the_probes_state_is_iterated_before_y_is_read(limited):
+    """Model Exchange: states set by the master (a probe's initial state) put the output limiter in its
+    active mode; the FMI event iteration after the set must run before y is read, so y is the limit, as the
+    model says — not the raw −5 x1 + x2 with the mode of the state before (before: `restart` refreshed the
+    indicator signs after the set, so the iteration was skipped)."""
+    dac = Dac(Basis(T, M, "real"), "zoh", L)
+    plant = FmuPlant(limited, dac, interface="me", parameters={"ylim": 0.05})
+    try:
+        plant.reset(initial_state=np.array([-1.0, 0.0]))          # raw y = 5: far above the limit
+        y = plant.advance(0, DacOutput.of(dac, np.zeros(dac.basis.n_coeffs))).y
+        assert y[0] == pytest.approx(0.05, abs=1e-12)
+        assert np.all(np.abs(y) <= 0.05 + 1e-9)                   # the limit holds while raw y is above it
+        plant.reset()                                             # back to x = 0: the mode follows again
+        y = plant.advance(0, DacOutput.of(dac, np.zeros(dac.basis.n_coeffs))).y
+        assert np.max(np.abs(y)) < 1e-12
+    finally:
+        plant.close()
