@@ -312,23 +312,26 @@ def test_soak_lossy_reordering_duplicating_link_memory_flat_accounts_balanced(tm
     flooding both nodes and the forwarder: both nodes' resident memory is flat after warm-up (< 3 MB growth
     from 20 % to 95 % of the run, measured on the run's own duration, so a loaded machine that runs slower is
     judged at the same progress: the receive path's bounded digests and windows fill, nothing else grows), and
-    so is this process's, which runs the forwarders (< 2 MB: the link's fate ledger is a window), no process is
-    left, and the accounts balance: sent = delivered + late + corrupted + lost, with lost = what the link lost.  Wall clock: a period is
+    so is the `cosim hil` process's, which runs the forwarders (< 2 MB: the link's fate ledger is a window; it
+    runs as a user runs it, in a process of its own: a test worker's RSS says nothing), no process is left, and the accounts balance: sent = delivered + late + corrupted + lost, with lost = what the link lost.  Wall clock: a period is
     31 ms of wall time and θ̂'s deadline 0.4 of it (12.6 ms); a later frame counts as late, and the accounts
     must balance whatever the latency.  (At time scale 300, 21 ms per period, this test failed in two of five
     suites run on pytest-xdist with both cores busy, reason not captured: time scale 200 and the progress-based
     memory samples are the mitigation, not a proof.)"""
-    from cosim.hil.orchestrator import run_hil
     n, scale = 1500, 200.0
-    cfg = cfg_of(**{"sim.periods": n, "channel.loss": 0.1, "channel.reorder": 0.2,
-                    "channel.reorder_delay_s": 0.3, "channel.duplicate": 0.2, "sim.seed": 2})
+    over = {"sim.periods": n, "channel.loss": 0.1, "channel.reorder": 0.2, "channel.reorder_delay_s": 0.3,
+            "channel.duplicate": 0.2, "sim.seed": 2}
     samples: dict[int, list[tuple[float, int]]] = {}
     done = threading.Event()
     t_run = n * T / scale
     ports = free_ports(3)
-    hs = hil_settings(cfg, {"hil.time_scale": scale, "hil.deadline_s": 0.4 * T / scale, "hil.plant_port": ports[0],
-                            "hil.controller_port": ports[1], "hil.link_port": ports[2]})
+    # `cosim hil` as a user runs it, in a process of its own (it runs the forwarders), sampled with the nodes
+    cmd = [PY, "-m", "cosim", "hil", "--set", "plant.model=exact", *[f"{k}={v!r}" for k, v in over.items()],
+           "--time-scale", str(scale), "--deadline", str(0.4 * T / scale), "--plant-port", str(ports[0]),
+           "--controller-port", str(ports[1]), "--link-port", str(ports[2]), "--out", str(tmp_path), "--no-rerun",
+           "--quiet"]
     atk = attacker(ports, duration=t_run + 5, rate=300, seed=9, period_wall=T / scale)
+    hil = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
     def sample():
         pids_file = tmp_path / "pids.json"
@@ -338,7 +341,7 @@ def test_soak_lossy_reordering_duplicating_link_memory_flat_accounts_balanced(tm
                     pids = json.loads(pids_file.read_text())
                 except json.JSONDecodeError:
                     pids = {}
-                for pid in [*pids.values(), os.getpid()]:
+                for pid in [*pids.values(), hil.pid]:
                     rss = _rss_kb(pid)
                     if rss is not None:
                         samples.setdefault(pid, []).append((time.monotonic(), rss))
@@ -346,25 +349,28 @@ def test_soak_lossy_reordering_duplicating_link_memory_flat_accounts_balanced(tm
     th = threading.Thread(target=sample, daemon=True)
     th.start()
     try:
-        res = run_hil(cfg, tmp_path, hs, quiet=True, stderr=subprocess.DEVNULL, record=False)
+        hil.wait(timeout=t_run * 3 + 120)
     finally:
         done.set()
         th.join(2)
         if atk.poll() is None:
             atk.kill()
+        if hil.poll() is None:
+            hil.kill()
     pids = json.loads((tmp_path / "pids.json").read_text())
     for pid in pids.values():
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
-    h = res.extra["hil"]
-    assert res.periods == n and res.verdict == "ok", (res.verdict, res.message)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    h = summary["hil"]
+    assert h["periods"] == n and summary["verdict"] == "ok", (summary["verdict"], summary["message"])
     f = h["frames"]
     assert f["balanced"] and f["lost"] == f["lost_on_link"] + f["in_flight"] + f["dropped_by_forwarder"], f
     assert f["sent"] == f["delivered"] + f["late"] + f["corrupted"] + f["lost"]
     assert f["lost_on_link"] > 0.05 * f["sent"] and f["duplicate"] > 0.1 * f["sent"], f
     assert f["rejected"] == 0 and h["signed"], f      # signed, reordered and duplicated: nothing refused
     assert f["foreign"] > 100, f                       # the flood reached the plant and the forwarder
-    for role, pid in [*pids.items(), ("cosim hil (this process: the forwarders)", os.getpid())]:
+    for role, pid in [*pids.items(), ("cosim hil (the forwarders)", hil.pid)]:
         series = samples.get(pid, [])
         t0, span = series[0][0], series[-1][0] - series[0][0]      # the run as it went, not as planned
         assert span > 0.5 * t_run, (role, span, t_run)
@@ -373,7 +379,7 @@ def test_soak_lossy_reordering_duplicating_link_memory_flat_accounts_balanced(tm
         assert early and late, (role, len(series))
         growth_mb = (late[0] - early[0]) / 1024
         print(f"{role}: RSS {early[0] / 1024:.1f} MB at 20 %, {late[0] / 1024:.1f} MB at 95 % of the run")
-        assert growth_mb < (2.0 if pid == os.getpid() else 3.0), (role, growth_mb)
+        assert growth_mb < (2.0 if pid == hil.pid else 3.0), (role, growth_mb)
 
 
 def test_a_vanished_node_fails_the_run_and_its_records_are_kept(tmp_path):
