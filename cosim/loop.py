@@ -37,11 +37,18 @@ from .model.metrics import PeriodError, nonzeros
 
 
 def diverged(k: int, x_next: np.ndarray, e: np.ndarray, bound: float) -> str | None:
-    """Why period k ended the run as unstable (state or error not finite, ‖x[k+1]‖ over the bound), or None."""
+    """Why period k ended the run as unstable, or None: the state not finite, the output not finite (named as
+    such: a NaN or inf y with a finite state is the plant's output, not a diverging loop's state), or ‖x[k+1]‖
+    over the bound."""
     if not np.all(np.isfinite(x_next)):
         return f"diverged in period k={k}: the state is no longer finite"
+    if not np.all(np.isfinite(e)):
+        bad = np.flatnonzero(~np.isfinite(e))
+        return (f"the plant's output is not finite in period k={k} (y = {e[bad[0]]!r} at communication point "
+                f"{bad[0]}, {bad.size} of {e.size} points) while the state is (‖x[{k + 1}]‖ = "
+                f"{float(np.linalg.norm(x_next)):.3g}): the output equation itself fails")
     norm = float(np.linalg.norm(x_next))
-    if not np.all(np.isfinite(e)) or norm > bound:
+    if norm > bound:
         return f"diverged in period k={k}: ‖x[{k + 1}]‖ = {norm:.3g} > sim.divergence_bound = {bound:g}"
     return None
 

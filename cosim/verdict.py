@@ -1,12 +1,16 @@
 """Does the loop control?  The open loop on the same plant path, and the verdict ``poor``.
 
-A run that completes is not yet a loop that works.  Two measured facts decide it:
+A run that completes is not yet a loop that works.  Three measured facts decide it:
 
 * **the open loop**: the same plant node (the same FMU, interface, DAC and steps, or the exact map),
   from the same initial state, driven with u = 0 for the same periods; its error e = y − r has
   RMS_open (paper eq. for the RMS, the loop's own period integral).  A loop whose RMS is not clearly below RMS_open
   (by less than ``CLEARLY``, 10 %) does little more than sending nothing — an output limiter that
   caps y far below r gives 0.987 against 1.0;
+* **the reference**: RMS(e) must be clearly below RMS(r) (by ``CLEARLY``), overall and period by period —
+  a loop whose ‖e_k‖ is at least 0.9 ‖r_k‖ in most periods after the first quarter does not track, even
+  when its open loop drifts so far that it is "many times better than doing nothing" (a zero reference
+  skips this test: the open loop is then the yardstick);
 * **the error's trend**: with P ≥ ``MIN_PERIODS`` periods, the mean ‖e_k‖² of the last quarter against
   that of the second quarter (the first holds the start-up transient).  A ratio above ``GROWTH``
   (the RMS doubled) is an error that grows.
@@ -21,6 +25,21 @@ import numpy as np
 
 from .model.metrics import PeriodError, rms
 from .plant.interface import DacOutput
+
+#: the worst first: a command's exit status is that of the worst verdict among its runs (``exit_status``)
+SEVERITY = ("interrupted", "failed", "unstable", "degraded", "poor", "ok")
+#: exit status by verdict; 2 is a configuration or usage error and 3 an internal error, for every command
+EXIT_CODES = {"ok": 0, "failed": 1, "poor": 4, "unstable": 5, "degraded": 6, "interrupted": 130}
+EXIT_HELP = ("exit status: 0 ok, 4 poor, 5 unstable, 6 degraded, 1 failed, 130 interrupted (the worst verdict of "
+             "the command's runs); 2 a configuration or usage error, 3 an internal error")
+
+
+def exit_status(verdicts) -> int:
+    """The exit status of a command whose runs ended with ``verdicts`` (EXIT_CODES of the worst)."""
+    verdicts = list(verdicts) or ["failed"]
+    worst = min(verdicts, key=lambda v: SEVERITY.index(v) if v in SEVERITY else 1)
+    return EXIT_CODES.get(worst, 1)
+
 
 #: the loop must bring the RMS below this share of the open loop's to count as controlling
 CLEARLY = 0.9
@@ -99,15 +118,41 @@ def judge_run(result) -> None:
                 result.extra["open_loop_error"] = f"the open-loop run failed: {err}"
             finally:
                 plant.close()
-    result.verdict, result.message, facts = judge(result.error_sq, open_sq, cfg["sim.period"])
+    result.verdict, result.message, facts = judge(result.error_sq, open_sq, cfg["sim.period"],
+                                                  reference_sq(cfg, result.periods))
     result.extra["control"] = facts
 
 
-def judge(error_sq: list[float], open_error_sq: list[float] | None, period: float) -> tuple[str, str, dict[str, Any]]:
+def reference_sq(cfg, periods: int) -> list[float]:
+    """‖r_k‖² = ∫ r² over each period, with the loop's own quadrature on the knots (r is smooth)."""
+    from .assemble import build_plant_model, reference_function
+    from .model.metrics import PeriodError
+    _, basis, dac = build_plant_model(cfg)
+    r, T, grid = reference_function(cfg), basis.period, dac.knot_times
+    quad = PeriodError(dac)
+    return [quad(r(k * T + grid), None, None) for k in range(periods)]
+
+
+def judge(error_sq: list[float], open_error_sq: list[float] | None, period: float,
+          reference_sq: list[float] | None = None) -> tuple[str, str, dict[str, Any]]:
     """(verdict 'ok' or 'poor', the reason, the numbers) of a completed run."""
     closed = rms(np.array(error_sq), period)
     facts: dict[str, Any] = {"rms": closed}
     reasons = []
+    if reference_sq is not None and len(reference_sq) == len(error_sq) and any(reference_sq):
+        ref = rms(np.array(reference_sq), period)
+        facts["reference_rms"] = ref
+        if not closed < CLEARLY * ref:
+            reasons.append(f"RMS {closed:.4g} is not clearly below the reference's own RMS {ref:.4g} (RMS(e) against "
+                           f"RMS(r), less than {1 - CLEARLY:.0%} lower): the output does not follow r")
+        q = len(error_sq) // 4
+        e2, r2 = np.array(error_sq[q:]), np.array(reference_sq[q:])
+        judged = r2 > 0
+        bad = int(np.sum(e2[judged] >= CLEARLY ** 2 * r2[judged]))
+        facts["periods_not_tracking"] = bad
+        if judged.any() and bad > 0.5 * judged.sum() and closed < CLEARLY * ref:
+            reasons.append(f"‖e_k‖ ≥ {CLEARLY:g} ‖r_k‖ in {bad} of the {int(judged.sum())} periods after the first "
+                           "quarter: the loop does not track")
     if open_error_sq is not None:
         opened = rms(np.array(open_error_sq), period) if np.all(np.isfinite(open_error_sq)) else float("inf")
         facts["open_loop_rms"] = opened

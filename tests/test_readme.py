@@ -217,3 +217,8 @@ def test_the_bits_of_theta_50_are_what_cosim_frame_explain_prints(capsys):
     says(f"θ[50] of the paper run takes {payload} payload bits, an {index_bits}-bit enumerative rank and "
          f"{len(values)} {coding} values (Re and Im of θ_{js[0]} and θ_{js[1]}), in a {frame_bytes}-byte frame "
          f"whose other {total_bits - payload} bits are MAVLink's header, the message's fields, padding and CRC")
+
+
+def test_the_exit_statuses_are_the_code_s():
+    from cosim.verdict import EXIT_HELP
+    says(EXIT_HELP)

@@ -59,8 +59,27 @@ def test_an_error_that_grows_within_the_bound_is_poor():
 
 
 def test_open_loop_check_can_be_turned_off():
+    """Without the open loop, a loop that sends nothing is still judged against the reference itself."""
     res = run(resolve(overrides={**EXACT, "control.mu": 1e9, "sim.open_loop": False}))
-    assert res.verdict == "ok" and "open_loop_rms" not in res.extra["control"]
+    assert "open_loop_rms" not in res.extra["control"]
+    assert res.verdict == "poor" and "not clearly below the reference's own RMS" in res.message
+
+
+def test_a_loop_that_does_not_track_is_poor_even_when_its_open_loop_drifts_away():
+    """The issue's drivetrain: 31.7× better than an open loop that drifts, while every period's error is
+    about the reference's own size: poor, by the reference, overall and period by period."""
+    ref = [2 * np.pi] * 40                               # ‖r_k‖² of sin 10t + cos 5t over a period of 2π
+    err = [0.95 * v for v in ref]                        # ‖e_k‖ ≈ 0.97 ‖r_k‖ in every period
+    verdict, why, facts = judge(err, [1000.0 * v for v in ref], 2 * np.pi, ref)
+    assert verdict == "poor" and "reference's own RMS" in why
+    assert facts["reference_rms"] == pytest.approx(1.0) and facts["periods_not_tracking"] == 30
+    # overall below the reference (a good start), but most periods after the first quarter do not track
+    late = [0.0] * 16 + [0.95 * v for v in ref[16:]]
+    verdict, why, facts = judge(late, [1000.0 * v for v in ref], 2 * np.pi, ref)
+    assert verdict == "poor" and "in 24 of the 30 periods after the first quarter" in why
+    # a tracking loop passes, and a zero reference (regulation) leaves the judgement to the open loop
+    assert judge([0.01 * v for v in ref], [v for v in ref], 2 * np.pi, ref)[0] == "ok"
+    assert judge([0.5] * 40, [50.0] * 40, 2 * np.pi, [0.0] * 40)[0] == "ok"
 
 
 def test_the_verdict_words_in_the_readme_are_the_code_s_thresholds():

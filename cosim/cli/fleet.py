@@ -43,13 +43,18 @@ channel.loss, ... are refused). medium.kind = "private": each loop on its own li
 """
 
 
+def _exit_help() -> str:
+    from ..verdict import EXIT_HELP
+    return EXIT_HELP
+
+
 def register(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("fleet", help="many loops sharing one medium: a row per loop, the medium's timeline",
                               description="Run every loop of a fleet spec on one medium, as a discrete-event "
                                           "simulation in simulated time, and write DIR/summary.json, "
                                           "DIR/loops.csv, DIR/medium.csv, DIR/medium.png and the rerun "
                                           "recording DIR/fleet.rrd.",
-                              epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+                              epilog=EPILOG + "\n\n" + _exit_help(), formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("spec", metavar="SPEC.toml", help="the fleet spec")
     p.add_argument("--out", metavar="DIR", required=True, help="where the files go")
     p.add_argument("--no-alone", action="store_true", help="skip each loop's run alone on an ideal link (the "
@@ -172,4 +177,5 @@ def cmd_fleet(args) -> int:
     if args.view and recorder and not recording_failed:
         from ..record.viewer import view
         view(out / "fleet.rrd")
-    return 0 if all(row["verdict"] == "ok" for row in s["loops"]) else 1
+    from ..verdict import exit_status
+    return exit_status([row["verdict"] for row in s["loops"]])

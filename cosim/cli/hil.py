@@ -23,7 +23,9 @@ from .report import metric_lines
 
 
 def register(subparsers) -> None:
-    h = subparsers.add_parser("hil", help="controller and plant as separate processes over a UDP link")
+    from ..verdict import EXIT_HELP
+    h = subparsers.add_parser("hil", help="controller and plant as separate processes over a UDP link",
+                              epilog=EXIT_HELP)
     add_config_args(h)
     h.add_argument("--time-scale", type=float, default=None, help="hil.time_scale (1 = real time; default 1)")
     h.add_argument("--deadline", type=float, default=None, help="hil.deadline_s wall-clock allowance (default 0.01)")
@@ -102,10 +104,10 @@ def cmd_hil(args) -> int:
         print(f"  {line}")
     rrd = f", {out / 'run.rrd'}" if (out / 'run.rrd').exists() else ""
     print(f"  wrote {out / 'summary.json'}, {out / 'periods.csv'}{rrd} (records: plant.jsonl, controller.jsonl)")
-    if result.verdict == "interrupted":
-        return 130
-    # 'poor' is a finding about the controller, not about the HIL run: exit 0 as for cosim run
-    return 0 if result.verdict in ("ok", "poor") and h["periods"] == cfg["sim.periods"] else 1
+    from ..verdict import exit_status
+    if result.verdict != "interrupted" and h["periods"] != cfg["sim.periods"]:
+        return exit_status(["failed"])             # the run did not reach its last period
+    return exit_status([result.verdict])
 
 
 def cmd_hil_fleet(args) -> int:

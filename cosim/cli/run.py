@@ -12,7 +12,8 @@ from .report import metric_lines
 
 
 def register(subparsers) -> None:
-    r = subparsers.add_parser("run", help="one closed-loop run (default: the paper's experiment)")
+    from ..verdict import EXIT_HELP
+    r = subparsers.add_parser("run", help="one closed-loop run (default: the paper's experiment)", epilog=EXIT_HELP)
     add_config_args(r)
     r.add_argument("--method", choices=["l1", "l2", "l2-truncated"], help="shorthand for --set control.method=...")
     r.add_argument("--out", metavar="DIR", help="write DIR/summary.json, DIR/periods.csv and DIR/run.rrd "
@@ -126,4 +127,5 @@ def cmd_run(args) -> int:
     if args.view and recorder:
         from ..record.viewer import view
         view(paths["recording"])
-    return 0 if result.verdict != "failed" else 1
+    from ..verdict import exit_status
+    return exit_status([result.verdict])

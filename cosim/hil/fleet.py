@@ -195,10 +195,9 @@ def hil_rows(fr: FleetResult) -> list[dict[str, Any]]:
 
 
 def exit_code(fr: FleetResult) -> int:
-    """0 when every loop ran every period to ok or poor (a finding about its controller), 130 interrupted,
-    1 otherwise."""
-    if any(r.verdict == "interrupted" for r in fr.results):
-        return 130
-    whole = all(r.extra.get("hil", {}).get("periods") == lp.config["sim.periods"]
-                for lp, r in zip(fr.spec.loops, fr.results))
-    return 0 if whole and all(r.verdict in ("ok", "poor") for r in fr.results) else 1
+    """The exit status of the worst loop's verdict (``cosim.verdict.EXIT_CODES``); a loop that did not reach
+    its last period counts as failed."""
+    from ..verdict import exit_status
+    verdicts = [r.verdict if r.verdict == "interrupted" or r.extra.get("hil", {}).get("periods") ==
+                lp.config["sim.periods"] else "failed" for lp, r in zip(fr.spec.loops, fr.results)]
+    return exit_status(verdicts)

@@ -63,7 +63,7 @@ def test_unstable_run_reports_verdict_and_keeps_periods(tmp_path):
     out = tmp_path / "l2"
     rc = main(["run", "--quiet", "--method", "l2", "--set", "plant.model=exact", "control.mu2=1e-5",
                "--out", str(out)])
-    assert rc == 0
+    assert rc == 5                                   # the exit status says the verdict (cosim.verdict.EXIT_CODES)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["verdict"] == "unstable"
     rows = (out / "periods.csv").read_text().splitlines()[1:]
@@ -162,3 +162,32 @@ def test_figures_run_on_the_workers_asked_for(tmp_path, capsys):
     assert main(["figures", "--quick", "--quiet", "--workers", "1", "--out", str(tmp_path)]) == 0
     assert "on local process pool, 1 worker\n" in capsys.readouterr().out
     assert (tmp_path / "fig4.csv").is_file()
+
+
+def test_the_exit_status_is_the_worst_verdict():
+    from cosim.verdict import EXIT_CODES, EXIT_HELP, exit_status
+    assert [exit_status([v]) for v in ("ok", "poor", "unstable", "degraded", "failed", "interrupted")] == \
+        [0, 4, 5, 6, 1, 130]
+    assert exit_status(["ok", "poor", "ok"]) == 4 and exit_status(["poor", "unstable"]) == 5
+    assert exit_status(["degraded", "failed"]) == 1 and exit_status([]) == 1
+    assert len(set(EXIT_CODES.values()) | {2, 3}) == len(EXIT_CODES) + 2    # distinct, and not 2 or 3
+    for v, code in EXIT_CODES.items():
+        assert f"{code} {v}" in EXIT_HELP
+
+
+def test_a_poor_run_exits_4_and_says_so_in_help(tmp_path, capsys):
+    rc = main(["run", "--quiet", "--set", "plant.model=exact", "sim.periods=12", "control.mu=50", "--no-rerun",
+               "--out", str(tmp_path / "p")])
+    assert json.loads((tmp_path / "p" / "summary.json").read_text())["verdict"] == "poor" and rc == 4
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    assert "exit status: 0 ok, 4 poor, 5 unstable" in capsys.readouterr().out
+
+
+def test_a_nan_output_with_a_finite_state_is_named_as_such():
+    import numpy as np
+
+    from cosim.loop import diverged
+    why = diverged(7, np.array([0.1, 0.2]), np.array([0.0, np.nan, 1.0]), 1e6)
+    assert why.startswith("the plant's output is not finite in period k=7") and "sim.divergence_bound" not in why
+    assert "state is no longer finite" in diverged(7, np.array([np.nan, 0.2]), np.zeros(3), 1e6)
