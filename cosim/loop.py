@@ -271,7 +271,22 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
         result.message = str(err)
     finally:
         plant.close()
+        attach_solver_warnings(result, plant)
     return finish(proc, t_start)
+
+
+def attach_solver_warnings(result: Result, plant) -> None:
+    """SUNDIALS' warnings of the run's Model Exchange integrations, counted by kind, once: in summary.json and
+    one report line (they never reach stderr: ``cosim.plant.cvode``)."""
+    warned = getattr(plant, "solver_warnings", None)
+    if not warned:
+        return
+    total = sum(warned.values())
+    result.extra["solver_warnings"] = {"count": total, "by_kind": dict(warned)}
+    top, n = max(warned.items(), key=lambda kv: kv[1])
+    result.extra.setdefault("report_lines", []).append(
+        f"CVODE               {total} warnings in the run ({n}× “{top}”" + (f", and {len(warned) - 1} other kinds"
+                                                                            if len(warned) > 1 else "") + ")")
 
 
 def attach_trigger_report(result: Result) -> None:

@@ -17,7 +17,7 @@ Python, and an FMI failure they record is raised as fmpy's ``FMICallException`` 
 """
 from __future__ import annotations
 
-from ctypes import byref, c_double, c_int, c_void_p
+from ctypes import byref, c_char_p, c_double, c_int, c_void_p
 from typing import Callable
 
 import numpy as np
@@ -62,9 +62,34 @@ def _bindings():
         fn = getattr(sundials_core, name)
         fn.argtypes, fn.restype = [c_void_p], restype
         free[name] = fn
+    logger = {}   # SUNDIALS 7 prints warnings (e.g. "t + h = t on the next step") through its logger, not the handler
+    for name, argtypes in (("SUNContext_GetLogger", [c_void_p, c_void_p]),
+                           ("SUNLogger_SetWarningFilename", [c_void_p, c_char_p]), ("SUNLogger_Flush", [c_void_p, c_int])):
+        fn = getattr(sundials_core, name)
+        fn.argtypes, fn.restype = argtypes, c_int
+        logger[name] = fn
     return dict(cv=cvode, ls=cvode_ls, nv=nvector_serial, lsd=sunlinsol_dense, md=sunmatrix_dense,
                 set_stop=set_stop, extra=extra, clear_err=clear, free=free, ctx_create=SUNContext_Create, push_err=SUNContext_PushErrHandler,
-                SUNContext=SUNContext, err_fn=SUNErrHandlerFn)
+                SUNContext=SUNContext, err_fn=SUNErrHandlerFn, logger=logger)
+
+
+#: SUN_LOGLEVEL_ALL, for SUNLogger_Flush
+_LOG_ALL = -1
+
+
+def _remove(path: str) -> None:
+    import os
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
+
+
+def warning_kind(line: str) -> str:
+    """A SUNDIALS warning line without its numbers and place, to count warnings by kind."""
+    import re
+    text = line.rsplit("]", 1)[-1].strip()
+    return re.sub(r"[-+]?\d+(\.\d*)?([eE][-+]?\d+)?", "#", text)
 
 
 class Cvode:
@@ -88,6 +113,17 @@ class Cvode:
         self._err = b["err_fn"](self._on_error)
         b["clear_err"](self.ctx)      # SUNDIALS' own handler prints to stderr; ours keeps the message for FmuError
         b["push_err"](self.ctx, self._err, None)
+        # warnings go to a file of this integrator, read and counted at close (``warnings``), never to stderr
+        import os
+        import tempfile
+        import weakref
+        fd, self._warn_path = tempfile.mkstemp(prefix="cosim-cvode-", suffix=".log")
+        os.close(fd)
+        self._remove_log = weakref.finalize(self, _remove, self._warn_path)   # also if never closed
+        self._logger = c_void_p()
+        b["logger"]["SUNContext_GetLogger"](self.ctx, byref(self._logger))
+        b["logger"]["SUNLogger_SetWarningFilename"](self._logger, self._warn_path.encode())
+        self.warnings: list[str] = []
         self.y = nv.N_VNew_Serial(self.n, self.ctx)
         self.x = np.ctypeslib.as_array(nv.NV_DATA_S(self.y), (self.n,))
         abstol = nv.N_VNew_Serial(self.n, self.ctx)
@@ -170,6 +206,8 @@ class Cvode:
         if keep_step:
             self._get_h0(self.mem, self._h0_ref)
             h0 = self._h0.value
+            if h0 < 64 * 2.220446049250313e-16 * max(1.0, abs(t)):
+                h0 = 0.0  # a first step that t + h = t would swallow is not carried over: CVODE estimates anew
         self._set_h0(self.mem, h0)
         flag = self._reinit(self.mem, t, self.y)
         if flag < 0:
@@ -192,8 +230,10 @@ class Cvode:
             return self._tret.value, np.ctypeslib.as_array(self.root_info)[: self.nz].copy()
         return self._tret.value, None
 
-    def close(self) -> None:
+    def close(self) -> list[str]:
+        """Free the integrator; returns the warnings SUNDIALS logged (also in ``self.warnings``)."""
         if getattr(self, "mem", None) is not None:
+            self._read_warnings()
             free = self._b["free"]
             self._b["cv"].CVodeFree(byref(c_void_p(self.mem)))
             free["SUNLinSolFree"](self.LS)
@@ -202,6 +242,17 @@ class Cvode:
             free["N_VDestroy"](self._abstol)
             free["SUNContext_Free"](byref(self.ctx))
             self.mem = None
+        return getattr(self, "warnings", [])
+
+    def _read_warnings(self) -> None:
+        self._b["logger"]["SUNLogger_Flush"](self._logger, _LOG_ALL)
+        try:
+            with open(self._warn_path, errors="replace") as f:
+                self.warnings = [line.rstrip("\n") for line in f if line.strip()]
+        except OSError:
+            self.warnings = []
+        finally:
+            self._remove_log()
 
     def __del__(self):
         try:

@@ -73,6 +73,7 @@ class FmuPlant:
         self.interface = interface
         self.fmi3 = md.fmiVersion.startswith("3")
         self.rtol, self.atol, self.max_steps, self.solver = rtol, atol, max_steps, solver
+        self.solver_warnings: dict[str, int] = {}    # SUNDIALS' warnings by kind, over every integrator of this plant
         self._stepping_mode, self.stepper, self.stepping = stepping, None, "Model Exchange (CVODE)"
         self.kind = kind = md.coSimulation if interface == "cs" else md.modelExchange
         if kind is None:
@@ -407,7 +408,10 @@ class FmuPlant:
         except Exception:  # noqa: BLE001
             pass
         if getattr(self, "me", None) is not None:
-            self.me.cvode.close()
+            from .cvode import warning_kind
+            for line in self.me.cvode.close():        # logged to a file of its own, never to stderr
+                kind = warning_kind(line)
+                self.solver_warnings[kind] = self.solver_warnings.get(kind, 0) + 1
             self.me = None
         self.fmu, self._snapshot = None, None
 
