@@ -22,9 +22,9 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import re
-from collections import deque
 import shutil
 import tempfile
+from collections import deque
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -119,7 +119,13 @@ class FmuPlant:
         self.fmu = None
         self._snapshot = None
         self._unzip = tempfile.mkdtemp(prefix="cosim-fmu-")
-        fmpy.extract(str(self.path), self._unzip)
+        try:
+            fmpy.extract(str(self.path), self._unzip)
+        except Exception as e:  # noqa: BLE001 - zipfile/zlib raise BadZipFile, zlib.error, EOFError, OSError …
+            shutil.rmtree(self._unzip, ignore_errors=True)
+            raise FmuSetupError(f"plant.fmu = {str(self.path)!r}: the FMU archive cannot be extracted "
+                                f"({type(e).__name__}: {e}); a member is corrupt or the file is truncated: "
+                                "export the FMU again, or check the copy (e.g. `unzip -t`)") from None
         try:
             self._start()
         except (FmuError, FmuSetupError):

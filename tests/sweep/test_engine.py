@@ -108,15 +108,22 @@ def _tree(pids: list[int]) -> set[int]:
     return found
 
 
-def _alive(pids: set[int]) -> list[int]:
-    out = []
-    for pid in pids:
-        try:
-            if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
-                out.append(pid)
-        except psutil.NoSuchProcess:
-            pass
-    return out
+def _alive(pids: set[int], grace_s: float = 10.0) -> list[int]:
+    """The processes of ``pids`` still running (not zombies) after ``grace_s``: one told to stop may take a
+    moment to exit on a loaded machine; one that never does is still caught."""
+    import time
+    deadline = time.monotonic() + grace_s
+    while True:
+        out = []
+        for pid in pids:
+            try:
+                if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
+                    out.append(pid)
+            except psutil.NoSuchProcess:
+                pass
+        if not out or time.monotonic() > deadline:
+            return out
+        time.sleep(0.1)
 
 
 @pytest.fixture
