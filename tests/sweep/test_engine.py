@@ -93,7 +93,7 @@ def test_dask_local_gives_the_pools_numbers(tmp_path):
     assert len(dask) == 12 and (dask["verdict"] == "ok").all()
     pd.testing.assert_frame_equal(comparable(dask), comparable(pool), check_exact=True)
     assert dask["worker"].nunique() == 2 and set(dask["worker"]).isdisjoint(pool["worker"])
-    left = {p.pid for p in psutil.Process().children(recursive=True)} - before
+    left = {p.pid for p in psutil.Process().children(recursive=True) if not _resource_tracker(p)} - before
     assert _alive(left) == []                      # the pool's and the LocalCluster's processes are gone
 
 
@@ -106,6 +106,15 @@ def _tree(pids: list[int]) -> set[int]:
         except psutil.NoSuchProcess:
             pass
     return found
+
+
+def _resource_tracker(p) -> bool:
+    """multiprocessing's resource tracker: one per interpreter, started by its first spawned process and kept
+    until the interpreter exits, by design (not a process a sweep left behind)."""
+    try:
+        return "resource_tracker" in " ".join(p.cmdline())
+    except psutil.Error:
+        return False
 
 
 def _alive(pids: set[int], grace_s: float = 10.0) -> list[int]:
