@@ -1,6 +1,6 @@
 """``python -m cosim ...`` is the ``cosim`` command (``cosim hil`` starts its nodes this way)."""
 import sys
 
-from cosim.entry import main
+from cosim.entry import exit_after, main
 
-sys.exit(main())
+exit_after(main())

@@ -9,6 +9,31 @@ from __future__ import annotations
 import sys
 
 
+def exit_after(code: int) -> None:
+    """End the process with ``code``.  When this process loaded an FMU's native library, Python's own
+    finalization is skipped after the exit handlers have run: such a library (an exporter's embedded Python,
+    say) can run its static destructors after the interpreter is gone and crash at exit — seen as a
+    segfault or heap corruption after an FMU refused a value — which would replace the exit status the
+    command decided on."""
+    fmu = sys.modules.get("cosim.plant.fmu")       # not imported: no FMU was loaded
+    if fmu is None or not fmu.NATIVE_LOADED:
+        sys.exit(code)
+    import atexit
+    import os
+    atexit._run_exitfuncs()               # weakref finalizers, multiprocessing, temp files: as at a normal exit
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
+def console() -> None:
+    """The ``cosim`` console script."""
+    exit_after(main())
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["run"] and not {"--no-rerun", "-h", "--help"} & set(argv):

@@ -120,7 +120,29 @@ def judge_run(result) -> None:
                 plant.close()
     result.verdict, result.message, facts = judge(result.error_sq, open_sq, cfg["sim.period"],
                                                   reference_sq(cfg, result.periods))
+    if result.verdict == "poor":
+        hints = poor_hints(result)
+        if hints:
+            facts["what_to_try"] = hints
+            result.message += " — what to try: " + "; ".join(hints)
     result.extra["control"] = facts
+
+
+def poor_hints(result) -> list[str]:
+    """The likely cause of a poor run, from what the run saw, and the keys to try."""
+    cfg = result.config
+    method = cfg["control.method"]
+    if method == "l1" and result.nonzeros and not any(result.nonzeros):
+        mu = cfg["control.mu"]
+        return [f"θ[k] was 0 in every period: the ℓ1 weight control.mu = {mu:g} zeroes every coefficient (or the "
+                f"plant's gain is too small for it); try control.mu = {mu / 10:g}, then smaller"]
+    hints = []
+    if method == "l1" and cfg["control.iterations"] < 100:
+        hints.append(f"control.iterations = {cfg['control.iterations']} FISTA steps may stop far from the optimum "
+                     "on a plant other than the paper's; try control.iterations = 100")
+    if method == "l1":
+        hints.append(f"a smaller control.mu than {cfg['control.mu']:g} trades sparsity for tracking")
+    return hints
 
 
 def reference_sq(cfg, periods: int) -> list[float]:

@@ -46,6 +46,10 @@ _CALL_TRACE = re.compile(r"fmi\d?call|calls?$", re.IGNORECASE)
 
 
 # -- the plant --------------------------------------------------------------------------------------
+#: set once this process has loaded an FMU's binary (``cosim.entry.exit_after`` then skips Python's finalization)
+NATIVE_LOADED = False
+
+
 class FmuPlant:
     """An FMU plant with input ``input_name``, output ``output_name`` and state variables ``states``.
 
@@ -118,6 +122,8 @@ class FmuPlant:
         self.k: int | None = None
         self.fmu = None
         self._snapshot = None
+        global NATIVE_LOADED
+        NATIVE_LOADED = True
         self._unzip = tempfile.mkdtemp(prefix="cosim-fmu-")
         try:
             fmpy.extract(str(self.path), self._unzip)

@@ -178,7 +178,9 @@ def test_the_exit_status_is_the_worst_verdict():
 def test_a_poor_run_exits_4_and_says_so_in_help(tmp_path, capsys):
     rc = main(["run", "--quiet", "--set", "plant.model=exact", "sim.periods=12", "control.mu=50", "--no-rerun",
                "--out", str(tmp_path / "p")])
-    assert json.loads((tmp_path / "p" / "summary.json").read_text())["verdict"] == "poor" and rc == 4
+    summary = json.loads((tmp_path / "p" / "summary.json").read_text())
+    assert summary["verdict"] == "poor" and rc == 4
+    assert "what to try: θ[k] was 0 in every period" in summary["message"] and "control.mu = 5" in summary["message"]
     with pytest.raises(SystemExit):
         main(["run", "--help"])
     assert "exit status: 0 ok, 4 poor, 5 unstable" in capsys.readouterr().out
