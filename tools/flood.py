@@ -66,9 +66,14 @@ def one(rate: float, periods: int, scale: float, out: Path) -> dict:
            "--quiet"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     until = time.monotonic() + 60
-    while not (out / "pids.json").exists() and time.monotonic() < until:
-        time.sleep(0.05)
-    pid = json.loads((out / "pids.json").read_text())["plant"]
+    while True:                                  # pids.json may exist empty for a moment
+        try:
+            pid = json.loads((out / "pids.json").read_text())["plant"]
+            break
+        except (FileNotFoundError, json.JSONDecodeError):
+            if time.monotonic() > until:
+                raise
+            time.sleep(0.05)
     args = open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")
     peer = int(args[args.index(b"--peer") + 1].decode().rsplit(":", 1)[1])
     stop, counter = threading.Event(), [0]

@@ -39,7 +39,7 @@ from typing import Any
 from ..fleet import FleetResult, FleetSpec, FleetSpecError
 from ..loop import run as run_alone
 from .orchestrator import (HOST, HilError, _wait_ready, assemble, node_arguments, release, signing_key, start_node,
-                           stop_all)
+                           stop_all, write_whole)
 
 
 def check(spec: FleetSpec, settings: list[dict[str, Any]]) -> None:
@@ -113,8 +113,8 @@ def run_hil_fleet(spec: FleetSpec, out: Path, settings: list[dict[str, Any]], qu
             info[i].update(plant=f"{HOST}:{stations[i].control_to[1]}", controller=f"{HOST}:{stations[i].state_to[1]}",
                            link=f"{HOST}:{control_dst[1]}", signed=keys[i] is not None,
                            pids={"controller": ctrl.pid, "plant": plant.pid})
-            (d / "pids.json").write_text(json.dumps(info[i]["pids"]))
-        (out / "pids.json").write_text(json.dumps([x["pids"] for x in info]))
+            write_whole(d / "pids.json", json.dumps(info[i]["pids"]))
+        write_whole(out / "pids.json", json.dumps([x["pids"] for x in info]))
         for s in socks:                              # the children hold them now
             s.close()
         socks.clear()

@@ -119,6 +119,13 @@ def signing_key(cfg: Config, insecure: bool) -> bytes | None:
     return signing_secret(cfg.values, "channel.") or os.urandom(32)
 
 
+def write_whole(path: Path, text: str) -> None:
+    """``text`` into ``path`` through a temporary file and a rename: a reader never sees it half-written."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
 def node_arguments(config_json: Path, hs: dict[str, Any]) -> list[str]:
     """What every node of a run is started with (its configuration, time scale, allowance, release on go)."""
     return ["--config-json", str(config_json), "--time-scale", repr(hs["time_scale"]), "--exit-with-parent",
@@ -224,7 +231,7 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
         procs.append(plant)
         info["signed"] = key is not None
         info["pids"] = {"controller": ctrl.pid, "plant": plant.pid}
-        (out / "pids.json").write_text(json.dumps(info["pids"]))
+        write_whole(out / "pids.json", json.dumps(info["pids"]))
         for s in socks:            # the children hold them now
             s.close()
         socks.clear()

@@ -23,6 +23,18 @@ PY = sys.executable
 T = 2 * np.pi
 
 
+def wait_pids(out, timeout: float = 60.0) -> dict:
+    """The nodes' pids from ``out/pids.json`` once it is written whole (it may exist empty for a moment)."""
+    until = time.monotonic() + timeout
+    while True:
+        try:
+            return json.loads((out / "pids.json").read_text())
+        except (FileNotFoundError, json.JSONDecodeError):
+            if time.monotonic() > until:
+                raise
+            time.sleep(0.05)
+
+
 def peer_of(pid: int) -> int:
     """The --peer port the orchestrator gave the plant node (its command line)."""
     args = open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")
@@ -42,10 +54,7 @@ def test_forgeries_from_the_peers_address_are_named_and_do_not_cancel_losses(tmp
            "--out", str(out), "--no-rerun", "--quiet"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        until = time.monotonic() + 60
-        while not (out / "pids.json").exists() and time.monotonic() < until:
-            time.sleep(0.05)
-        peer = peer_of(json.loads((out / "pids.json").read_text())["plant"])
+        peer = peer_of(wait_pids(out)["plant"])
         wrong = FrameCodec(1, 1, signing_key=os.urandom(32))         # the controller's ids, not its key
         theta = np.zeros(101, dtype=complex)
         theta[50], theta[55], theta[45] = 1.0, 0.5 + 0.5j, 0.5 - 0.5j
@@ -80,10 +89,7 @@ def test_a_plant_stall_longer_than_a_period_is_named(tmp_path):
            "--deadline", str(T / scale), "--out", str(out), "--no-rerun", "--quiet"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        until = time.monotonic() + 60
-        while not (out / "pids.json").exists() and time.monotonic() < until:
-            time.sleep(0.05)
-        plant = json.loads((out / "pids.json").read_text())["plant"]
+        plant = wait_pids(out)["plant"]
         time.sleep(3.0)
         os.kill(plant, signal.SIGSTOP)
         time.sleep(1.6)
