@@ -23,7 +23,8 @@ from channel.link import LinkConfig
 from channel.udp_forwarder import UdpForwarder
 from cosim.config import resolve
 from cosim.hil.nodes import ControllerNode
-from cosim.hil.orchestrator import _frame_accounts, _node_problems, assemble, hil_settings
+from cosim.hil.accounts import frame_accounts, node_problems
+from cosim.hil.orchestrator import assemble, hil_settings
 from cosim.hil.transport import Records, StopFlag, read_records
 from cosim.loop import run
 from cosim.network.settings import SENSOR_ID
@@ -115,11 +116,11 @@ def test_frame_accounts_balance_and_never_clamp():
     fwd = [{"foreign": 7, "dropped_full": 1, "link": {"lost": 3, "in_flight": 1, "corrupted": 2}}]
     rx = {"complete": 0, "accepted": 90, "ignored": 2, "late": 1, "rejected": 2, "duplicate": 5, "foreign": 40,
           "rejected_by": {"crc(checksum)": 2}, "foreign_by": {"source": 40}}
-    a = _frame_accounts(100, rx, fwd)
+    a = frame_accounts(100, rx, fwd)
     assert (a["delivered"], a["corrupted"], a["lost"], a["foreign"], a["unaccounted"], a["balanced"]) == \
         (92, 2, 5, 47, 0, True) and a["forged"] == 0
     # more frames seen than sent (foreign frames miscounted as genuine): shown, not clamped to zero
-    b = _frame_accounts(90, rx, fwd)
+    b = frame_accounts(90, rx, fwd)
     assert b["lost"] == -5 and b["balanced"] is False
 
 
@@ -128,23 +129,23 @@ def test_forged_rejections_neither_unbalance_nor_cancel_real_losses():
     charged to the controller's frames — a clean run did not balance, and ten real losses cancelled them."""
     fwd = [{"foreign": 0, "dropped_full": 0, "link": {"lost": 3, "in_flight": 1, "corrupted": 2}}]
     rx = {"accepted": 93, "late": 1, "rejected": 12, "rejected_by": {"crc(checksum)": 2, "bad_signature(signature)": 10}}
-    a = _frame_accounts(100, rx, fwd)
+    a = frame_accounts(100, rx, fwd)
     assert (a["forged"], a["lost"], a["balanced"]) == (10, 4, True)
     fwd[0]["link"]["lost"] = 13                            # ten more real losses: still seen as losses
     rx["accepted"] = 83
-    b = _frame_accounts(100, rx, fwd)
+    b = frame_accounts(100, rx, fwd)
     assert (b["forged"], b["lost"], b["lost_on_link"], b["balanced"]) == (10, 14, 13, True)
 
 
 def test_node_problems_from_end_records_and_exit_codes():
     ok_end = {"event": "end", "verdict": "ok"}
     start = {"event": "start"}
-    assert _node_problems(ok_end, [start, ok_end], {"controller": 0, "plant": 0}) == []
-    assert _node_problems(ok_end, [start, ok_end], {"controller": -15, "plant": 0}) == []   # our SIGTERM
-    assert _node_problems(ok_end, [start, ok_end], {"controller": -9, "plant": 0})[0][0] == "failed"
-    vanished = _node_problems(ok_end, [start], {"controller": 1, "plant": 0})
+    assert node_problems(ok_end, [start, ok_end], {"controller": 0, "plant": 0}) == []
+    assert node_problems(ok_end, [start, ok_end], {"controller": -15, "plant": 0}) == []   # our SIGTERM
+    assert node_problems(ok_end, [start, ok_end], {"controller": -9, "plant": 0})[0][0] == "failed"
+    vanished = node_problems(ok_end, [start], {"controller": 1, "plant": 0})
     assert vanished[0][0] == "failed" and "without its end record" in vanished[0][1]
-    degraded = _node_problems(ok_end, [start, {"event": "end", "verdict": "degraded", "message": "2 periods"}], {})
+    degraded = node_problems(ok_end, [start, {"event": "end", "verdict": "degraded", "message": "2 periods"}], {})
     assert degraded == [("degraded", "controller node: 2 periods")]
 
 
