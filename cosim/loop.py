@@ -206,12 +206,13 @@ def drive_alone(steps) -> None:
         pass
 
 
-def finish(proc: LoopProcess, t_start: float) -> Result:
-    """The run's end: the plant closed, the verdict judged, the channel's report attached."""
+def finish(proc: LoopProcess, t_start: float, verdict_progress: Callable[[int, int], None] | None = None) -> Result:
+    """The run's end: the plant closed, the verdict judged (``verdict_progress``: over the open loop's
+    periods), the channel's report attached."""
     result, channel = proc.result, proc.channel
     result.x_final = proc.x
     if result.verdict == "ok" and result.periods:
-        judge_run(result)
+        judge_run(result, verdict_progress)
     result.wall_s = time.perf_counter() - t_start
     if hasattr(channel, "summary"):
         _attach_channel_report(result, channel, proc.setup.basis.period)
@@ -239,10 +240,10 @@ def attach_plan_report(result: Result) -> None:
 def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], None] | None = None,
         on_period: Callable[[int, Result], None] | None = None,
         truncation_schedule: list[int] | None = None, setup: Setup | None = None,
-        keep: str = "vectors") -> Result:
+        keep: str = "vectors", verdict_progress: Callable[[int, int], None] | None = None) -> Result:
     """One closed-loop run of ``cfg`` (from ``setup`` if it was prepared already).  ``progress(k)`` is
-    called after each period.  ``keep``: what the result holds per period (``Result``: scalars, vectors
-    or traces)."""
+    called after each period, ``verdict_progress(done, total)`` over the verdict's open-loop periods.
+    ``keep``: what the result holds per period (``Result``: scalars, vectors or traces)."""
     t_start = time.perf_counter()
     if keep not in KEEP:
         raise ValueError(f"keep = {keep!r}: expected one of {', '.join(KEEP)}")
@@ -272,7 +273,7 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
     finally:
         plant.close()
         attach_solver_warnings(result, plant)
-    return finish(proc, t_start)
+    return finish(proc, t_start, verdict_progress)
 
 
 def attach_solver_warnings(result: Result, plant) -> None:

@@ -49,17 +49,23 @@ GROWTH = 4.0
 MIN_PERIODS = 8
 
 
-def open_loop(plant, dac, reference: Callable[[np.ndarray], np.ndarray], periods: int) -> list[float]:
-    """‖e_k‖² with u = 0 on ``plant`` (a fresh plant node), period by period; stops once not finite."""
+def open_loop(plant, dac, reference: Callable[[np.ndarray], np.ndarray], periods: int,
+              progress: Callable[[int, int], None] | None = None) -> list[float]:
+    """‖e_k‖² with u = 0 on ``plant`` (a fresh plant node), period by period; stops once not finite.
+    ``progress(done, total)`` before the first period and after each."""
     L, T = dac.steps_per_period, dac.basis.period
     period_error = PeriodError(dac)          # u = 0 throughout: no jump, whatever the feedthrough
     zero = DacOutput.of(dac, np.zeros(dac.basis.n_coeffs))
     out: list[float] = []
+    if progress:
+        progress(0, periods)
     with np.errstate(all="ignore"):
         for k in range(periods):
             trace = plant.advance(k, zero)
             e = trace.y - reference(k * T + dac.knot_times)
             out.append(period_error(e, trace.u, trace.u_left))
+            if progress:
+                progress(k + 1, periods)
             if not np.isfinite(out[-1]):
                 break
     return out
@@ -96,9 +102,10 @@ def _open_loop_key(cfg, periods: int) -> str:
     return json.dumps(parts, sort_keys=True, default=str)
 
 
-def judge_run(result) -> None:
+def judge_run(result, progress: Callable[[int, int], None] | None = None) -> None:
     """The verdict of a completed ``Result`` with verdict 'ok' (the single-process loop and ``cosim hil``):
-    the open loop on a fresh plant node of its configuration (``sim.open_loop``), the error's trend."""
+    the open loop on a fresh plant node of its configuration (``sim.open_loop``; ``progress(done, total)``
+    over its periods), the error's trend."""
     from .assemble import build_plant_model, make_plant, reference_function
     from .plant.errors import FmuError
     cfg = result.config
@@ -110,7 +117,7 @@ def judge_run(result) -> None:
             plant_ss, _, dac = build_plant_model(cfg)
             plant = make_plant(cfg, plant_ss, dac)
             try:
-                open_sq = open_loop(plant, dac, reference_function(cfg), result.periods)
+                open_sq = open_loop(plant, dac, reference_function(cfg), result.periods, progress)
                 if len(_OPEN_LOOPS) >= _OPEN_LOOPS_KEPT:
                     _OPEN_LOOPS.pop(next(iter(_OPEN_LOOPS)))
                 _OPEN_LOOPS[key] = open_sq

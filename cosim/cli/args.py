@@ -61,21 +61,41 @@ def engine_from_args(args: argparse.Namespace):
 
 
 class Lines:
-    """Progress off a terminal (a log, CI, a pipe): one line on stderr at most every ``every`` seconds."""
+    """Progress off a terminal (a log, CI, a pipe): a line on stderr when the work starts (its first call), then
+    at most every ``every`` seconds, one when ``done`` reaches ``total`` and, if more came after it or it never
+    came, one at ``close`` — so no phase is silent, and its end is said when it comes."""
 
     def __init__(self, desc: str, unit: str, every: float = 10.0):
         import time
         self.desc, self.unit, self.every, self._clock = desc, unit, every, time.monotonic
         self.start = self.last = self._clock()
+        self.done = self.total = None
+        self.said = True                # the last call's count is on stderr already
 
     def __call__(self, done: int, total: int) -> None:
         now = self._clock()
-        if now - self.last >= self.every or (done >= total and now - self.start >= self.every):
-            self.last = now
-            print(f"{self.desc}: {done}/{total} {self.unit}s ({now - self.start:.0f} s)", file=sys.stderr, flush=True)
+        first = self.done is None
+        ended = not first and self.done >= self.total
+        self.done, self.total, self.said = done, total, False
+        if first or (done >= total and not ended) or now - self.last >= self.every:
+            self.last, self.said = now, True
+            self._line(now)
+
+    def update_to(self, k: int) -> None:
+        """After period k of ``self.total`` (``period_progress``)."""
+        self(k + 1, self.total)
+
+    def _line(self, now: float, end: str = "") -> None:
+        if not end and self.done >= self.total:
+            end = ", done"
+        print(f"{self.desc}: {self.done}/{self.total} {self.unit}s{end} ({now - self.start:.0f} s)", file=sys.stderr,
+              flush=True)
 
     def close(self) -> None:
-        pass
+        if self.done is not None and not self.said:
+            self._line(self._clock(), "" if self.done >= self.total else ", stopped")
+        elif self.done is not None and self.done < self.total:
+            self._line(self._clock(), ", stopped")
 
 
 def work_progress(desc: str, unit: str, quiet: bool):
@@ -95,17 +115,38 @@ def work_progress(desc: str, unit: str, quiet: bool):
     return Bar(total=1, unit=unit, desc=desc, leave=False)
 
 
-def period_progress(total: int, quiet: bool):
-    """A tqdm bar over the periods of one run (None when quiet or stderr is not a terminal);
-    ``bar.update_to(k)`` after period k."""
-    if quiet or not sys.stderr.isatty():
+class LaterProgress:
+    """``work_progress`` for a phase that may not come (the verdict's open loop): nothing is shown until its
+    first call."""
+
+    def __init__(self, desc: str, unit: str, quiet: bool):
+        self.args, self.bar = (desc, unit, quiet), None
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.bar is None:
+            self.bar = work_progress(*self.args) or (lambda done, total: None)
+        self.bar(done, total)
+
+    def close(self) -> None:
+        if hasattr(self.bar, "close"):
+            self.bar.close()
+
+
+def period_progress(total: int, quiet: bool, desc: str = "closed loop"):
+    """Progress over the periods of one run: a tqdm bar on a terminal, ``Lines`` otherwise, None when quiet;
+    ``update_to(k)`` after period k, ``.close()`` when done."""
+    if quiet:
         return None
+    if not sys.stderr.isatty():
+        lines = Lines(desc, "period")
+        lines.total = total
+        return lines
     from tqdm import tqdm
 
     class Bar(tqdm):
         def update_to(self, k):
             self.update(k + 1 - self.n)
-    return Bar(total=total, unit="period", desc="closed loop", leave=False)
+    return Bar(total=total, unit="period", desc=desc, leave=False)
 
 
 def study_command(name: str, help: str, writes: str, quick: str, what: str, unit: str, units: str, study: str):

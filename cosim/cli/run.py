@@ -7,7 +7,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .args import add_config_args, config_from_args, period_progress, work_progress
+from .args import LaterProgress, add_config_args, config_from_args, period_progress, work_progress
 from .report import metric_lines
 
 
@@ -54,6 +54,7 @@ def cmd_run(args) -> int:
         if probing:
             probing.close()
     progress = period_progress(cfg["sim.periods"], args.quiet)
+    open_loop = LaterProgress("open loop (u = 0) for the verdict", "period", args.quiet)
     recorder = None
     if not args.no_rerun:
         from ..record.recorder import Recorder
@@ -65,7 +66,8 @@ def cmd_run(args) -> int:
         channel.capture = LinkCapture(args.capture)
     try:
         result = run(cfg, channel=channel, progress=progress.update_to if progress else None,
-                     on_period=recorder.period if recorder else None, setup=setup, keep="scalars")
+                     on_period=recorder.period if recorder else None, setup=setup, keep="scalars",
+                     verdict_progress=open_loop)
         if recorder:
             recorder.finish(result, channel)
     except RecordingError as err:      # the run completed; only its recording could not be written
@@ -76,8 +78,9 @@ def cmd_run(args) -> int:
                 recorder.close()
             except RecordingError as err:
                 recording_failed = err
-        if progress:
-            progress.close()
+        for bar in (progress, open_loop):
+            if bar:
+                bar.close()
         if args.capture:
             channel.capture.close()         # what was captured stays, also when the run stopped half-way
     if args.capture:

@@ -181,6 +181,8 @@ def identify(plant: FmuPlant, dac: Dac, times: np.ndarray | None = None, amplitu
 
     zero = np.zeros(N)
     x_zero = np.zeros(n) if method == "set" else None
+    if progress:
+        progress(0, planned)           # the work starts: said at once, also off a terminal
     base = run(zero, x_zero)
     a = float(amplitude)
     probes = [run(a * np.eye(N)[m], x_zero) for m in range(N)]

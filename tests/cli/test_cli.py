@@ -102,15 +102,39 @@ def test_stability_command(tmp_path, capsys):
 
 
 def test_long_setup_work_reports_progress_off_a_terminal(capsys):
-    """Off a terminal (CI, a log) the identification's probe periods come as periodic lines on stderr."""
+    """Off a terminal (CI, a log) a phase says when it starts, then every ``every`` s, and when it ends."""
     from cosim.cli.args import Lines, work_progress
     assert isinstance(work_progress("identifying", "probe period", quiet=False), Lines)   # stderr: not a tty
     assert work_progress("identifying", "probe period", quiet=True) is None
-    lines = Lines("identifying", "probe period", every=0.0)
-    for done in (1, 2, 3):
+    lines = Lines("identifying", "probe period", every=1e9)       # no periodic line in this test
+    for done in (0, 1, 2, 3):
         lines(done, 3)
+    lines.close()
     err = capsys.readouterr().err.splitlines()
-    assert len(err) == 3 and err[-1].startswith("identifying: 3/3 probe periods (")
+    assert [e.split(" (")[0] for e in err] == ["identifying: 0/3 probe periods", "identifying: 3/3 probe periods, done"]
+    stopped = Lines("closed loop", "period", every=1e9)
+    stopped(1, 5)
+    stopped.close()
+    assert capsys.readouterr().err.splitlines()[-1].startswith("closed loop: 1/5 periods, stopped (")
+
+
+def test_every_phase_of_a_run_says_when_it_starts_and_ends_off_a_terminal(tmp_path):
+    """``cosim run`` with stderr on a pipe: the identification, the closed loop and the verdict's open loop
+    each print a line as they start and one as they end, in the order they run (no silent phase)."""
+    import subprocess
+    import sys
+    proc = subprocess.run([sys.executable, "-m", "cosim", "run", "paper", "--set", "sim.periods=6", "--set",
+                           "plant.model_source=identify", "--no-rerun", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    phases = [line.rsplit(" (", 1)[0] for line in proc.stderr.splitlines()]
+    probes = [p for p in phases if p.startswith("identifying the plant: ")]
+    assert probes[0].startswith("identifying the plant: 0/") and probes[-1].endswith("probe periods, done")
+    starts_and_ends = [p for p in phases if not p.startswith("identifying")]
+    assert starts_and_ends == ["closed loop: 1/6 periods", "closed loop: 6/6 periods, done",
+                               "open loop (u = 0) for the verdict: 0/6 periods",
+                               "open loop (u = 0) for the verdict: 6/6 periods, done"]
+    assert phases.index(probes[-1]) < phases.index("closed loop: 1/6 periods")
 
 
 def test_an_internal_error_is_one_line_and_the_traceback_is_on_request(monkeypatch, capsys):
