@@ -236,6 +236,56 @@ def bench_me(periods: int = 10, rounds: int = 3):
           f"{ma / mb:.2f}; median of {rounds} interleaved rounds")
 
 
+def bench_me_against_cs(periods: int = 2, rounds: int = 3):
+    """Model Exchange against Co-Simulation on the same exported FMU (PythonFMU3, FMI 3.0; its CS
+    ``do_step`` integrates with RK4 at h ≤ 1e-3 inside the FMU): the two-mass model (4 states) and the DC
+    motor (2 states, 5 ms electrical time constant) of ``tests.plant.exported_fmus``, ZOH at the paper's
+    T and L = 808 (a CS grid the controller's samples fall on), a fixed θ, interleaved rounds; both against
+    the exact ZOH response (expm of the models' (A, b))."""
+    import tempfile
+    from pathlib import Path
+    from scipy.linalg import expm
+    from cosim.model.basis import Basis
+    from cosim.model.dac import Dac
+    from cosim.plant.fmu import FmuPlant
+    from cosim.plant.interface import DacOutput
+    from tests.plant.exported_fmus import LINEAR_MODELS, build_linear
+    T, L = 2 * np.pi, 808
+    dac = Dac(Basis(T, 50, "real"), "zoh", L)
+    theta = np.random.default_rng(0).normal(size=dac.basis.n_coeffs) * 0.1
+    u = DacOutput.of(dac, theta)
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, (states, A, b, out) in LINEAR_MODELS.items():
+            fmu = build_linear(name, Path(tmp))
+            n = len(states)
+            M = np.zeros((n + 1, n + 1))
+            M[:n, :n], M[:n, n] = np.array(A) * dac.step, np.array(b) * dac.step
+            E, x, exact = expm(M), np.zeros(n), [0.0]
+            for _ in range(periods):
+                for v in u.values:
+                    x = E[:n] @ np.r_[x, v]
+                    exact.append(x[out])
+            exact = np.array(exact)
+
+            def one(interface):
+                plant = FmuPlant(str(fmu), dac, interface=interface)
+                t0 = time.perf_counter()
+                y = [plant.advance(k, u).y[(k > 0):] for k in range(periods)]
+                ms = (time.perf_counter() - t0) / periods * 1e3
+                evals = plant.me.kernel.d.rhs_evals / periods if interface == "me" and plant.me.kernel else None
+                plant.close()
+                return ms, float(np.max(np.abs(np.concatenate(y) - exact))), evals
+
+            cs, me = [], []
+            for _ in range(rounds):
+                cs.append(one("cs"))
+                me.append(one("me"))
+            c, m = float(np.median([r[0] for r in cs])), float(np.median([r[0] for r in me]))
+            print(f"ME against CS, {name:8s}  {m:8.1f} ms per period ME (CVODE, rtol 1e-10, {me[0][2]:.0f} right-hand "
+                  f"sides, max |y − exact| {me[0][1]:.1e}) → CS {c:.1f} ms (max |y − exact| {cs[0][1]:.1e}): ME/CS "
+                  f"{m / c:.1f}; median of {rounds} interleaved rounds")
+
+
 def bench_codec(repeats: int):
     from channel.codec import CodecConfig, decode, encode, entropy_bound_bits, index_bits, index_space
     from channel.framing import FrameCodec
@@ -608,6 +658,7 @@ def main():
     bench_exact_setup(2 if args.quick else 5)
     bench_loop(10 if args.quick else 101)
     bench_me(2 if args.quick else 10)
+    bench_me_against_cs(1 if args.quick else 2, 1 if args.quick else 3)
     bench_codec(50 if args.quick else 500)
     bench_receive(50 if args.quick else 500)
     bench_recording(2 if args.quick else 5, 1000 if args.quick else 10_000)

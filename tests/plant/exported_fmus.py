@@ -121,3 +121,84 @@ def export_pythonfmu3(source: str, name: str, dest: Path) -> Path:
 def build_limited(dest: Path) -> Path:
     """The ``Limited`` FMU (FMI 3.0, ME + CS)."""
     return export_pythonfmu3(LIMITED_SOURCE, "Limited", dest)
+
+
+# Linear models the way an exporter writes them: Model Exchange gives the derivatives, Co-Simulation's
+# ``do_step`` integrates them itself with RK4 at h ≤ 1e-3 (one FMI call per communication step).  The
+# state-space (A, b, c) of each is ``LINEAR_MODELS[name]`` below, for exact references.
+LINEAR_TEMPLATE = '''
+from pythonfmu3 import CoSimulation, Float64, Fmi3Causality, Fmi3Initial, Fmi3SlaveBase, Fmi3Variability, ModelExchange
+
+
+class {name}(Fmi3SlaveBase, ModelExchange, CoSimulation):
+    STATES = {states!r}
+    PARAMS = {params!r}
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.time, self.u = 0.0, 0.0
+        C, V = Fmi3Causality, Fmi3Variability
+        self.register_variable(Float64("time", causality=C.independent, variability=V.continuous))
+        self.register_variable(Float64("u", causality=C.input, variability=V.continuous, start=0.0))
+        self.register_variable(Float64("y", causality=C.output, variability=V.continuous,
+                                       getter=lambda: getattr(self, self.STATES[{output}])))
+        vr = 3
+        for s in self.STATES:
+            setattr(self, s, 0.0)
+            setattr(self, "der_" + s, 0.0)
+            self.register_variable(Float64(s, causality=C.local, variability=V.continuous, start=0.0,
+                                           initial=Fmi3Initial.exact))
+            self.register_variable(Float64("der_" + s, causality=C.local, variability=V.continuous, derivative=vr))
+            vr += 2
+        for p, v in self.PARAMS.items():
+            setattr(self, p, v)
+            self.register_variable(Float64(p, causality=C.parameter, variability=V.fixed, start=v))
+
+    def f(self, x, u):
+        A, b = {A!r}, {b!r}
+        return [sum(a * xi for a, xi in zip(row, x)) + bi * u for row, bi in zip(A, b)]
+
+    def get_continuous_state_derivatives(self):
+        d = self.f([getattr(self, s) for s in self.STATES], self.u)
+        for s, v in zip(self.STATES, d):
+            setattr(self, "der_" + s, v)
+        return d
+
+    def do_step(self, current_time, step_size):
+        n = max(1, int(step_size / 1e-3 + 0.999999))
+        h = step_size / n
+        x, u = [getattr(self, s) for s in self.STATES], self.u
+        for _ in range(n):
+            k1 = self.f(x, u)
+            k2 = self.f([a + h / 2 * b for a, b in zip(x, k1)], u)
+            k3 = self.f([a + h / 2 * b for a, b in zip(x, k2)], u)
+            k4 = self.f([a + h * b for a, b in zip(x, k3)], u)
+            x = [a + h / 6 * (p + 2 * q + 2 * r + s) for a, p, q, r, s in zip(x, k1, k2, k3, k4)]
+        for s, v in zip(self.STATES, x):
+            setattr(self, s, v)
+        self.time = current_time + step_size
+        return True
+'''
+
+
+def _two_mass(m1=1.0, m2=0.5, c=40.0, d=0.4, b1=1.0, b2=0.5):
+    """Two masses on a spring-damper, force u on the first, y the second's position (4 states)."""
+    A = [[0.0, 1.0, 0.0, 0.0], [-c / m1, -(d + b1) / m1, c / m1, d / m1],
+         [0.0, 0.0, 0.0, 1.0], [c / m2, d / m2, -c / m2, -(d + b2) / m2]]
+    return ["p1", "v1", "p2", "v2"], A, [0.0, 1.0 / m1, 0.0, 0.0], 2
+
+
+def _dc_motor(R=1.0, Lm=0.005, K=0.05, J=0.01, b=0.001):
+    """A DC motor: voltage u, current i (electrical time constant Lm/R = 5 ms), speed y = ω (2 states)."""
+    return ["i", "w"], [[-R / Lm, -K / Lm], [K / J, -b / J]], [1.0 / Lm, 0.0], 1
+
+
+#: name → (state names, A, b, index of the output state)
+LINEAR_MODELS = {"TwoMass": _two_mass(), "DcMotor": _dc_motor()}
+
+
+def build_linear(name: str, dest: Path) -> Path:
+    """One of ``LINEAR_MODELS`` as an FMI 3.0 ME + CS FMU."""
+    states, A, b, output = LINEAR_MODELS[name]
+    source = LINEAR_TEMPLATE.format(name=name, states=states, params={}, A=A, b=b, output=output)
+    return export_pythonfmu3(source, name, dest)
