@@ -35,7 +35,8 @@ from .description import STATES_OPTIONS
 from .errors import FmuError, FmuSetupError
 from .fmu import FmuPlant
 from .interface import DacOutput
-from .model_checks import REFINE, STEP_WARN, UNSTABLE, finite_and_responsive, nonlinearity_causes, step_findings
+from .model_checks import (REFINE, STEP_WARN, UNSTABLE, Finding, finite_and_responsive, hidden_state_text,
+                           nonlinearity_causes, step_findings, steps_needed)
 from ..model.lti import PeriodModel, StateSpace
 
 #: relative superposition/scaling residual above which the plant counts as nonlinear
@@ -51,8 +52,14 @@ class NonlinearPlantWarning(PlantModelWarning):
 
 
 def _rel(a: np.ndarray, b: np.ndarray) -> float:
-    nb = np.linalg.norm(b)
-    return float(np.linalg.norm(a - b) / nb) if nb > 0 else float(np.linalg.norm(a - b))
+    """‖a − b‖ / ‖b‖ (‖a − b‖ if b = 0), scaled first so values near the edge of double range do not overflow."""
+    with np.errstate(all="ignore"):
+        scale = float(np.max(np.abs(b))) if np.size(b) else 0.0
+        if not np.isfinite(scale):
+            return float("nan")
+        scale = scale if scale > 0 else 1.0
+        d, nb = np.linalg.norm((a - b) / scale), np.linalg.norm(b / scale)
+    return float(d / nb) if nb > 0 else float(d * scale)
 
 
 class IdentifiedModel:
@@ -239,16 +246,32 @@ def identify(plant: FmuPlant, dac: Dac, times: np.ndarray | None = None, amplitu
     scaling = _rel(scaled.y - base.y, 3.0 * (combo.y - base.y))
     if two:  # the reached-state identity: free response after the combo period
         superposition = max(superposition, _rel(combo.y2 - base.y2, H @ (combo.x1 - base.x1)))
+    memory = None
+    if method == "set":      # do the named states determine the future?  From the state a history reached,
+        plant.reset(initial_state=x_zero)      # set anew, the free response must be the history's continuation
+        plant.advance(0, DacOutput.of(rdac, theta_r), extra_times=all_times)
+        x_reached = plant.state()
+        continued = plant.advance(1, DacOutput.of(rdac, zero), extra_times=all_times).y_extra.copy()
+        plant.reset(initial_state=x_reached)
+        restarted = plant.advance(0, DacOutput.of(rdac, zero), extra_times=all_times).y_extra
+        count[0] += 3
+        with np.errstate(all="ignore"):
+            ref = max(float(np.linalg.norm(continued)), float(np.linalg.norm(combo.y - base.y)), 1e-300)
+            memory = float(np.linalg.norm(restarted - continued) / ref)
     linear = max(superposition, scaling) <= LINEARITY_TOLERANCE
     rho = float(np.max(np.abs(np.linalg.eigvals(A_T)))) if n and np.all(np.isfinite(A_T)) else 0.0
     name = plant.md.modelName
-    findings = finite_and_responsive(name, G, H, A_T, plant.u_var.name, plant.y_var.name)
-    dependence = rho_refined = None
+    findings = finite_and_responsive(name, G, H, A_T, plant.u_var.name, plant.y_var.name, Gamma_T)
+    dependence = rho_refined = needed = None
     if not findings and plant.interface == "cs":
-        dependence, rho_refined = _step_dependence(plant, rdac, a, x_zero, method, run, probes[0])
+        dependence, rho_refined, needed = _step_dependence(plant, rdac, a, x_zero, method, run, probes[0])
     if not findings and (dependence is not None or rho > UNSTABLE):
-        findings += step_findings(name, dependence or 0.0, rho, rho_refined, L, plant.md.modelExchange is not None)
-    report.update(superposition=superposition, scaling=scaling, offset=offset, linear=linear,
+        findings += step_findings(name, dependence or 0.0, rho, rho_refined, L, plant.md.modelExchange is not None,
+                                  needed)
+    if not findings and memory is not None and memory > LINEARITY_TOLERANCE:
+        findings.append(Finding("warn", hidden_state_text(name, memory, [v.name for v in plant.states],
+                                                          bool(plant.states_given))))
+    report.update(superposition=superposition, scaling=scaling, offset=offset, linear=linear, memory=memory,
                   probes=count[0], n_states=n, n_coeffs=N, tolerance=LINEARITY_TOLERANCE,
                   fmu=name, interface=plant.interface, rho_A_T=rho, step_dependence=dependence,
                   events=events[0], stop=[f.text for f in findings if f.severity == "stop"],
@@ -267,7 +290,7 @@ def identify(plant: FmuPlant, dac: Dac, times: np.ndarray | None = None, amplitu
             warnings.warn(report["offset_warning"], NonlinearPlantWarning, stacklevel=2)
     if not linear and not report["stop"]:
         causes = nonlinearity_causes(events[0], dependence, bool(plant.states_given),
-                                     [v.name for v in plant.states])
+                                     [v.name for v in plant.states], scaling, memory, LINEARITY_TOLERANCE)
         report["warning"] = (f"plant FMU {name!r} is not linear: superposition residual {superposition:.2e}, "
                              f"scaling residual {scaling:.2e} (relative, tolerance {LINEARITY_TOLERANCE:g}; probes "
                              f"of amplitude {a:g} around x = 0, u = 0). Likely cause"
@@ -289,32 +312,48 @@ def _events(plant: FmuPlant) -> int:
 
 
 def _step_dependence(plant: FmuPlant, rdac: Dac, a: float, x_zero, method: str, run,
-                     coarse: _Run) -> tuple[float | None, float | None]:
+                     coarse: _Run) -> tuple[float | None, float | None, int | None]:
     """How much a probe period's result changes at τ/REFINE (``model_checks``): ``coarse`` is the G probe
     θ = a·e₀ at τ, a constant input, the same for every DAC and step, so what changes is the FMU's solver
-    alone.  The refined |eig(A_T)| when the states can be set and the change is large enough to matter.
-    (None, None) when the FMU refuses the smaller step."""
-    fine = replace(rdac, steps_per_period=REFINE * rdac.steps_per_period)
+    alone.  When it changes by more than STEP_WARN: the refined |eig(A_T)| (if the states can be set) and
+    the steps per period that bring it below STEP_WARN (``model_checks.steps_needed``, from a third probe at
+    τ/2 that measures the solver's order).  (None, None, None) when the FMU refuses the smaller step."""
     theta = a * np.eye(rdac.basis.n_coeffs)[0]
+    L = rdac.steps_per_period
+
+    def at(steps: int):
+        return run(theta, x_zero, dac_used=replace(rdac, steps_per_period=steps))
+
     try:
-        refined = run(theta, x_zero, dac_used=fine)
+        refined = at(REFINE * L)
     except FmuError:           # an FMU that takes only its own step size: nothing to compare
         plant.log.append(f"[cosim] the step check at τ/{REFINE} was refused by the FMU and skipped")
-        return None, None
-    v, w = np.append(coarse.x1, coarse.y), np.append(refined.x1, refined.y)
-    with np.errstate(all="ignore"):
-        dependence = float(np.linalg.norm(v - w) / max(np.linalg.norm(w), 1e-300))
-    if not np.isfinite(dependence):
-        dependence = np.inf
-    rho_refined = None
+        return None, None, None
+    dependence = _change(coarse, refined)
+    rho_refined = needed = None
+    if dependence > STEP_WARN:
+        try:
+            needed = steps_needed(L, dependence, _change(at(2 * L), refined), STEP_WARN)
+        except FmuError:
+            needed = None
     if method == "set" and dependence > STEP_WARN:
         n = plant.n_states
         zero = np.zeros(rdac.basis.n_coeffs)
+        fine = replace(rdac, steps_per_period=REFINE * L)
         base = run(zero, np.zeros(n), dac_used=fine)
         cols = [(run(zero, a * np.eye(n)[i], dac_used=fine).x1 - base.x1) / a for i in range(n)]
         A_fine = np.column_stack(cols)
         rho_refined = float(np.max(np.abs(np.linalg.eigvals(A_fine)))) if np.all(np.isfinite(A_fine)) else np.inf
-    return dependence, rho_refined
+    return dependence, rho_refined, needed
+
+
+def _change(coarse: _Run, refined: _Run) -> float:
+    """The relative change of a probe's end state and output between two steps (inf if not finite)."""
+    v, w = np.append(coarse.x1, coarse.y), np.append(refined.x1, refined.y)
+    with np.errstate(all="ignore"):      # scaled first: the norm of values near 1e200 would overflow
+        scale = max(float(np.max(np.abs(w))), 1e-300)
+        dependence = float(np.linalg.norm((v - w) / scale) / max(np.linalg.norm(w / scale), 1e-300))
+    return dependence if np.isfinite(dependence) else np.inf
 
 
 def plant_state_after_reset(plant: FmuPlant) -> np.ndarray:

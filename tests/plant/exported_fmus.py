@@ -123,10 +123,13 @@ def build_limited(dest: Path) -> Path:
     return export_pythonfmu3(LIMITED_SOURCE, "Limited", dest)
 
 
-# Linear models the way an exporter writes them: Model Exchange gives the derivatives, Co-Simulation's
-# ``do_step`` integrates them itself with RK4 at h ≤ 1e-3 (one FMI call per communication step).  The
-# state-space (A, b, c) of each is ``LINEAR_MODELS[name]`` below, for exact references.
-LINEAR_TEMPLATE = '''
+# ODE models the way an exporter writes them: Model Exchange gives the derivatives, Co-Simulation's ``do_step``
+# integrates them itself — RK4 at h ≤ 1e-3 (``cs = "rk4"``), or one explicit Euler step per communication step
+# (``cs = "euler"``, what some exports do: its result depends on the step).  ``f`` is the body of
+# ``f(self, x, u)`` returning the derivatives, ``y`` an expression of ``x`` (the state list) and the parameters.
+ODE_TEMPLATE = '''
+import math
+
 from pythonfmu3 import CoSimulation, Float64, Fmi3Causality, Fmi3Initial, Fmi3SlaveBase, Fmi3Variability, ModelExchange
 
 
@@ -141,7 +144,7 @@ class {name}(Fmi3SlaveBase, ModelExchange, CoSimulation):
         self.register_variable(Float64("time", causality=C.independent, variability=V.continuous))
         self.register_variable(Float64("u", causality=C.input, variability=V.continuous, start=0.0))
         self.register_variable(Float64("y", causality=C.output, variability=V.continuous,
-                                       getter=lambda: getattr(self, self.STATES[{output}])))
+                                       getter=lambda: self.output(self.x())))
         vr = 3
         for s in self.STATES:
             setattr(self, s, 0.0)
@@ -154,31 +157,54 @@ class {name}(Fmi3SlaveBase, ModelExchange, CoSimulation):
             setattr(self, p, v)
             self.register_variable(Float64(p, causality=C.parameter, variability=V.fixed, start=v))
 
+    def x(self):
+        return [getattr(self, s) for s in self.STATES]
+
     def f(self, x, u):
-        A, b = {A!r}, {b!r}
-        return [sum(a * xi for a, xi in zip(row, x)) + bi * u for row, bi in zip(A, b)]
+{f}
+
+    def output(self, x):
+        return {y}
 
     def get_continuous_state_derivatives(self):
-        d = self.f([getattr(self, s) for s in self.STATES], self.u)
+        d = self.f(self.x(), self.u)
         for s, v in zip(self.STATES, d):
             setattr(self, "der_" + s, v)
         return d
 
     def do_step(self, current_time, step_size):
-        n = max(1, int(step_size / 1e-3 + 0.999999))
-        h = step_size / n
-        x, u = [getattr(self, s) for s in self.STATES], self.u
-        for _ in range(n):
-            k1 = self.f(x, u)
-            k2 = self.f([a + h / 2 * b for a, b in zip(x, k1)], u)
-            k3 = self.f([a + h / 2 * b for a, b in zip(x, k2)], u)
-            k4 = self.f([a + h * b for a, b in zip(x, k3)], u)
-            x = [a + h / 6 * (p + 2 * q + 2 * r + s) for a, p, q, r, s in zip(x, k1, k2, k3, k4)]
+        x, u = self.x(), self.u
+        if {euler}:
+            x = [a + step_size * b for a, b in zip(x, self.f(x, u))]
+        else:
+            n = max(1, int(step_size / 1e-3 + 0.999999))
+            h = step_size / n
+            for _ in range(n):
+                k1 = self.f(x, u)
+                k2 = self.f([a + h / 2 * b for a, b in zip(x, k1)], u)
+                k3 = self.f([a + h / 2 * b for a, b in zip(x, k2)], u)
+                k4 = self.f([a + h * b for a, b in zip(x, k3)], u)
+                x = [a + h / 6 * (p + 2 * q + 2 * r + s) for a, p, q, r, s in zip(x, k1, k2, k3, k4)]
         for s, v in zip(self.STATES, x):
             setattr(self, s, v)
         self.time = current_time + step_size
         return True
 '''
+
+
+def build_ode(name: str, states: list[str], f: str, y: str, dest: Path, params: dict | None = None,
+              cs: str = "rk4") -> Path:
+    """An FMI 3.0 ME + CS FMU of ẋ = f(x, u), y = y(x) (see ``ODE_TEMPLATE``)."""
+    body = "\n".join("        " + line for line in f.strip().splitlines())
+    source = ODE_TEMPLATE.format(name=name, states=states, params=params or {}, f=body, y=y, euler=cs == "euler")
+    return export_pythonfmu3(source, name, dest)
+
+
+def _linear_f(A, b) -> str:
+    rows = ", ".join(" + ".join([f"{a!r} * x[{j}]" for j, a in enumerate(row) if a] + [f"{bi!r} * u"] if bi else
+                                [f"{a!r} * x[{j}]" for j, a in enumerate(row) if a] or ["0.0"])
+                     for row, bi in zip(A, b))
+    return f"return [{rows}]"
 
 
 def _two_mass(m1=1.0, m2=0.5, c=40.0, d=0.4, b1=1.0, b2=0.5):
@@ -197,8 +223,7 @@ def _dc_motor(R=1.0, Lm=0.005, K=0.05, J=0.01, b=0.001):
 LINEAR_MODELS = {"TwoMass": _two_mass(), "DcMotor": _dc_motor()}
 
 
-def build_linear(name: str, dest: Path) -> Path:
-    """One of ``LINEAR_MODELS`` as an FMI 3.0 ME + CS FMU."""
+def build_linear(name: str, dest: Path, gain: float = 1.0, cs: str = "rk4") -> Path:
+    """One of ``LINEAR_MODELS`` as an FMI 3.0 ME + CS FMU, its output scaled by the parameter ``gain``."""
     states, A, b, output = LINEAR_MODELS[name]
-    source = LINEAR_TEMPLATE.format(name=name, states=states, params={}, A=A, b=b, output=output)
-    return export_pythonfmu3(source, name, dest)
+    return build_ode(name, states, _linear_f(A, b), f"self.gain * x[{output}]", dest, params={"gain": gain}, cs=cs)

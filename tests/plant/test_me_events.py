@@ -89,7 +89,7 @@ def test_me_identification_sees_the_limits_like_cs(limited):
     assert not verdicts["me"]["linear"] and not verdicts["cs"]["linear"]
     # the likely cause is named: the mode switches the ME master saw (CS hides its events)
     assert verdicts["me"]["events"] > 0 and "switched modes at" in verdicts["me"]["warning"]
-    assert "the model itself is nonlinear" in verdicts["cs"]["warning"]
+    assert "nonlinear in amplitude" in verdicts["cs"]["warning"]      # the saturation: 3θ is not 3× θ
 
 
 @pytest.mark.parametrize("t_on, time_events", [(1.0, 1), (0.25, 1), (0.0, 0)])
