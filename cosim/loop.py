@@ -31,6 +31,7 @@ from .control.controller import ControlSettings, Controller, group_sizes
 from .network.ideal import Channel
 from .results import KEEP, Result, Timing
 from .plant.errors import FmuError, UnfitModelError
+from .control.diagnosis import l1_diagnosis
 from .verdict import judge_run
 from .plant.actuator import Actuator
 from .model.metrics import PeriodError, nonzeros
@@ -212,7 +213,7 @@ def finish(proc: LoopProcess, t_start: float, verdict_progress: Callable[[int, i
     result, channel = proc.result, proc.channel
     result.x_final = proc.x
     if result.verdict == "ok" and result.periods:
-        judge_run(result, verdict_progress)
+        judge_run(result, verdict_progress, lambda: l1_diagnosis(proc.controller, result.periods, proc.x))
     result.wall_s = time.perf_counter() - t_start
     if hasattr(channel, "summary"):
         _attach_channel_report(result, channel, proc.setup.basis.period)

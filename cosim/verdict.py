@@ -102,10 +102,12 @@ def _open_loop_key(cfg, periods: int) -> str:
     return json.dumps(parts, sort_keys=True, default=str)
 
 
-def judge_run(result, progress: Callable[[int, int], None] | None = None) -> None:
+def judge_run(result, progress: Callable[[int, int], None] | None = None,
+              diagnose: Callable[[], dict] | None = None) -> None:
     """The verdict of a completed ``Result`` with verdict 'ok' (the single-process loop and ``cosim hil``):
     the open loop on a fresh plant node of its configuration (``sim.open_loop``; ``progress(done, total)``
-    over its periods), the error's trend."""
+    over its periods), the error's trend.  ``diagnose()``: the ℓ1 problem's diagnosis
+    (``cosim.control.diagnosis``), asked for only when the run is poor."""
     from .assemble import build_plant_model, make_plant, reference_function
     from .plant.errors import FmuError
     cfg = result.config
@@ -128,27 +130,48 @@ def judge_run(result, progress: Callable[[int, int], None] | None = None) -> Non
     result.verdict, result.message, facts = judge(result.error_sq, open_sq, cfg["sim.period"],
                                                   reference_sq(cfg, result.periods))
     if result.verdict == "poor":
-        hints = poor_hints(result)
+        diagnosis = diagnose() if diagnose is not None and cfg["control.method"] == "l1" else None
+        if diagnosis:
+            facts["l1_problem"] = diagnosis
+        hints = poor_hints(result, diagnosis)
         if hints:
             facts["what_to_try"] = hints
             result.message += " — what to try: " + "; ".join(hints)
     result.extra["control"] = facts
 
 
-def poor_hints(result) -> list[str]:
-    """The likely cause of a poor run, from what the run saw, and the keys to try."""
+def poor_hints(result, diagnosis: dict | None = None) -> list[str]:
+    """The likely cause of a poor run, from what the run saw (and, for ℓ1, the ``diagnosis`` of its problem:
+    μ against μ_max, FISTA's gap), and the keys to try."""
     cfg = result.config
     method = cfg["control.method"]
+    mu = cfg["control.mu"]
+    d = diagnosis or {}
+    mu_max = d.get("mu_max")
     if method == "l1" and result.nonzeros and not any(result.nonzeros):
-        mu = cfg["control.mu"]
+        if mu_max is not None:
+            return [f"θ[k] was 0 in every period: control.mu = {mu:g} is at or above μ_max = ‖2Φᵀα‖ = {mu_max:.3g}, "
+                    "the weight above which θ = 0 solves the controller's problem (it scales with the plant's gain "
+                    f"and the reference); try control.mu = {mu_max / 10:.2g} (μ_max / 10)"]
         return [f"θ[k] was 0 in every period: the ℓ1 weight control.mu = {mu:g} zeroes every coefficient (or the "
                 f"plant's gain is too small for it); try control.mu = {mu / 10:g}, then smaller"]
     hints = []
-    if method == "l1" and cfg["control.iterations"] < 100:
+    if method == "l1" and d.get("gap") is not None:
+        its, gap, needed = d["iterations"], d["gap"], d["iterations_needed"]
+        if gap > 1e-2:
+            hints.append(f"FISTA stops far from its problem's optimum: after control.iterations = {its} the objective "
+                         f"is {gap:.1%} above it (measured at period {d['period']}); "
+                         + (f"control.iterations = {needed} brings it within 1 %" if needed else
+                            "even 2000 iterations do not bring it within 1 %: the problem is badly conditioned"))
+        else:
+            hints.append(f"FISTA converges (objective {gap:.2%} above the optimum after {its} iterations): the "
+                         "iterations are not the cause")
+    elif method == "l1" and cfg["control.iterations"] < 100:
         hints.append(f"control.iterations = {cfg['control.iterations']} FISTA steps may stop far from the optimum "
                      "on a plant other than the paper's; try control.iterations = 100")
     if method == "l1":
-        hints.append(f"a smaller control.mu than {cfg['control.mu']:g} trades sparsity for tracking")
+        hints.append(f"a smaller control.mu than {mu:g} trades sparsity for tracking"
+                     + (f" (μ / μ_max = {mu / mu_max:.2g} of the controller's problem)" if mu_max else ""))
     return hints
 
 

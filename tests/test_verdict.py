@@ -101,3 +101,44 @@ def test_runs_of_one_plant_share_one_open_loop():
     assert a.extra["control"]["open_loop_rms"] == b.extra["control"]["open_loop_rms"]
     c = run(resolve(overrides={**EXACT, "plant.x0": [1.0, 0.0]}))
     assert len(verdict._OPEN_LOOPS) == 2 and c.extra["control"]["open_loop_rms"] != a.extra["control"]["open_loop_rms"]
+
+
+# the two-mass plant of tests.plant.exported_fmus (y = p2): 10 FISTA iterations stop far from the optimum on it
+TWO_MASS = {"plant.model": "exact", "plant.A": [[0.0, 1.0, 0.0, 0.0], [-40.0, -1.4, 40.0, 0.4], [0.0, 0.0, 0.0, 1.0],
+                                                [80.0, 0.8, -80.0, -1.8]],
+            "plant.b": [0.0, 1.0, 0.0, 0.0], "plant.c": [0.0, 0.0, 1.0, 0.0], "plant.x0": [0.0] * 4,
+            "sim.periods": 20}
+
+
+def test_a_poor_l1_run_names_fistas_gap_and_the_iterations_that_close_it():
+    """The hint is measured on the controller's own problem, and following it makes the loop track."""
+    poor = run(resolve("paper", overrides=TWO_MASS))
+    assert poor.verdict == "poor"
+    d = poor.extra["control"]["l1_problem"]
+    assert d["gap"] > 0.1 and d["iterations_needed"] > 10
+    assert f"control.iterations = {d['iterations_needed']} brings it within 1 %" in poor.message
+    fixed = run(resolve("paper", overrides={**TWO_MASS, "control.iterations": d["iterations_needed"]}))
+    assert fixed.verdict == "ok" and fixed.rms < 0.5 * poor.rms
+
+
+def test_theta_zero_throughout_names_mu_max_and_below_it_coefficients_pass():
+    """μ ≥ μ_max = ‖2Φᵀα‖ (dual norm) makes θ = 0 optimal: the hint says μ_max, and μ_max / 10 lets θ through."""
+    poor = run(resolve("paper", overrides={"plant.model": "exact", "sim.periods": 20, "control.mu": 50.0}))
+    assert poor.verdict == "poor" and not any(poor.nonzeros)
+    mu_max = poor.extra["control"]["l1_problem"]["mu_max"]
+    assert mu_max < 50.0 and "μ_max" in poor.message
+    below = run(resolve("paper", overrides={"plant.model": "exact", "sim.periods": 20, "control.mu": mu_max / 10}))
+    assert any(below.nonzeros)
+
+
+def test_mu_max_is_where_zero_stops_being_the_solution():
+    """The dual-norm threshold against FISTA itself, real and complex groups: just above μ_max θ* = 0, below not."""
+    from cosim.control.diagnosis import dual_norm
+    from cosim.control.fista import fista, lipschitz
+    rng = np.random.default_rng(3)
+    Phi, alpha = rng.standard_normal((12, 9)), rng.standard_normal(12)
+    for groups in ("real", "complex"):
+        mu_max = dual_norm(2 * Phi.T @ alpha, groups)
+        L = lipschitz(Phi)
+        assert not np.any(fista(Phi, alpha, 1.001 * mu_max, 3000, L, groups=groups))
+        assert np.any(fista(Phi, alpha, 0.99 * mu_max, 3000, L, groups=groups))
