@@ -98,8 +98,10 @@ SCHEMA: dict[str, Key] = {
                               "(config for the built-in plant, identify for plant.fmu)"),
     "plant.rtol": Key(1e-10, positive, "Model Exchange: relative tolerance of the integrator (CVODE)"),
     "plant.atol": Key(1e-12, positive, "Model Exchange: absolute tolerance of the integrator"),
-    "plant.solver": Key("bdf", choice("bdf", "adams"), "Model Exchange: CVODE's BDF (stiff models) or Adams "
-                                                       "(non-stiff; fewer evaluations)"),
+    "plant.solver": Key("auto", choice("auto", "bdf", "adams"),
+                        "Model Exchange: auto = a hold DAC's knot intervals by checked exponential steps (one per "
+                        "knot, exact for a linear model) where the FMU has no event indicators, else and on a failed "
+                        "check CVODE's BDF; bdf / adams = CVODE only (BDF for stiff models, Adams for non-stiff)"),
     "plant.stepping": Key("auto", choice("auto", "python"), "FMU calls from C when possible (auto: a Co-Simulation "
                                                             "period in one call, Model Exchange's right-hand side "
                                                             "and event indicators), or each FMI call from Python"),

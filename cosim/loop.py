@@ -278,8 +278,15 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
 
 
 def attach_solver_warnings(result: Result, plant) -> None:
-    """SUNDIALS' warnings of the run's Model Exchange integrations, counted by kind, once: in summary.json and
-    one report line (they never reach stderr: ``cosim.plant.cvode``)."""
+    """How the run's Model Exchange integration went: the exponential knot steps taken and the intervals handed
+    to CVODE (``cosim.plant.me_exponential``), and SUNDIALS' warnings counted by kind, once: in summary.json and
+    a report line each (they never reach stderr: ``cosim.plant.cvode``)."""
+    steps = getattr(plant, "me_steps", None)
+    if steps:
+        result.extra["me_steps"] = dict(steps)
+        result.extra.setdefault("report_lines", []).append(
+            f"ME steps            {steps['exponential']} knot intervals by exponential steps ({steps['jacobians']} "
+            f"Jacobians), {steps['handed_to_cvode']} handovers to CVODE after a failed check")
     warned = getattr(plant, "solver_warnings", None)
     if not warned:
         return
@@ -317,6 +324,7 @@ def _attach_channel_report(result: Result, channel, period: float) -> None:
         "quant_error": [p.quant_error for p in recs], "status": [p.status for p in recs],
         "dropout": [int(p.dropout) for p in recs]}
     f = s["frames"]
+    earlier = result.extra.get("report_lines", [])     # the plant's lines (ME steps, CVODE) come after the channel's
     result.extra["report_lines"] = [
         f"θ payload           {s['mean_payload_bits']:.1f} bits/period mean, {s['mean_frame_bytes']:.1f} "
         f"MAVLink bytes/period, {s['mean_wire_bits']:.0f} bits/period on the wire with IP/UDP headers",
@@ -330,3 +338,4 @@ def _attach_channel_report(result: Result, channel, period: float) -> None:
             f"hint                {f['late']} of {f['sent']} frames arrived after channel.deadline_s = "
             f"{s['deadline_s']:g} s: the link's serialisation and delay need more time; raise "
             "channel.deadline_s (up to T) or channel.rate_bps")
+    result.extra["report_lines"] += earlier

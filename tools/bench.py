@@ -240,8 +240,8 @@ def bench_me_against_cs(periods: int = 2, rounds: int = 3):
     """Model Exchange against Co-Simulation on the same exported FMU (PythonFMU3, FMI 3.0; its CS
     ``do_step`` integrates with RK4 at h ≤ 1e-3 inside the FMU): the two-mass model (4 states) and the DC
     motor (2 states, 5 ms electrical time constant) of ``tests.plant.exported_fmus``, ZOH at the paper's
-    T and L = 808 (a CS grid the controller's samples fall on), a fixed θ, interleaved rounds; both against
-    the exact ZOH response (expm of the models' (A, b))."""
+    T and L = 808 (a CS grid the controller's samples fall on), a fixed θ, interleaved rounds; ME by the
+    default exponential knot steps and by CVODE alone, all against the exact ZOH response (expm of (A, b))."""
     import tempfile
     from pathlib import Path
     from scipy.linalg import expm
@@ -267,8 +267,8 @@ def bench_me_against_cs(periods: int = 2, rounds: int = 3):
                     exact.append(x[out])
             exact = np.array(exact)
 
-            def one(interface):
-                plant = FmuPlant(str(fmu), dac, interface=interface)
+            def one(interface, solver="auto"):
+                plant = FmuPlant(str(fmu), dac, interface=interface, solver=solver)
                 t0 = time.perf_counter()
                 y = [plant.advance(k, u).y[(k > 0):] for k in range(periods)]
                 ms = (time.perf_counter() - t0) / periods * 1e3
@@ -276,14 +276,17 @@ def bench_me_against_cs(periods: int = 2, rounds: int = 3):
                 plant.close()
                 return ms, float(np.max(np.abs(np.concatenate(y) - exact))), evals
 
-            cs, me = [], []
+            runs = {"cs": [], "auto": [], "bdf": []}
             for _ in range(rounds):
-                cs.append(one("cs"))
-                me.append(one("me"))
-            c, m = float(np.median([r[0] for r in cs])), float(np.median([r[0] for r in me]))
-            print(f"ME against CS, {name:8s}  {m:8.1f} ms per period ME (CVODE, rtol 1e-10, {me[0][2]:.0f} right-hand "
-                  f"sides, max |y − exact| {me[0][1]:.1e}) → CS {c:.1f} ms (max |y − exact| {cs[0][1]:.1e}): ME/CS "
-                  f"{m / c:.1f}; median of {rounds} interleaved rounds")
+                runs["cs"].append(one("cs"))
+                runs["auto"].append(one("me", "auto"))
+                runs["bdf"].append(one("me", "bdf"))
+            c, m, b = (float(np.median([r[0] for r in runs[key]])) for key in ("cs", "auto", "bdf"))
+            print(f"ME against CS, {name:8s}  {m:8.1f} ms per period ME (exponential knot steps, {runs['auto'][0][2]:.0f} "
+                  f"right-hand sides, max |y − exact| {runs['auto'][0][1]:.1e}) → CS {c:.1f} ms (max |y − exact| "
+                  f"{runs['cs'][0][1]:.1e}): ME/CS {m / c:.2f} (target ≤ 3); CVODE alone (plant.solver = 'bdf') "
+                  f"{b:.1f} ms, {runs['bdf'][0][2]:.0f} right-hand sides, max |y − exact| {runs['bdf'][0][1]:.1e}: "
+                  f"ME/CS {b / c:.1f}; median of {rounds} interleaved rounds")
 
 
 def bench_codec(repeats: int):

@@ -55,8 +55,9 @@ class FmuPlant:
 
     ``parameters``: name → value (a list for an FMI 3.0 array; structural parameters go through
     Configuration Mode).  ``states``: names of the variables the sensor reads (default: the
-    derivative-linked continuous states).  ``rtol``/``atol``/``max_steps``/``solver`` ('bdf' or 'adams'):
-    the Model Exchange integrator (CVODE, ``cosim.plant.fmu_me``).  ``stepping``: 'auto' steps a
+    derivative-linked continuous states).  ``rtol``/``atol``/``max_steps``/``solver`` ('auto': checked
+    exponential knot steps where the FMU allows, else CVODE's BDF; 'bdf' or 'adams': CVODE only): the Model
+    Exchange integration (``cosim.plant.fmu_me``).  ``stepping``: 'auto' steps a
     Co-Simulation period, or evaluates the Model Exchange right-hand side, in C (``cosim.plant.native``)
     when it can, 'python' never; ``self.stepping`` says which and why.
     """
@@ -64,7 +65,7 @@ class FmuPlant:
     def __init__(self, path: str | Path, dac: Dac, interface: str = "cs", input_name: str = "u",
                  output_name: str = "y", parameters: dict[str, Any] | None = None,
                  rtol: float = 1e-10, atol: float = 1e-12, states: list[str] | None = None,
-                 max_steps: int = 100_000, solver: str = "bdf", stepping: str = "auto"):
+                 max_steps: int = 100_000, solver: str = "auto", stepping: str = "auto"):
         import fmpy
 
         # every check that needs only the model description, in the order a user fixes them: the file,
@@ -78,6 +79,7 @@ class FmuPlant:
         self.fmi3 = md.fmiVersion.startswith("3")
         self.rtol, self.atol, self.max_steps, self.solver = rtol, atol, max_steps, solver
         self.solver_warnings: dict[str, int] = {}    # SUNDIALS' warnings by kind, over every integrator of this plant
+        self.me_steps: dict[str, int] = {}           # the exponential knot steps' counts (cosim.plant.me_exponential)
         self._stepping_mode, self.stepper, self.stepping = stepping, None, "Model Exchange (CVODE)"
         self.kind = kind = md.coSimulation if interface == "cs" else md.modelExchange
         if kind is None:
@@ -420,6 +422,11 @@ class FmuPlant:
         except Exception:  # noqa: BLE001
             pass
         if getattr(self, "me", None) is not None:
+            expo = self.me.exponential        # its counts outlive the instance, summed over re-instantiations
+            if expo is not None:
+                for key, v in (("exponential", expo.steps), ("rejected", expo.rejected),
+                               ("handed_to_cvode", expo.fallbacks), ("jacobians", expo.jacobians)):
+                    self.me_steps[key] = self.me_steps.get(key, 0) + v
             from .cvode import warning_kind
             for line in self.me.cvode.close():        # logged to a file of its own, never to stderr
                 kind = warning_kind(line)

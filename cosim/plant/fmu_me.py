@@ -17,6 +17,12 @@ The master loop is the standard one of the FMI standard (FMI 2.0 §3.2.3, FMI 3.
   u engages at once, not one integration step late);
 * **step events**: ``completedIntegratorStep`` is called at every stop and its request honoured.
 
+**Exponential knot steps** (``plant.solver = 'auto'``, the default): for a hold DAC and an FMU without event
+indicators, each knot interval is first one checked exponential Rosenbrock–Euler step (``me_exponential``):
+exact for a linear model, two evaluations per knot instead of a CVODE restart's ≈ 20–100, so no step crosses a
+kink of u either.  A step that fails its error test twice hands the interval, the rest of the period and a
+back-off of periods to the CVODE loop above.
+
 Outputs are read at the communication points iτ (left limits: the input of the interval that ends
 there) and at ``extra_times``.  Each event is counted in ``MeMaster.events``.
 
@@ -69,7 +75,13 @@ class MeMaster:
         # the right-hand side and indicators in C (cosim.plant.native.me) or, as the fallback, Python callbacks
         self.kernel, self.stepping = me_kernel(plant, n, nz, stepping)
         self.cvode = Cvode(n, nz, self._rhs, self._roots if nz else None, plant.rtol, plant.atol,
-                           plant.max_steps, plant.solver, native=self.kernel)
+                           plant.max_steps, "adams" if plant.solver == "adams" else "bdf", native=self.kernel)
+        # a hold DAC's knot intervals by exponential steps (cosim.plant.me_exponential): with plant.solver =
+        # 'auto', the C kernel, continuous states and no event indicators (their roots need CVODE)
+        self.exponential = None
+        if plant.solver == "auto" and self.kernel is not None and n and not nz:
+            from .me_exponential import KnotExponential
+            self.exponential = KnotExponential(self)
         # the input of the interval being integrated: u(t) = value + slope (t − start), or a smooth function
         self.value, self.slope, self.start, self.smooth = 0.0, 0.0, 0.0, None
 
@@ -210,6 +222,54 @@ class MeMaster:
         return b
 
 
+def _exponential_pieces(me: "MeMaster", expo, pieces, t0: float, times: list[float], record) -> tuple[int, int]:
+    """The period's knot intervals by ``me_exponential`` steps while they pass its check; (the first piece left
+    to CVODE, the index of its first output time) — (len(pieces), len(times)) when every step passed.  On a
+    handover CVODE's state is the x the steps reached (``me.cvode.x``)."""
+    x = me.cvode.x[: expo.n].copy()
+    f0, u_prev = None, None
+    j = 1
+    completed = me.plant.needs_completed_step
+    for i, (a, b, inp) in enumerate(pieces):
+        t, h = t0 + a, b - a
+        v, s = inp["value"], inp["slope"]
+        if f0 is None or u_prev is None or abs(v - u_prev) > 4 * np.finfo(float).eps * max(abs(v), 1.0):
+            f0 = expo.f(t, x, v)          # a ZOH jump (or the first knot): f at the new input
+        if expo.J is None:
+            expo.jacobian(t, x, v)
+        done = expo.step(t, h, x, v, s, f0, completed)
+        if done is None:                  # once more from J and b at this point, then CVODE
+            expo.jacobian(t, x, v)
+            done = expo.step(t, h, x, v, s, f0, completed)
+        stop_j = j
+        end = t0 + b
+        while stop_j < len(times) and times[stop_j] <= end + 1e-12 * max(1.0, abs(end)):
+            stop_j += 1
+        if done is None:
+            expo.failed()
+            me.cvode.x[: expo.n] = x
+            me.at(t)                      # the FMU back at (t, x, u) for CVODE
+            return i, j
+        inside = [tt for tt in times[j:stop_j] if tt < end - 1e-12 * max(1.0, abs(end))]
+        x_end, f_end, y_end = done
+        if inside:
+            for tt, y in zip(inside, expo.at_offsets(t, x, v, s, f0, [tt - t for tt in inside])):
+                record(tt, y)
+            expo.f(end, x_end, v + s * h, want_y=True)     # the FMU back at the step's end
+        for tt in times[j + len(inside):stop_j]:
+            record(tt, y_end)
+        j = stop_j
+        x, f0, u_prev = x_end, f_end, v + s * h
+        d = expo.kernel.d
+        if d.terminate:
+            raise FmuError("completedIntegratorStep", "terminateSimulation", me.plant.k, me.plant.log)
+        if d.enter:                       # the FMU asked for an event iteration at this step's end
+            me.event_update(end, "step")
+            x, f0 = me.cvode.x[: expo.n].copy(), None
+    me.cvode.x[: expo.n] = x
+    return len(pieces), len(times)
+
+
 def advance_me(plant, k: int, u: DacOutput, extra_times) -> PeriodTrace:
     """Model Exchange: period k by the master loop above; y at the L+1 communication points (and at
     ``extra_times`` ∈ [0, T] relative to the period start)."""
@@ -255,11 +315,16 @@ def advance_me(plant, k: int, u: DacOutput, extra_times) -> PeriodTrace:
         else:
             me.jump(t0, restart=False)
         record(times[0])
-        j = 1
-        for i, (a, b, inp) in enumerate(pieces):
-            if i:
+        first, j = 0, 1
+        expo = me.exponential
+        if (expo is not None and dac.kind != "ideal" and (me.next_event is None or me.next_event > t0 + T)
+                and expo.period_allowed()):
+            first, j = _exponential_pieces(me, expo, pieces, t0, times, record)
+        for i, (a, b, inp) in enumerate(pieces[first:], start=first):
+            if i or expo is not None:     # (at i = 0 the exponential steps may have used the kernel's input)
                 me.set_input(**inp)
-                me.jump(t0 + a, restart=True)
+                if i:                     # a new interval, or the handover: CVODE from x at t0 + a
+                    me.jump(t0 + a, restart=True)
             end = t0 + b
             stop_j = j
             while stop_j < len(times) and times[stop_j] <= end + 1e-12 * max(1.0, abs(end)):

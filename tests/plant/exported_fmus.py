@@ -223,7 +223,10 @@ def _dc_motor(R=1.0, Lm=0.005, K=0.05, J=0.01, b=0.001):
 LINEAR_MODELS = {"TwoMass": _two_mass(), "DcMotor": _dc_motor()}
 
 
-def build_linear(name: str, dest: Path, gain: float = 1.0, cs: str = "rk4") -> Path:
-    """One of ``LINEAR_MODELS`` as an FMI 3.0 ME + CS FMU, its output scaled by the parameter ``gain``."""
+def build_linear(name: str, dest: Path, gain: float = 1.0, cs: str = "rk4", model_name: str | None = None) -> Path:
+    """One of ``LINEAR_MODELS`` as an FMI 3.0 ME + CS FMU, its output scaled by the parameter ``gain``.
+    ``model_name``: the FMU's own (default ``name``) — two PythonFMU3 exports of one model name loaded in one
+    process share the first one's Python class, defaults included."""
     states, A, b, output = LINEAR_MODELS[name]
-    return build_ode(name, states, _linear_f(A, b), f"self.gain * x[{output}]", dest, params={"gain": gain}, cs=cs)
+    return build_ode(model_name or name, states, _linear_f(A, b), f"self.gain * x[{output}]", dest,
+                     params={"gain": gain}, cs=cs)

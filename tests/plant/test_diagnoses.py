@@ -24,7 +24,7 @@ SMALL = {"basis.harmonics": 10, "control.samples": 11, "basis.grid": "closed", "
 def fmus(tmp_path_factory):
     d = tmp_path_factory.mktemp("diagnoses")
     return {
-        "loud": build_linear("TwoMass", d, gain=1e300),
+        "loud": build_linear("TwoMass", d, gain=1e300, model_name="LoudTwoMass"),
         "pendulum": build_ode("Pendulum", ["th", "om"], "return [x[1], -9.81 * math.sin(x[0]) - 0.5 * x[1] + u]",
                               "x[0]", d),
         "hidden": build_ode("Hidden", ["a", "b", "c"], "return [x[1], -4.0 * x[0] - 2.0 * x[1] + x[2], -3.0 * x[2] + u]",

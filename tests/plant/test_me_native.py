@@ -64,6 +64,7 @@ def _periods(path, kind, stepping, periods=3, extra=None, basis=(T, M), **kw):
 def test_c_right_hand_side_gives_the_python_periods_to_the_bit(fmus, name, kind, kw):
     if name not in fmus:
         pytest.skip(f"{name} FMU not available")
+    kw.setdefault("solver", "bdf")         # CVODE's callbacks in C against in Python (the exponential steps need C)
     y_c, x_c, how_c, ev_c = _periods(fmus[name], kind, "auto", **kw)
     y_py, x_py, how_py, ev_py = _periods(fmus[name], kind, "python", **kw)
     assert how_c == "C (cosim/plant/native/me_rhs.c)" and how_py == "Python (plant.stepping = 'python')"

@@ -44,6 +44,7 @@ def _declare(lib) -> None:
     lib.cosim_me_at.argtypes, lib.cosim_me_at.restype = [p, c_double, p], c_int
     lib.cosim_me_stop.argtypes, lib.cosim_me_stop.restype = [p, c_double, p, c_int], c_int
     lib.cosim_me_input.argtypes, lib.cosim_me_input.restype = [p, c_double], c_double
+    lib.cosim_me_f.argtypes, lib.cosim_me_f.restype = [p, c_double, p, p, c_int, c_int], c_int
 
 
 def _nvector_data() -> int:
@@ -69,7 +70,7 @@ class MeKernel:
         self.rhs = ctypes.cast(lib.cosim_me_rhs, c_void_p).value
         self.roots = ctypes.cast(lib.cosim_me_roots, c_void_p).value
         self._arrays = None        # the ideal DAC's coefficients, kept alive while C reads them
-        self._at, self._stop = lib.cosim_me_at, lib.cosim_me_stop
+        self._at, self._stop, self._f = lib.cosim_me_at, lib.cosim_me_stop, lib.cosim_me_f
 
     def hold(self, value: float, slope: float, start: float) -> None:
         """u(t) = value + slope (t − start): a ZOH / FOH knot interval."""
@@ -99,6 +100,12 @@ class MeKernel:
             raise self.failure()
         d = self.d
         return d.y, bool(d.enter), bool(d.terminate)
+
+    def f(self, t: float, x: int, dx: int, want_y: bool = False, completed: bool = False) -> None:
+        """dx = f(t, x, u(t)), ``x`` and ``dx`` the addresses of n doubles; with ``want_y`` the output
+        (``self.d.y``), with ``completed`` completedIntegratorStep's requests (``self.d.enter``/``terminate``)."""
+        if self._f(self._ptr, t, x, dx, want_y, completed):
+            raise self.failure()
 
     def failure(self):
         """The FMI failure the C code saw last (fmpy's FMICallException, as the Python callbacks raise)."""

@@ -143,5 +143,34 @@ failed:
     return s;
 }
 
+/* One evaluation for the master's own steps (cosim/plant/me_exponential.py): the FMU at (t, x, u(t)), dx =
+ * GetDerivatives, then [want_y] y = GetReal(vr_y) and [want_completed, completed set] completedIntegratorStep
+ * into enter / terminate, as cosim_me_stop.  x and dx are plain arrays of n doubles.  0 or the failing status. */
+int cosim_me_f(cosim_me *d, double t, const double *x, double *dx, int want_y, int want_completed) {
+    int call = 0, s = point(d, t, x, &call);
+    d->enter = d->terminate = 0;
+    d->rhs_evals++;
+    if (s) goto failed;
+    s = d->get_dx(d->c, dx, (size_t)d->n);
+    if (s > 1) { call = 3; goto failed; }
+    if (want_y) {
+        s = d->fmi3 ? ((get3_fn)d->get_y)(d->c, &d->vr_y, 1, &d->y, 1) : ((get2_fn)d->get_y)(d->c, &d->vr_y, 1, &d->y);
+        if (s > 1) { call = 5; goto failed; }
+    }
+    if (want_completed && d->completed) {
+        if (d->fmi3) {
+            bool enter = false, terminate = false;
+            s = ((step3_fn)d->completed)(d->c, true, &enter, &terminate);
+            d->enter = enter; d->terminate = terminate;
+        } else
+            s = ((step2_fn)d->completed)(d->c, 1, &d->enter, &d->terminate);
+        if (s > 1) { call = 6; goto failed; }
+    }
+    return 0;
+failed:
+    d->status = s; d->call = call;
+    return s;
+}
+
 /* u(t) as the kernel computes it, for tests */
 double cosim_me_input(const cosim_me *d, double t) { return input(d, t); }
