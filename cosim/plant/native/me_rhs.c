@@ -117,18 +117,16 @@ int cosim_me_at(cosim_me *d, double t, void *y) {
     return s;
 }
 
-/* The master at a stop of the integration (MeMaster.stop): the FMU at (t, x of the N_Vector y, u(t)), then
- * [want_y] y = GetReal(vr_y), then [completed set] completedIntegratorStep(noSetFMUStatePriorToCurrentPoint
- * = true) into enter / terminate -- the Python path's calls in its order.  0 or the failing status. */
-int cosim_me_stop(cosim_me *d, double t, void *y, int want_y) {
-    int call = 0, s = point(d, t, d->data(y), &call);
-    d->enter = d->terminate = 0;
-    if (s) goto failed;
+/* After the point is set: [want_y] y = GetReal(vr_y), then [want_completed, completed set]
+ * completedIntegratorStep(noSetFMUStatePriorToCurrentPoint = true) into enter / terminate.  0 or the failing
+ * status, recorded with its call. */
+static int read_and_complete(cosim_me *d, int want_y, int want_completed) {
+    int s = 0, call = 0;
     if (want_y) {
         s = d->fmi3 ? ((get3_fn)d->get_y)(d->c, &d->vr_y, 1, &d->y, 1) : ((get2_fn)d->get_y)(d->c, &d->vr_y, 1, &d->y);
         if (s > 1) { call = 5; goto failed; }
     }
-    if (d->completed) {
+    if (want_completed && d->completed) {
         if (d->fmi3) {
             bool enter = false, terminate = false;
             s = ((step3_fn)d->completed)(d->c, true, &enter, &terminate);
@@ -138,6 +136,19 @@ int cosim_me_stop(cosim_me *d, double t, void *y, int want_y) {
         if (s > 1) { call = 6; goto failed; }
     }
     return 0;
+failed:
+    d->status = s; d->call = call;
+    return s;
+}
+
+/* The master at a stop of the integration (MeMaster.stop): the FMU at (t, x of the N_Vector y, u(t)), then
+ * [want_y] y = GetReal(vr_y), then [completed set] completedIntegratorStep(noSetFMUStatePriorToCurrentPoint
+ * = true) into enter / terminate -- the Python path's calls in its order.  0 or the failing status. */
+int cosim_me_stop(cosim_me *d, double t, void *y, int want_y) {
+    int call = 0, s = point(d, t, d->data(y), &call);
+    d->enter = d->terminate = 0;
+    if (s) goto failed;
+    return read_and_complete(d, want_y, 1);
 failed:
     d->status = s; d->call = call;
     return s;
@@ -153,20 +164,7 @@ int cosim_me_f(cosim_me *d, double t, const double *x, double *dx, int want_y, i
     if (s) goto failed;
     s = d->get_dx(d->c, dx, (size_t)d->n);
     if (s > 1) { call = 3; goto failed; }
-    if (want_y) {
-        s = d->fmi3 ? ((get3_fn)d->get_y)(d->c, &d->vr_y, 1, &d->y, 1) : ((get2_fn)d->get_y)(d->c, &d->vr_y, 1, &d->y);
-        if (s > 1) { call = 5; goto failed; }
-    }
-    if (want_completed && d->completed) {
-        if (d->fmi3) {
-            bool enter = false, terminate = false;
-            s = ((step3_fn)d->completed)(d->c, true, &enter, &terminate);
-            d->enter = enter; d->terminate = terminate;
-        } else
-            s = ((step2_fn)d->completed)(d->c, 1, &d->enter, &d->terminate);
-        if (s > 1) { call = 6; goto failed; }
-    }
-    return 0;
+    return read_and_complete(d, want_y, want_completed);
 failed:
     d->status = s; d->call = call;
     return s;
