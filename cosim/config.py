@@ -22,6 +22,7 @@ from typing import Any, Callable
 
 from .config_values import (ConfigError, DYNAMIC_PREFIXES, _compute_time, _names, _number, boolean, choice,
                             harmonic_terms, integer, matrix, nonnegative, positive, probability, text, vector)
+from .network.keys import CHANNEL_HELP, CHANNEL_KEYS
 
 
 @dataclass(frozen=True)
@@ -140,7 +141,6 @@ def _channel_check(name: str):
 
 
 def _channel_keys() -> dict[str, Key]:
-    from .network.settings import CHANNEL_HELP, CHANNEL_KEYS
     defaults = {**CHANNEL_KEYS, "enabled": True}  # the paper default sends real frames over an ideal link
     return {f"channel.{k}": Key(v, _channel_check(k), CHANNEL_HELP[k]) for k, v in defaults.items()}
 

@@ -220,5 +220,5 @@ def test_the_bits_of_theta_50_are_what_cosim_frame_explain_prints(capsys):
 
 
 def test_the_exit_statuses_are_the_code_s():
-    from cosim.verdict import EXIT_HELP
+    from cosim.exits import EXIT_HELP
     says(EXIT_HELP)

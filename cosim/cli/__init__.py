@@ -19,10 +19,14 @@
     cosim keys          every configuration key with its default and meaning
 
 Each command module has ``register(subparsers)``; the arguments they share are in ``cosim.cli.args``.
-Command modules import their heavy dependencies inside the command, so ``cosim --help`` and a HIL
-node start quickly.  ``main`` turns the project's errors into one ``cosim: ...`` line (exit 2 for a
-setup that cannot run, a bad ``--dask``/``--workers`` included, 1 for an FMI call that failed, 3 for a bug:
-``COSIM_TRACEBACK=1`` shows its traceback) and Python warnings into ``warning: ...`` lines.
+A command module imports at module level only what its arguments and help need, never numpy (the defaults it
+prints come from light modules: ``cosim.studies.defaults``, ``cosim.exits``, ``cosim.network.keys``), and its
+implementation when the command runs: building the whole command line, as ``cosim --help`` and ``cosim keys``
+do, then costs ≈ 0.1 s, not the ≈ 0.4 s of numpy, scipy and the studies (``tests/cli/test_startup.py``).
+
+``main`` turns the project's errors into one ``cosim: ...`` line (exit 2 for a setup that cannot run, a bad
+``--dask``/``--workers`` included, 1 for an FMI call that failed, 3 for a bug: ``COSIM_TRACEBACK=1`` shows its
+traceback) and Python warnings into ``warning: ...`` lines.
 """
 from __future__ import annotations
 
@@ -66,8 +70,7 @@ def one_line_warnings() -> Iterator[None]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from ..plant.build import FmuBuildError
-    from ..plant.errors import FmuError, FmuSetupError
+    from ..plant.errors import FmuBuildError, FmuError, FmuSetupError
     from ..sweep.engine import EngineError
     args = build_parser().parse_args(argv)
     try:

@@ -14,11 +14,12 @@ import sys
 import time
 from pathlib import Path
 
-from ..studies.figures import BASE_SETTINGS, DEFAULT_SEEDS, make_figures
+from ..studies.defaults import BASE_SETTINGS, FIGURES_SEEDS
 from .args import add_config_args, add_engine_args, config_from_args, engine_from_args
 
 
 def cmd_figures(args) -> int:
+    from ..studies.figures import make_figures
     t0 = time.perf_counter()
     cfg = config_from_args(args, [*BASE_SETTINGS, *(["plant.model=fmu"] if args.fmu else [])])
     try:
@@ -43,8 +44,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", required=True, help="directory for fig2/3/4 .png and .csv")
     p.add_argument("--fmu", action="store_true", help="run on the FMU plant (plant.model = fmu) instead of "
                    "the exact LTI period map")
-    p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS, metavar="N",
-                   help=f"sampling seeds for the Fig. 2 ℓ1 sweep (default {DEFAULT_SEEDS})")
+    p.add_argument("--seeds", type=int, default=FIGURES_SEEDS, metavar="N",
+                   help=f"sampling seeds for the Fig. 2 ℓ1 sweep (default {FIGURES_SEEDS})")
     p.add_argument("--quick", action="store_true", help="few μ points and one seed (a smoke test)")
     add_engine_args(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -44,7 +44,7 @@ channel.loss, ... are refused). medium.kind = "private": each loop on its own li
 
 
 def _exit_help() -> str:
-    from ..verdict import EXIT_HELP
+    from ..exits import EXIT_HELP
     return EXIT_HELP
 
 
@@ -177,5 +177,5 @@ def cmd_fleet(args) -> int:
     if args.view and recorder and not recording_failed:
         from ..record.viewer import view
         view(out / "fleet.rrd")
-    from ..verdict import exit_status
+    from ..exits import exit_status
     return exit_status([row["verdict"] for row in s["loops"]])

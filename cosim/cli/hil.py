@@ -17,13 +17,11 @@ import time
 from pathlib import Path
 
 from ..config import ConfigError
-from ..hil.orchestrator import HilError, hil_settings, run_hil
 from .args import add_config_args, config_from_args
-from .report import metric_lines
 
 
 def register(subparsers) -> None:
-    from ..verdict import EXIT_HELP
+    from ..exits import EXIT_HELP
     h = subparsers.add_parser("hil", help="controller and plant as separate processes over a UDP link",
                               epilog=EXIT_HELP)
     add_config_args(h)
@@ -58,6 +56,8 @@ def _raise_interrupt(signum, frame):
 def cmd_hil(args) -> int:
     if args.fleet:
         return cmd_hil_fleet(args)
+    from ..hil.orchestrator import HilError, hil_settings, run_hil
+    from .report import metric_lines
     try:
         cfg = config_from_args(args)
         hs = hil_settings(cfg, {"hil.time_scale": args.time_scale, "hil.deadline_s": args.deadline,
@@ -104,7 +104,7 @@ def cmd_hil(args) -> int:
         print(f"  {line}")
     rrd = f", {out / 'run.rrd'}" if (out / 'run.rrd').exists() else ""
     print(f"  wrote {out / 'summary.json'}, {out / 'periods.csv'}{rrd} (records: plant.jsonl, controller.jsonl)")
-    from ..verdict import exit_status
+    from ..exits import exit_status
     if result.verdict != "interrupted" and h["periods"] != cfg["sim.periods"]:
         return exit_status(["failed"])             # the run did not reach its last period
     return exit_status([result.verdict])
@@ -113,6 +113,7 @@ def cmd_hil(args) -> int:
 def cmd_hil_fleet(args) -> int:
     from ..fleet import read_spec, report_lines
     from ..hil.fleet import exit_code, hil_rows, run_hil_fleet
+    from ..hil.orchestrator import HilError, hil_settings
     from .fleet import write_fleet
     flags = {"hil.time_scale": args.time_scale, "hil.deadline_s": args.deadline}
     given = [f for f, v in (("CONFIG", args.config), ("--set", args.set), ("--mirror", args.mirror),

@@ -17,7 +17,6 @@ import socket
 import sys
 
 from ..config import ConfigError
-from ..hil.orchestrator import hil_settings
 from .args import add_config_args, config_from_args
 
 
@@ -158,6 +157,7 @@ def _wait_go(stop) -> float | None:
 def cmd_node(args) -> int:
     from channel.udp_forwarder import PortInUseError
     from ..hil.nodes import ControllerNode, PlantNode
+    from ..hil.orchestrator import hil_settings
     from ..hil.transport import Records, StopFlag, parse_address
     stop = StopFlag(watch_parent=args.exit_with_parent).install()
     try:

@@ -17,8 +17,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-import numpy as np
-
 
 def register(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("probe", help="print an FMU's interface; --identify: its identified model")
@@ -44,6 +42,7 @@ def cmd_probe(args) -> int:
 
 
 def _probe(args) -> int:
+    import numpy as np
     from ..config import parse_assignment, resolve
     from ..plant.description import describe
     from ..plant.errors import FmuError

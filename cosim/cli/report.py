@@ -1,11 +1,10 @@
 """The metric lines ``cosim run`` and ``cosim hil`` print for a run: RMS, sparsity, the open loop."""
 from __future__ import annotations
 
-from ..model.metrics import nonzero_capacity
-
 
 def metric_lines(summary: dict, cfg) -> list[str]:
     """RMS error, average sparsity (against the most ‖θ‖₀ can be), and the open loop (u = 0) beside it."""
+    from ..model.metrics import nonzero_capacity
     out = [f"RMS error           {summary['rms_error']:.6g}",
            f"average sparsity    {summary['average_sparsity']:.3f} of "
            f"{nonzero_capacity(cfg.n_coeffs, cfg['metrics.nonzero_count'], cfg['basis.kind'])} "

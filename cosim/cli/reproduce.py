@@ -15,17 +15,17 @@ import sys
 import time
 from pathlib import Path
 
-from ..studies.figures import BASE_SETTINGS
-from ..studies.reproduce.claims import DEFAULT_OUT, DEFAULT_SEEDS, PAPER, build_report
-from ..studies.reproduce.report import render
+from ..studies.defaults import BASE_SETTINGS, REPRODUCE_OUT, REPRODUCE_SEEDS
 from .args import add_config_args, add_engine_args, config_from_args, engine_from_args
 
 
 def cmd_reproduce(args) -> int:
+    from ..studies.reproduce.claims import PAPER, build_report
+    from ..studies.reproduce.report import render
     cmd = "cosim reproduce"
-    if args.out != DEFAULT_OUT:
+    if args.out != REPRODUCE_OUT:
         cmd += f" --out {args.out}"
-    if args.seeds != DEFAULT_SEEDS:
+    if args.seeds != REPRODUCE_SEEDS:
         cmd += f" --seeds {args.seeds}"
     if args.quick:
         cmd += " --quick"
@@ -62,9 +62,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("reproduce", help="check every numerical claim of the paper under each reading; "
                               "writes a Markdown report")
     add_config_args(p)
-    p.add_argument("--out", metavar="FILE", default=DEFAULT_OUT, help=f"Markdown report (default {DEFAULT_OUT})")
-    p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS, metavar="N",
-                   help=f"sampling seeds per seed-dependent value (default {DEFAULT_SEEDS})")
+    p.add_argument("--out", metavar="FILE", default=REPRODUCE_OUT, help=f"Markdown report (default {REPRODUCE_OUT})")
+    p.add_argument("--seeds", type=int, default=REPRODUCE_SEEDS, metavar="N",
+                   help=f"sampling seeds per seed-dependent value (default {REPRODUCE_SEEDS})")
     p.add_argument("--quick", action="store_true", help="preset and closed grid only, one seed, four μ values")
     add_engine_args(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -12,7 +12,7 @@ from .report import metric_lines
 
 
 def register(subparsers) -> None:
-    from ..verdict import EXIT_HELP
+    from ..exits import EXIT_HELP
     r = subparsers.add_parser("run", help="one closed-loop run (default: the paper's experiment)", epilog=EXIT_HELP)
     add_config_args(r)
     r.add_argument("--method", choices=["l1", "l2", "l2-truncated"], help="shorthand for --set control.method=...")
@@ -127,5 +127,5 @@ def cmd_run(args) -> int:
     if args.view and recorder:
         from ..record.viewer import view
         view(paths["recording"])
-    from ..verdict import exit_status
+    from ..exits import exit_status
     return exit_status([result.verdict])

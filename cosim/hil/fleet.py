@@ -195,9 +195,9 @@ def hil_rows(fr: FleetResult) -> list[dict[str, Any]]:
 
 
 def exit_code(fr: FleetResult) -> int:
-    """The exit status of the worst loop's verdict (``cosim.verdict.EXIT_CODES``); a loop that did not reach
+    """The exit status of the worst loop's verdict (``cosim.exits.EXIT_CODES``); a loop that did not reach
     its last period counts as failed."""
-    from ..verdict import exit_status
+    from ..exits import exit_status
     verdicts = [r.verdict if r.verdict == "interrupted" or r.extra.get("hil", {}).get("periods") ==
                 lp.config["sim.periods"] else "failed" for lp, r in zip(fr.spec.loops, fr.results)]
     return exit_status(verdicts)

@@ -57,8 +57,9 @@ from channel.receive import Expected, Receiver
 
 from .accounting import FATES, FrameRecord, PeriodRecord
 from .ideal import Arrival, Sensed
-from .settings import (CHANNEL_KEYS, CONTROLLER_ID, DROPOUT_POLICIES, SENSOR_ID, SIGNING_T0, bad_value,
-                       check_channel_key, codec_config, signing_secret)
+from .keys import CHANNEL_KEYS
+from .settings import (CONTROLLER_ID, DROPOUT_POLICIES, SENSOR_ID, SIGNING_T0, bad_value, check_channel_key,
+                       codec_config, signing_secret)
 
 _FATE_OF = {"complete": "delivered", "accepted": "delivered", "ignored": "delivered", "late": "late",
             "rejected": "rejected", "foreign": "rejected"}

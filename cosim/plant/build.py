@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import FmuBuildError
+
 REPO = Path(__file__).resolve().parents[2]
 SOURCE_DIR = REPO / "fmus" / "linear_plant"
 DEFAULT_OUT_DIR = REPO / "build" / "fmus"
@@ -44,10 +46,6 @@ _API_SOURCE = {"2.0": "fmi2_plant.c", "3.0": "fmi3_plant.c"}
 _MODEL_IDENTIFIER = {"2.0": "LinearPlant", "3.0": "LinearPlant3"}
 
 ALPHA, BETA = 5.0, 10.0
-
-
-class FmuBuildError(RuntimeError):
-    """The FMU could not be built (no compiler, compiler error, bad arguments)."""
 
 
 def value_references(nx: int) -> dict[str, int]:

@@ -1,5 +1,7 @@
-"""The two ways an FMU plant fails: ``FmuSetupError`` before the run (the FMU cannot be used as
-configured) and ``FmuError`` during it (an FMI call returned an error status)."""
+"""The ways an FMU plant fails: ``FmuSetupError`` before the run (the FMU cannot be used as configured),
+``FmuError`` during it (an FMI call returned an error status), ``UnfitModelError`` (the identified model is
+unfit to control with) and ``FmuBuildError`` (the project's own FMU could not be built).  Free of numpy: the
+command line catches them all."""
 from __future__ import annotations
 
 STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
@@ -25,3 +27,7 @@ class FmuSetupError(ValueError):
 
 class UnfitModelError(RuntimeError):
     """The model identified from the FMU is unfit to control with (``cosim.plant.model_checks``)."""
+
+
+class FmuBuildError(RuntimeError):
+    """The FMU could not be built (no compiler, compiler error, bad arguments)."""

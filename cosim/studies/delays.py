@@ -28,6 +28,7 @@ import numpy as np
 
 from ..config import Config
 from ..verdict import CLEARLY
+from .defaults import DELAYS_SEEDS
 from .runs import COMPLETED
 
 RATES = [None, 16000.0, 8000.0, 4000.0, 2000.0, 1000.0, 500.0, 250.0, 150.0, 100.0]
@@ -35,7 +36,6 @@ QUICK_RATES = [None, 2000.0, 250.0]
 DELAY_FRACTIONS = [0, 1 / 64, 1 / 32, 1 / 16, 1 / 8, 1 / 4, 3 / 8, 1 / 2, 5 / 8, 3 / 4, 7 / 8, 1]
 QUICK_DELAY_FRACTIONS = [0, 1 / 16, 1 / 2]
 VARIANTS = {"none": {}, "action": {"control.delay_window": "action"}, "period": {"control.delay_window": "period"}}
-DEFAULT_SEEDS = 5
 BASE = {"plant.model": "exact"}
 FMU_CHECKS = [("rate", 2000.0), ("delay", 1 / 8)]
 
@@ -103,7 +103,7 @@ class Study:
         return [p for p in self.points if p.sweep == sweep and p.variant == variant]
 
 
-def run_study(base: Config, seeds: int = DEFAULT_SEEDS, quick: bool = False, quiet: bool = False,
+def run_study(base: Config, seeds: int = DELAYS_SEEDS, quick: bool = False, quiet: bool = False,
               command: str = "cosim delays", fmu: bool = True) -> Study:
     from .runs import progress_bar
     t0 = time.perf_counter()

@@ -35,13 +35,12 @@ import numpy as np
 from ..model.basis import real_coordinates
 from ..config import Config
 from ..control.controller import truncate_groups
+from .defaults import FIGURES_SEEDS
 from .runs import COMPLETED, K_COEF, Record, RunCache, l1_loop, l2_loop, planned_runs
 
 #: μ and μ₂ sweeps: {1, 2, 3, 5, 7} × decade, 1e-4 … 1e-1 (contains the paper's 0.002 and 0.0005).
 SWEEP = np.array(sorted({round(a * 10.0 ** e, 12) for e in range(-4, -1) for a in (1, 2, 3, 5, 7)} | {0.1}))
 QUICK_SWEEP = np.array([1e-4, 1e-3, 2e-3, 1e-1])
-DEFAULT_SEEDS = 5
-BASE_SETTINGS = ["plant.model=exact", "channel.enabled=false"]
 
 
 # -- data of each figure ---------------------------------------------------------------------------
@@ -263,7 +262,7 @@ def plot_fig4(path: Path, rows, cfg: Config) -> Path:
 
 
 # -- driver ----------------------------------------------------------------------------------------
-def make_figures(cfg: Config, out: Path, seeds: int = DEFAULT_SEEDS, quick: bool = False,
+def make_figures(cfg: Config, out: Path, seeds: int = FIGURES_SEEDS, quick: bool = False,
                  quiet: bool = False, engine=None) -> dict[str, Path]:
     """Compute and write Figs. 2–4 (PNG + CSV) into ``out``; returns the written paths.  The closed-loop runs
     run on ``engine`` when one is given (``RunCache.fill``), else one at a time here: the same files."""

@@ -109,8 +109,7 @@ def materialise(name: str, digest: str, shared: Any) -> Path:
 
 def _failures() -> tuple[type, ...]:
     from ..cbuild import BuildError
-    from ..plant.build import FmuBuildError
-    from ..plant.errors import FmuError, FmuSetupError, UnfitModelError
+    from ..plant.errors import FmuBuildError, FmuError, FmuSetupError, UnfitModelError
     return FmuError, FmuSetupError, UnfitModelError, FmuBuildError, BuildError
 
 

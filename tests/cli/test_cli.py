@@ -63,7 +63,7 @@ def test_unstable_run_reports_verdict_and_keeps_periods(tmp_path):
     out = tmp_path / "l2"
     rc = main(["run", "--quiet", "--method", "l2", "--set", "plant.model=exact", "control.mu2=1e-5",
                "--out", str(out)])
-    assert rc == 5                                   # the exit status says the verdict (cosim.verdict.EXIT_CODES)
+    assert rc == 5                                   # the exit status says the verdict (cosim.exits.EXIT_CODES)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["verdict"] == "unstable"
     rows = (out / "periods.csv").read_text().splitlines()[1:]
@@ -165,7 +165,7 @@ def test_figures_run_on_the_workers_asked_for(tmp_path, capsys):
 
 
 def test_the_exit_status_is_the_worst_verdict():
-    from cosim.verdict import EXIT_CODES, EXIT_HELP, exit_status
+    from cosim.exits import EXIT_CODES, EXIT_HELP, exit_status
     assert [exit_status([v]) for v in ("ok", "poor", "unstable", "degraded", "failed", "interrupted")] == \
         [0, 4, 5, 6, 1, 130]
     assert exit_status(["ok", "poor", "ok"]) == 4 and exit_status(["poor", "unstable"]) == 5

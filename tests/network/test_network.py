@@ -10,7 +10,8 @@ from channel.codec import CodecConfig, encode
 from channel.framing import FrameCodec
 from channel.link import LinkConfig
 from cosim.network.channel import NetworkChannel
-from cosim.network.settings import CHANNEL_HELP, CHANNEL_KEYS, CONTROLLER_ID, check_channel_key, load_signing_key
+from cosim.network.keys import CHANNEL_HELP, CHANNEL_KEYS
+from cosim.network.settings import CONTROLLER_ID, check_channel_key, load_signing_key
 from tests.keys import write_key
 
 T = 2 * math.pi

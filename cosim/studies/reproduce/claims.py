@@ -42,6 +42,7 @@ import numpy as np
 
 from ...model.basis import Basis
 from ...config import Config
+from ..defaults import REPRODUCE_SEEDS
 from ..figures import QUICK_SWEEP, SWEEP
 from ..runs import K_COEF, RunCache, l1_loop, l2_loop, planned_runs
 from ...model.metrics import nonzeros
@@ -62,8 +63,6 @@ PRODUCT: list[tuple[str, tuple[str, ...]]] = [
     ("basis.grid", ("open", "closed")), ("control.start", ("warm", "cold")),
     ("basis.kind", ("complex", "real")), ("metrics.nonzero_count", ("parts", "complex")),
 ]
-DEFAULT_SEEDS = 5
-DEFAULT_OUT = "docs/reproduction.md"
 MU_PAPER, MU2_PAPER, MU2_UNSTABLE_PROBE = 0.002, 0.0005, 0.0004
 SPARSE_MEDIAN = 10          # claim 7: "sparse" = median ‖θ[k]‖₀ ≤ 10 (≈ N/10)
 CROSSING_TOL = 0.10         # claim 4: the crossing within ±10 % of 0.0005
@@ -304,7 +303,7 @@ class Plan:
     fmu_check: bool
 
 
-def plan_report(base: Config, step_base: Config, seeds: int = DEFAULT_SEEDS, quick: bool = False) -> Plan:
+def plan_report(base: Config, step_base: Config, seeds: int = REPRODUCE_SEEDS, quick: bool = False) -> Plan:
     import itertools
     readings = QUICK_READINGS if quick else READINGS
     mus = list(map(float, QUICK_SWEEP if quick else SWEEP))
@@ -318,7 +317,7 @@ def plan_report(base: Config, step_base: Config, seeds: int = DEFAULT_SEEDS, qui
     return Plan(readings, mus, seed_list, sections, runs, fmu_check=not quick)
 
 
-def build_report(base: Config, step_base: Config, seeds: int = DEFAULT_SEEDS, quick: bool = False,
+def build_report(base: Config, step_base: Config, seeds: int = REPRODUCE_SEEDS, quick: bool = False,
                  quiet: bool = False, command: str = "cosim reproduce", engine=None) -> Report:
     """The report of every claim under every reading.  Its closed-loop runs are planned first and run on
     ``engine`` when one is given (``RunCache.fill``; the command makes it), else one at a time here as the
