@@ -35,6 +35,9 @@
    50 iterations, complex basis: a 404-coefficient problem) with the C kernel's blocks of groups against the
    numpy FISTA with the same blocks, on the paper run's states; and the plan against one period's θ[k] at
    the same iterations (what a horizon costs the controller).
+11. Start-up: ``cosim --help`` and ``cosim keys --help`` as whole processes (the console script, as a user types
+   them) against ``python -c pass``, interleaved rounds: what the command line costs before any command runs.
+   Target: ≤ 0.2 s each.
 """
 from __future__ import annotations
 
@@ -599,6 +602,28 @@ def bench_ppc(repeats: int):
           f"{n / c:.1f}× faster; one period's θ[k] at the same iterations {one:.1f} µs ({c / one:.1f}× for the plan)")
 
 
+def bench_startup(rounds: int):
+    """``cosim --help`` and ``cosim keys --help`` against bare Python, whole processes, interleaved A B C A B C …
+    after one warm-up round (byte code, page cache).  Target: ≤ 0.2 s each."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    script = Path(sys.executable).with_name("cosim")          # the console script beside this interpreter
+    cosim = [str(script)] if script.exists() else [sys.executable, "-m", "cosim"]
+    commands = {"bare": [sys.executable, "-c", "pass"], "help": [*cosim, "--help"], "keys": [*cosim, "keys", "--help"]}
+    walls = {name: [] for name in commands}
+    for i in range(rounds + 1):
+        for name, argv in commands.items():
+            t0 = time.perf_counter()
+            subprocess.run(argv, stdout=subprocess.DEVNULL, check=True)
+            if i:
+                walls[name].append(time.perf_counter() - t0)
+    bare, help_, keys = (float(np.median(walls[name])) for name in commands)
+    print(f"start-up, cosim --help     {help_ * 1e3:6.0f} ms, cosim keys --help {keys * 1e3:.0f} ms (target ≤ 200 ms) "
+          f"against python -c pass {bare * 1e3:.0f} ms → {help_ / bare:.1f}× and {keys / bare:.1f}× bare Python; whole "
+          f"processes, median of {rounds} interleaved rounds")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fewer repeats (smoke test)")
@@ -616,6 +641,7 @@ def main():
     bench_certificate(2 if args.quick else 5)
     bench_fleet(20 if args.quick else 100, 1 if args.quick else 3)
     bench_ppc(100 if args.quick else 600)
+    bench_startup(5 if args.quick else 21)
 
 
 if __name__ == "__main__":
