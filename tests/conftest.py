@@ -25,7 +25,8 @@ def frozen_heap():
 #: test files that time real processes and sockets on the wall clock: under ``make test`` (pytest-xdist) they run
 #: one at a time on one worker, so two of them never load the cores against each other; every other file keeps
 #: its tests together on one worker (its module fixtures computed once), as ``--dist loadfile`` would
-WALL_CLOCK = ("tests/hil/", "tests/channel/test_udp_forwarder.py", "tests/channel/test_attack.py")
+WALL_CLOCK = ("tests/hil/", "tests/channel/test_udp_forwarder.py", "tests/channel/test_attack.py",
+              "tests/cli/test_process_group.py")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -13,6 +13,7 @@ fails (disk full, bad path) is reported by ``close`` with its message; the run i
 """
 from __future__ import annotations
 
+import atexit
 import json
 import os
 import pickle
@@ -49,9 +50,24 @@ def _spawn() -> subprocess.Popen:
 
 def prestart() -> None:
     """Start a writer process now (it imports rerun while the caller prepares its run); the next
-    ``ProcessSink`` takes it.  Unused, it ends with the caller's process, writing nothing."""
+    ``ProcessSink`` takes it.  Unused, it is stopped when the caller's process exits, having written nothing."""
     if not _spare:
         _spare.append(_spawn())
+
+
+def _end_spares() -> None:
+    """Kill and reap a writer that no run took (the arguments failed, the run ended before it recorded): left to
+    see its pipe close, it would end after the caller, an orphan in the command's process group until init reaps
+    it.  It holds no file yet, so killing it loses nothing."""
+    while _spare:
+        proc = _spare.pop()
+        proc.kill()
+        proc.wait()
+        for stream in (proc.stdin, proc.stdout, proc.stderr_file):
+            stream.close()
+
+
+atexit.register(_end_spares)
 
 
 class ProcessSink:
