@@ -371,8 +371,11 @@ def test_soak_lossy_reordering_duplicating_link_memory_flat_accounts_balanced(tm
     assert f["lost_on_link"] > 0.05 * f["sent"] and f["duplicate"] > 0.1 * f["sent"], f
     assert f["rejected"] == 0 and h["signed"], f      # signed, reordered and duplicated: nothing refused
     assert f["foreign"] > 100, f                       # the flood reached the plant and the forwarder
+    # the run is while the nodes live; after it `cosim hil` reads their records and judges the run (≈ 300 MB for
+    # 2-3 s), which is not the forwarders' memory and, sampled, would depend on how long that phase takes
+    run_end = min(samples[pid][-1][0] for pid in pids.values() if samples.get(pid))
     for role, pid in [*pids.items(), ("cosim hil (the forwarders)", hil.pid)]:
-        series = samples.get(pid, [])
+        series = [s for s in samples.get(pid, []) if s[0] <= run_end]
         t0, span = series[0][0], series[-1][0] - series[0][0]      # the run as it went, not as planned
         assert span > 0.5 * t_run, (role, span, t_run)
         early = [r for t, r in series if t - t0 > 0.2 * span]
