@@ -47,6 +47,7 @@ import json
 import math
 import os
 import select
+import shutil
 import signal
 import subprocess
 import sys
@@ -136,8 +137,11 @@ def node_arguments(config_json: Path, hs: dict[str, Any]) -> list[str]:
 def start_node(role: str, sock, common: list[str], args: list[str], key: bytes | None, stderr=None
                ) -> subprocess.Popen:
     """``cosim node ROLE`` on the bound ``sock`` (inherited), its key through an inherited pipe (never on
-    disk or a command line), or ``--insecure`` without one."""
+    disk or a command line), or ``--insecure`` without one.  Its temporary files (an FMU's extraction) go to a
+    directory of its own (``proc.temp_dir``), which ``stop_all`` removes: also when the node was killed."""
+    import tempfile
     fds = [sock.fileno()]
+    temp_dir = tempfile.mkdtemp(prefix=f"cosim-node-{role}-")
     if key is None:
         args = args + ["--insecure"]
     else:
@@ -147,10 +151,16 @@ def start_node(role: str, sock, common: list[str], args: list[str], key: bytes |
         fds.append(r)
         args = args + ["--signing-key-fd", str(r)]
     try:
-        return subprocess.Popen([sys.executable, "-m", "cosim", "node", role, *common, "--listen-fd",
+        proc = subprocess.Popen([sys.executable, "-m", "cosim", "node", role, *common, "--listen-fd",
                                  str(sock.fileno()), *args], pass_fds=fds, stdin=subprocess.PIPE,
                                 stdout=subprocess.PIPE, stderr=stderr, text=True,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"}, start_new_session=True)
+                                env={**os.environ, "PYTHONUNBUFFERED": "1", "TMPDIR": temp_dir},
+                                start_new_session=True)
+        proc.temp_dir = temp_dir
+        return proc
+    except BaseException:
+        shutil.rmtree(temp_dir, ignore_errors=True)
+        raise
     finally:
         for fd in fds[1:]:
             os.close(fd)
@@ -172,6 +182,8 @@ def stop_all(procs: list[subprocess.Popen]) -> None:
             p.kill()
             p.wait()
     for p in procs:
+        if getattr(p, "temp_dir", None):
+            shutil.rmtree(p.temp_dir, ignore_errors=True)
         for stream in (p.stdin, p.stdout):
             if stream:
                 stream.close()

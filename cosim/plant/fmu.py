@@ -19,11 +19,13 @@ Every FMI call goes through fmpy's status check; ``FmuPlant._guard`` turns a fai
 """
 from __future__ import annotations
 
+import atexit
 import contextlib
 import ctypes
 import re
 import shutil
 import tempfile
+import weakref
 from collections import deque
 from pathlib import Path
 from typing import Any, Iterator
@@ -48,6 +50,18 @@ _CALL_TRACE = re.compile(r"fmi\d?call|calls?$", re.IGNORECASE)
 # -- the plant --------------------------------------------------------------------------------------
 #: set once this process has loaded an FMU's binary (``cosim.entry.exit_after`` then skips Python's finalization)
 NATIVE_LOADED = False
+#: the plants not closed yet: closed at interpreter exit (their instance freed, their extraction removed), so a
+#: program that never calls close() leaves no cosim-fmu-* directory behind
+_OPEN: "weakref.WeakSet[FmuPlant]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_plants() -> None:
+    for plant in list(_OPEN):
+        try:
+            plant.close()
+        except Exception:  # noqa: BLE001 - at exit: the others still get closed
+            pass
 
 
 class FmuPlant:
@@ -127,6 +141,7 @@ class FmuPlant:
         global NATIVE_LOADED
         NATIVE_LOADED = True
         self._unzip = tempfile.mkdtemp(prefix="cosim-fmu-")
+        _OPEN.add(self)
         try:
             fmpy.extract(str(self.path), self._unzip)
         except Exception as e:  # noqa: BLE001 - zipfile/zlib raise BadZipFile, zlib.error, EOFError, OSError …
@@ -437,3 +452,4 @@ class FmuPlant:
     def close(self):
         self._free()
         shutil.rmtree(self._unzip, ignore_errors=True)
+        _OPEN.discard(self)

@@ -106,6 +106,7 @@ class ProcessPool(Engine):
         self.name = f"local process pool, {self.workers} worker{'s' if self.workers > 1 else ''}"
         self._pool = None
         self._seen: dict = {}           # the pool's worker processes, kept: a broken pool may drop them first
+        self._temp: str | None = None   # the workers' temporary directory, removed at close (init_pool_worker)
 
     def _submit(self, fn, item):
         """``fn(item)`` on the pool (started on first use).  The pool starts its processes inside ``submit``:
@@ -113,9 +114,12 @@ class ProcessPool(Engine):
         from .worker import init_pool_worker, sigint_ignored
         if self._pool is None:
             import multiprocessing
+            import tempfile
             from concurrent.futures import ProcessPoolExecutor
+            if self._temp is None:
+                self._temp = tempfile.mkdtemp(prefix="cosim-pool-")
             self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=init_pool_worker)
+                                             initializer=init_pool_worker, initargs=(self._temp,))
         with sigint_ignored():
             future = self._pool.submit(fn, item)
         self._seen.update(getattr(self._pool, "_processes", None) or {})
@@ -189,6 +193,16 @@ class ProcessPool(Engine):
     def close(self, abort: bool = False) -> None:
         pool, self._pool = self._pool, None
         self._seen = {}
+        try:
+            self._close(pool, abort)
+        finally:                             # what the workers left in their temporary directory, crashed ones too
+            if self._temp is not None:
+                import shutil
+                shutil.rmtree(self._temp, ignore_errors=True)
+                self._temp = None
+
+    @staticmethod
+    def _close(pool, abort: bool) -> None:
         if pool is None:
             return
         procs = list((getattr(pool, "_processes", None) or {}).values())

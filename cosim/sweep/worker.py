@@ -17,10 +17,17 @@ from typing import Iterator
 from ..blas import THREAD_VARIABLES, blas_threads, single_threaded, state  # noqa: F401
 
 
-def init_pool_worker() -> None:
-    """The process pool's initializer: Ctrl-C goes to the parent (which stops the pool), one BLAS thread."""
+def init_pool_worker(temp_root: str | None = None) -> None:
+    """The process pool's initializer: Ctrl-C goes to the parent (which stops the pool), one BLAS thread, and
+    ``temp_root`` (the pool's, removed by the parent when the pool closes) as this process's temporary
+    directory — an FMU's extraction is cleaned up even when a native crash kills the worker before it could."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     single_threaded()
+    if temp_root:
+        import os
+        import tempfile
+        tempfile.tempdir = temp_root
+        os.environ["TMPDIR"] = temp_root        # and the worker's own child processes
 
 
 @contextlib.contextmanager

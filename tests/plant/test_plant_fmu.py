@@ -4,6 +4,7 @@ References are computed here independently of the C code: scipy.linalg.expm of t
 matrix, the closed form x(T) = e^{AT}(x0 - x_ss) + x_ss for held inputs, and solve_ivp.
 """
 
+import os
 import shutil
 
 import numpy as np
@@ -303,3 +304,17 @@ def test_build_reports_compiler_stderr(tmp_path, monkeypatch):
     with pytest.raises(FmuBuildError, match="no_such_header_xyz.h"):
         build_plant_fmu("3.0", 2, tmp_path)
     assert not any(tmp_path.iterdir())
+
+
+def test_a_plant_never_closed_leaves_no_extraction_behind(tmp_path):
+    """A program that opens an FMU plant and exits without close(): the instance is freed and its cosim-fmu-*
+    directory removed at interpreter exit."""
+    import subprocess
+    import sys
+    code = ("import sys, numpy as np\nfrom cosim.model.basis import Basis\nfrom cosim.model.dac import Dac\n"
+            "from cosim.plant.fmu import FmuPlant\n"
+            f"p = FmuPlant({str(build_plant_fmu('2.0', 2, tmp_path))!r}, Dac(Basis(2 * np.pi, 3, 'real'), 'zoh', 20))\n"
+            "print(p._unzip)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    unzip = out.stdout.strip()
+    assert "cosim-fmu-" in unzip and not os.path.exists(unzip)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import subprocess
+import tempfile
 import time
 import zipfile
 from pathlib import Path
@@ -99,3 +100,11 @@ def worker_state(_: object) -> dict:
     from cosim.sweep import worker
     return {"numpy_before": worker.state.get("numpy_before"), "blas_threads": worker.blas_threads(),
             "env": os.environ.get("OPENBLAS_NUM_THREADS"), "pid": os.getpid()}
+
+
+def extract_then_abort(_: object) -> str:
+    """An FMU extraction's temporary directory made, then the process killed before it could remove it (as a
+    native crash inside the FMU does); returns nothing: the worker dies."""
+    path = tempfile.mkdtemp(prefix="cosim-fmu-")
+    Path(path, "marker").write_text(path)
+    os.abort()

@@ -50,6 +50,18 @@ def test_a_worker_that_dies_fails_only_its_own_item():
         assert pool.run(helpers.square, [5]) == [25]          # the pool goes on
 
 
+def test_what_a_crashed_worker_left_in_its_temporary_directory_is_removed():
+    """A worker killed by a native crash cannot remove its FMU's extraction: the pool's workers make theirs in
+    the pool's own temporary directory, and closing the pool removes it."""
+    pool = ProcessPool(1)
+    with pool:
+        got = pool.run(helpers.extract_then_abort, [0], on_error=lambda item, e: e)
+        root = pool._temp
+        assert isinstance(got[0], WorkerDied) and root is not None and Path(root).is_dir()
+        assert any(p.name.startswith("cosim-fmu-") for p in Path(root).iterdir())      # left by the dead worker
+    assert not Path(root).exists()
+
+
 def test_pool_workers_are_spawned_with_one_blas_thread(monkeypatch):
     monkeypatch.setenv("OPENBLAS_NUM_THREADS", "2")           # the parent's setting does not reach the workers
     with ProcessPool(2) as pool:
