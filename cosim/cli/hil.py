@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from ..config import ConfigError
-from .args import add_config_args, config_from_args
+from .args import LaterProgress, add_config_args, config_from_args
 
 
 def register(subparsers) -> None:
@@ -87,8 +87,12 @@ def cmd_hil(args) -> int:
     out = Path(args.out) if args.out else Path(time.strftime("hil-%Y%m%d-%H%M%S"))
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        result = run_hil(cfg, out, hs, mirror=args.mirror, quiet=args.quiet, record=not args.no_rerun,
-                         capture=Path(args.capture) if args.capture else None)
+        open_loop = LaterProgress("open loop (u = 0) for the verdict", "period", args.quiet)
+        try:
+            result = run_hil(cfg, out, hs, mirror=args.mirror, quiet=args.quiet, record=not args.no_rerun,
+                             capture=Path(args.capture) if args.capture else None, verdict_progress=open_loop)
+        finally:
+            open_loop.close()
     except HilError as e:
         print(f"cosim hil: error: {e}", file=sys.stderr)
         return 2

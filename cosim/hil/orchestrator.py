@@ -54,7 +54,7 @@ import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -190,10 +190,12 @@ def stop_all(procs: list[subprocess.Popen]) -> None:
 
 
 def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = None, quiet: bool = False,
-            stderr=None, record: bool = True, capture: Path | None = None) -> Result:
+            stderr=None, record: bool = True, capture: Path | None = None,
+            verdict_progress: Callable[[int, int], None] | None = None) -> Result:
     """Run the two-node loop; returns the assembled Result (also written to ``out``, with run.rrd
     unless ``record`` is false).  ``capture``: each node writes its sides there (``cosim node --capture``),
-    then the senders' files get the fates the receivers' show (``channel.capture.annotate_sent``)."""
+    then the senders' files get the fates the receivers' show (``channel.capture.annotate_sent``).
+    ``verdict_progress(done, total)``: over the verdict's open-loop periods."""
     from channel.udp_forwarder import PortInUseError, UdpForwarder
     from .transport import bind_udp
     from ..network.channel import NetworkChannel
@@ -290,7 +292,7 @@ def run_hil(cfg: Config, out: Path, hs: dict[str, Any], mirror: str | None = Non
                 info["capture"][direction] = annotate_sent(capture, direction)
             except FileNotFoundError as err:       # a node that never started wrote nothing
                 info["capture"][direction] = {"error": f"{err.filename} missing"}
-    result = assemble(cfg, out, scale, hs, info, interrupted)
+    result = assemble(cfg, out, scale, hs, info, interrupted, verdict_progress)
     result.wall_s = time.perf_counter() - t_start
     write_run(result, out)
     if record:
@@ -332,8 +334,9 @@ def _stats(values: list[float | None]) -> dict[str, float | None]:
 
 
 def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info: dict[str, Any] | None = None,
-             interrupted: bool = False) -> Result:
-    """One Result from ``out/plant.jsonl`` and ``out/controller.jsonl`` (whatever they hold)."""
+             interrupted: bool = False, verdict_progress: Callable[[int, int], None] | None = None) -> Result:
+    """One Result from ``out/plant.jsonl`` and ``out/controller.jsonl`` (whatever they hold);
+    ``verdict_progress`` over the verdict's open loop."""
     from .accounts import frame_accounts, integrity_problems, node_problems
     from .transport import read_records, unvec
     info = info or {}
@@ -427,7 +430,7 @@ def assemble(cfg: Config, out: Path, time_scale: float, hs: dict[str, Any], info
         if res.verdict == "ok" or worst == "failed":
             res.verdict, res.message = worst, "; ".join(msg for _, msg in problems)
     if res.verdict == "ok" and res.periods:
-        judge_run(res)      # does the loop control: the open loop on the same plant path, the trend
+        judge_run(res, verdict_progress)    # does the loop control: the open loop on the same plant path, the trend
     if notes:               # named with the verdict, whatever it is
         res.message = "; ".join(m for m in (res.message, *notes) if m)
     hil = {
