@@ -108,10 +108,19 @@ class Limited(Fmi3SlaveBase, ModelExchange, CoSimulation):
 # CS leaves umode at 0 and applies sat() directly; y's limiter is applied at the communication points.
 
 
+#: the source exported under each model name in this process: PythonFMU3 imports the model's module by its name,
+#: so a second, different model of the same name loaded in one process would run the first one's class
+_EXPORTED: dict[str, str] = {}
+
+
 def export_pythonfmu3(source: str, name: str, dest: Path) -> Path:
     """The FMU of the PythonFMU3 class ``name`` in ``source``, exported into ``dest`` by PythonFMU3's
-    ``FmuBuilder`` (skips the test when the exporter is not installed)."""
+    ``FmuBuilder`` (skips the test when the exporter is not installed).  A name already exported here with another
+    source is an error: pick a name of its own (the two would share one class at run time)."""
     import pytest
+    if _EXPORTED.setdefault(name, source) != source:
+        raise ValueError(f"PythonFMU3 model name {name!r} is already exported with another source in this process: "
+                         "give the model a name of its own")
     builder = pytest.importorskip("pythonfmu3").FmuBuilder
     script = Path(dest) / f"{name}.py"
     script.write_text(source)

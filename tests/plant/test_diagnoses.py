@@ -25,12 +25,12 @@ def fmus(tmp_path_factory):
     d = tmp_path_factory.mktemp("diagnoses")
     return {
         "loud": build_linear("TwoMass", d, gain=1e300, model_name="LoudTwoMass"),
-        "pendulum": build_ode("Pendulum", ["th", "om"], "return [x[1], -9.81 * math.sin(x[0]) - 0.5 * x[1] + u]",
-                              "x[0]", d),
-        "hidden": build_ode("Hidden", ["a", "b", "c"], "return [x[1], -4.0 * x[0] - 2.0 * x[1] + x[2], -3.0 * x[2] + u]",
-                            "x[0]", d),
-        "euler": build_ode("EulerDamper", ["s", "v"], "return [x[1], -100.0 * x[0] - 10.0 * x[1] + u]", "x[0]", d,
-                           cs="euler"),
+        "pendulum": build_ode("SinPendulum", ["th", "om"],
+                              "return [x[1], -9.81 * math.sin(x[0]) - 0.5 * x[1] + u]", "x[0]", d),
+        "hidden": build_ode("ThirdStateHidden", ["a", "b", "c"],
+                            "return [x[1], -4.0 * x[0] - 2.0 * x[1] + x[2], -3.0 * x[2] + u]", "x[0]", d),
+        "euler": build_ode("EulerMassDamper", ["s", "v"], "return [x[1], -100.0 * x[0] - 10.0 * x[1] + u]",
+                           "x[0]", d, cs="euler"),
     }
 
 
@@ -69,7 +69,7 @@ def test_a_state_the_sensor_does_not_read_is_found_by_the_memory_check(fmus):
     report, said = _identify(fmus["hidden"], **{"plant.states": ["a", "b"], "plant.interface": "me",
                                                 "sim.steps_per_period": 200})
     assert report["linear"] and report["memory"] > 1e-4
-    assert any("plant.states = ['a', 'b'] of 'Hidden' miss part of the state" in w for w in said), said
+    assert any("plant.states = ['a', 'b'] of 'ThirdStateHidden' miss part of the state" in w for w in said), said
     complete, said = _identify(fmus["hidden"], **{"plant.states": ["a", "b", "c"], "plant.interface": "me",
                                                   "sim.steps_per_period": 200})
     assert complete["memory"] < 1e-6 and not any("miss part of the state" in w for w in said)

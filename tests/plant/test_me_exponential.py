@@ -91,7 +91,7 @@ def test_a_nonlinear_model_passes_the_check_or_goes_to_cvode_and_agrees_with_it(
     """A pendulum swinging far (sin): every accepted step passed the error test, the rest ran on CVODE, and the
     whole agrees with CVODE alone to the tolerances' scale."""
     pytest.importorskip("pythonfmu3")
-    path = build_ode("Pendulum", ["th", "om"], "return [x[1], -9.81 * math.sin(x[0]) - 0.5 * x[1] + u]", "x[0]",
+    path = build_ode("SinPendulum", ["th", "om"], "return [x[1], -9.81 * math.sin(x[0]) - 0.5 * x[1] + u]", "x[0]",
                      tmp_path)
     dac = Dac(Basis(T, M, "real"), "foh", L)
     thetas = [3 * th for th in _thetas(dac.basis.n_coeffs)]
