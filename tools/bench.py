@@ -9,7 +9,8 @@
 2. Loop time per FMU communication step (the whole closed loop, controller included, divided by
    the number of steps), the period stepped in C and from Python, against a bare fmpy loop (setReal,
    doStep, getReal) on the same FMU and the C stepping alone.  Target: ≤ 1 µs per step.  Then Model
-   Exchange per period against fmpy's CVode on the same FMU.
+   Exchange per period against fmpy's CVode on the same FMU, and Model Exchange against Co-Simulation on the
+   same exported FMUs (a two-mass model, a DC motor; target ≤ 3×), CVODE alone beside.
 3. Sparse codec: encode + frame + parse + decode µs per packet against a naive numpy + pymavlink round
    trip (target ≤ 25 µs), and the θ payload bits per period at the paper default for each index coding
    against the bound ⌈log2 C(n,s)⌉ + s·b.
@@ -194,8 +195,8 @@ def bench_loop(periods: int, rounds: int = 5):
 
 
 def bench_me(periods: int = 10, rounds: int = 3):
-    """Model Exchange on the built-in plant, FOH, the paper's L = 800: our master (CVODE stopped and
-    restarted at every knot, events handled) against fmpy's ``simulate_fmu`` with CVode on the same FMU
+    """Model Exchange on the built-in plant, FOH, the paper's L = 800: our master (exponential knot steps,
+    ``cosim.plant.me_exponential``; CVODE where they do not apply) against fmpy's ``simulate_fmu`` with CVode on the same FMU
     and the same input u(t) given as a table at the knots, its default tolerance (it neither stops at the
     knots nor follows u between its output points), interleaved; both against the exact solution."""
     import fmpy

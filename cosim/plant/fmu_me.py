@@ -222,23 +222,43 @@ class MeMaster:
         return b
 
 
-def _exponential_pieces(me: "MeMaster", expo, pieces, t0: float, times: list[float], record) -> tuple[int, int]:
+def _exponential_pieces(me: "MeMaster", expo, pieces, t0: float, times: list[float], record, values=None,
+                        slopes=None, tau: float = 0.0) -> tuple[int, int]:
     """The period's knot intervals by ``me_exponential`` steps while they pass its check; (the first piece left
     to CVODE, the index of its first output time) — (len(pieces), len(times)) when every step passed.  On a
-    handover CVODE's state is the x the steps reached (``me.cvode.x``)."""
+    handover CVODE's state is the x the steps reached (``me.cvode.x``).  ``values``/``slopes``: the hold
+    program, for the C batches of knots when no output lies between knots."""
     x = me.cvode.x[: expo.n].copy()
     f0, u_prev = None, None
     j = 1
     completed = me.plant.needs_completed_step
-    for i, (a, b, inp) in enumerate(pieces):
+    knots_only = values is not None and len(times) == len(pieces) + 1     # no output between knots: C batches
+    i = 0
+    while i < len(pieces):
+        if knots_only and expo.J is not None:     # as many knots as pass, in one C call (the same steps)
+            k, why, x, f0, u_prev, ys = expo.knots(i, len(pieces) - i, t0, tau, values, slopes, x, f0, u_prev,
+                                                   completed)
+            for offset, y in enumerate(ys):
+                record(times[j + offset], float(y))
+            i, j = i + k, j + k
+            if why == 3:
+                raise FmuError("completedIntegratorStep", "terminateSimulation", me.plant.k, me.plant.log)
+            if why == 2:
+                me.event_update(t0 + pieces[i - 1][1], "step")
+                x, f0 = me.cvode.x[: expo.n].copy(), None
+            if why != 1:
+                continue                  # all done, or after the event: on from the next knot
+            expo.J = None                 # rejected with the kept J: the one retry below takes J here
+        a, b, inp = pieces[i]
         t, h = t0 + a, b - a
         v, s = inp["value"], inp["slope"]
         if f0 is None or u_prev is None or abs(v - u_prev) > 4 * np.finfo(float).eps * max(abs(v), 1.0):
             f0 = expo.f(t, x, v)          # a ZOH jump (or the first knot): f at the new input
-        if expo.J is None:
+        fresh = expo.J is None
+        if fresh:
             expo.jacobian(t, x, v)
         done = expo.step(t, h, x, v, s, f0, completed)
-        if done is None:                  # once more from J and b at this point, then CVODE
+        if done is None and not fresh:    # once more from J and b at this point, then CVODE
             expo.jacobian(t, x, v)
             done = expo.step(t, h, x, v, s, f0, completed)
         stop_j = j
@@ -266,6 +286,7 @@ def _exponential_pieces(me: "MeMaster", expo, pieces, t0: float, times: list[flo
         if d.enter:                       # the FMU asked for an event iteration at this step's end
             me.event_update(end, "step")
             x, f0 = me.cvode.x[: expo.n].copy(), None
+        i += 1
     me.cvode.x[: expo.n] = x
     return len(pieces), len(times)
 
@@ -319,7 +340,9 @@ def advance_me(plant, k: int, u: DacOutput, extra_times) -> PeriodTrace:
         expo = me.exponential
         if (expo is not None and dac.kind != "ideal" and (me.next_event is None or me.next_event > t0 + T)
                 and expo.period_allowed()):
-            first, j = _exponential_pieces(me, expo, pieces, t0, times, record)
+            first, j = _exponential_pieces(me, expo, pieces, t0, times, record,
+                                           np.ascontiguousarray(u.values, dtype=float),
+                                           np.ascontiguousarray(u.slopes, dtype=float), tau)
         for i, (a, b, inp) in enumerate(pieces[first:], start=first):
             if i or expo is not None:     # (at i = 0 the exponential steps may have used the kernel's input)
                 me.set_input(**inp)

@@ -107,6 +107,32 @@ class KnotExponential:
         self.steps += 1
         return x_end, f_end, self.kernel.d.y
 
+    def knots(self, first: int, count: int, t0: float, tau: float, values: np.ndarray, slopes: np.ndarray,
+              x: np.ndarray, f0: np.ndarray | None, u_prev: float | None, want_completed: bool):
+        """``step`` over knots first .. first + count − 1 of a hold program in one C call (``cosim_me_knots``, the
+        same arithmetic), until one fails its check or completedIntegratorStep asks for an event:
+        (knots done, why, x, f0 or None, u_prev, y at each done knot's end); why as the C function's."""
+        import ctypes
+        n = self.n
+        P1, P2b = self.phis(tau)
+        P1 = np.ascontiguousarray(P1)
+        J = np.ascontiguousarray(self.J)
+        xb = np.array(x, dtype=float)
+        fb = np.zeros(n) if f0 is None else np.array(f0, dtype=float)
+        valid, up, why = ctypes.c_int(f0 is not None), ctypes.c_double(u_prev or 0.0), ctypes.c_int()
+        ys, work = np.empty(count), np.empty(3 * n)
+        lib = self.kernel.lib
+        k = lib.cosim_me_knots(self.kernel._ptr, first, count, t0, tau, values.ctypes.data, slopes.ctypes.data,
+                               P1.ctypes.data, P2b.ctypes.data, J.ctypes.data, self.b.ctypes.data, self.rtol,
+                               self.atol, xb.ctypes.data, fb.ctypes.data, ctypes.byref(valid), ctypes.byref(up),
+                               ys.ctypes.data, want_completed, work.ctypes.data, ctypes.byref(why))
+        self.steps += k
+        if why.value == 1:
+            self.rejected += 1
+        if why.value == -1:
+            raise self.kernel.failure()
+        return k, why.value, xb, fb if valid.value else None, up.value, ys[:k]
+
     def at_offsets(self, t: float, x: np.ndarray, v: float, s: float, f0: np.ndarray,
                    offsets: list[float]) -> list[float]:
         """y at t + o for the offsets o inside an accepted step (the identification's extra times)."""

@@ -110,3 +110,15 @@ def test_event_indicators_keep_cvode(tmp_path):
         assert plant.me.exponential is None and plant.me.nz > 0
     finally:
         plant.close()
+
+
+def test_the_c_batches_of_knots_are_the_python_steps(tmp_path):
+    """Without outputs between knots the steps run in C batches (``cosim_me_knots``); an output inside the last
+    interval sends the whole period through the Python steps: the knots' y agree to rounding."""
+    dac = Dac(Basis(T, M, "real"), "foh", L)
+    thetas = _thetas(dac.basis.n_coeffs)
+    path = build_plant_fmu("2.0", 2, tmp_path)
+    y_c, _, stats_c = _me(path, dac, thetas)
+    y_py, _, stats_py = _me(path, dac, thetas, extra=np.array([T - dac.step / 2]))
+    assert stats_c == stats_py
+    assert np.max(np.abs(y_c - y_py)) <= 1e-14 * np.max(np.abs(y_py))

@@ -45,6 +45,9 @@ def _declare(lib) -> None:
     lib.cosim_me_stop.argtypes, lib.cosim_me_stop.restype = [p, c_double, p, c_int], c_int
     lib.cosim_me_input.argtypes, lib.cosim_me_input.restype = [p, c_double], c_double
     lib.cosim_me_f.argtypes, lib.cosim_me_f.restype = [p, c_double, p, p, c_int, c_int], c_int
+    lib.cosim_me_knots.argtypes = [p, c_int, c_int, c_double, c_double, p, p, p, p, p, p, c_double, c_double,
+                                   p, p, p, p, p, c_int, p, p]
+    lib.cosim_me_knots.restype = c_int
 
 
 def _nvector_data() -> int:

@@ -170,5 +170,59 @@ failed:
     return s;
 }
 
+/* f at (t, x, u) for a given u (the hold's value, no slope): the evaluation of the knot steps */
+static int f_at(cosim_me *d, double t, const double *x, double u, double *dx, int want_y, int want_completed) {
+    d->kind = 0; d->value = u; d->slope = 0.0; d->start = t;
+    return cosim_me_f(d, t, x, dx, want_y, want_completed);
+}
+
+/* The exponential knot steps of cosim/plant/me_exponential.py (KnotExponential.step, the same arithmetic in the
+ * same order) over knots first .. first+count-1 of a hold program (values, slopes; knot i starts at t0 + i tau and
+ * lasts tau):  x_end = x + P1 f0 + P2b s;  f_end = f(t + tau, x_end, v + s tau) with y (and
+ * completedIntegratorStep);  accepted iff sum((tau/2 * defect / (rtol max(|x_end|, |x|) + atol))^2) <= n, defect =
+ * f_end - (f0 + J (x_end - x) + b s tau).  x, f0 (f0_valid: f0 = f(t, x, u_prev)) and u_prev are carried in and
+ * out; y_out[k] is y at the end of the k-th knot done.  Returns the knots done; *why: 0 all, 1 the next was
+ * rejected (x, f0 as at its start), 2 completedIntegratorStep asked for an event, 3 terminate, -1 an FMI failure
+ * (status, call).  work: 3 n doubles. */
+int cosim_me_knots(cosim_me *d, int first, int count, double t0, double tau, const double *values,
+                   const double *slopes, const double *P1, const double *P2b, const double *J, const double *b,
+                   double rtol, double atol, double *x, double *f0, int *f0_valid, double *u_prev, double *y_out,
+                   int want_completed, double *work, int *why) {
+    int n = (int)d->n, k = 0;
+    double *x_end = work, *f_end = work + n, *dxs = work + 2 * n;
+    const double eps4 = 4.0 * 2.220446049250313e-16;
+    *why = 0;
+    for (int i = first; i < first + count; i++, k++) {
+        double t = t0 + (double)i * tau, v = values[i], s = slopes[i];
+        if (!*f0_valid || fabs(v - *u_prev) > eps4 * fmax(fabs(v), 1.0)) {
+            if (f_at(d, t, x, v, f0, 0, 0)) { *why = -1; return k; }
+            *f0_valid = 1; *u_prev = v;
+        }
+        for (int r = 0; r < n; r++) {
+            double acc = 0.0;
+            for (int c = 0; c < n; c++) acc += P1[r * n + c] * f0[c];
+            x_end[r] = x[r] + acc + P2b[r] * s;
+        }
+        if (f_at(d, t + tau, x_end, v + s * tau, f_end, 1, want_completed)) { *why = -1; return k; }
+        for (int r = 0; r < n; r++) dxs[r] = x_end[r] - x[r];
+        double sum = 0.0;
+        for (int r = 0; r < n; r++) {
+            double lin = 0.0;
+            for (int c = 0; c < n; c++) lin += J[r * n + c] * dxs[c];
+            double defect = f_end[r] - (f0[r] + lin + b[r] * (s * tau));
+            double w = rtol * fmax(fabs(x_end[r]), fabs(x[r])) + atol;
+            double q = 0.5 * tau * defect / w;
+            sum += q * q;
+        }
+        if (!(sum <= (double)n)) { *why = 1; return k; }
+        y_out[k] = d->y;
+        for (int r = 0; r < n; r++) { x[r] = x_end[r]; f0[r] = f_end[r]; }
+        *u_prev = v + s * tau;
+        if (d->terminate) { *why = 3; return k + 1; }
+        if (d->enter) { *why = 2; return k + 1; }
+    }
+    return k;
+}
+
 /* u(t) as the kernel computes it, for tests */
 double cosim_me_input(const cosim_me *d, double t) { return input(d, t); }
