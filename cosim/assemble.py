@@ -71,6 +71,17 @@ def builtin_plant_parameters(cfg: Config) -> dict[str, float]:
     return params
 
 
+def plant_fmu_path(cfg: Config, plant: StateSpace):
+    """The FMU file the plant node runs: ``plant.fmu``, or the built-in plant's (built on demand); None for the
+    exact plant."""
+    if cfg["plant.model"] == "exact":
+        return None
+    if cfg["plant.fmu"]:
+        return cfg["plant.fmu"]
+    from .plant.build import build_plant_fmu
+    return build_plant_fmu(fmi_version=cfg["plant.fmi_version"], nx=plant.n_states)
+
+
 def make_plant(cfg: Config, plant: StateSpace, dac: Dac):
     """The plant node: exact LTI map, or the FMU (built-in plant built on demand).
 
@@ -80,12 +91,8 @@ def make_plant(cfg: Config, plant: StateSpace, dac: Dac):
     if cfg["plant.model"] == "exact":
         return ExactPlant(plant, dac, np.array(cfg["plant.x0"]))
     from .plant.fmu import FmuPlant
-    path = cfg["plant.fmu"]
-    params: dict[str, Any] = {}
-    if not path:
-        from .plant.build import build_plant_fmu
-        path = build_plant_fmu(fmi_version=cfg["plant.fmi_version"], nx=plant.n_states)
-        params = builtin_plant_parameters(cfg)
+    path = plant_fmu_path(cfg, plant)
+    params: dict[str, Any] = builtin_plant_parameters(cfg) if not cfg["plant.fmu"] else {}
     params.update(cfg.section("plant.parameters"))
     return FmuPlant(path, dac, interface=cfg["plant.interface"], input_name=cfg["plant.input"],
                     output_name=cfg["plant.output"], parameters=params,

@@ -93,25 +93,32 @@ def judge_run(result, progress: Callable[[int, int], None] | None = None,
     the open loop on a fresh plant node of its configuration (``sim.open_loop``; ``progress(done, total)``
     over its periods), the error's trend.  ``diagnose()``: the ℓ1 problem's diagnosis
     (``cosim.control.diagnosis``), asked for only when the run is poor."""
-    from .assemble import build_plant_model, make_plant, reference_function
+    from . import open_loop_cache
+    from .assemble import build_plant_model, make_plant, plant_fmu_path, reference_function
     from .plant.errors import FmuError
     cfg = result.config
     open_sq = None
     if cfg["sim.open_loop"]:
         key = _open_loop_key(cfg, result.periods)
         open_sq = _OPEN_LOOPS.get(key)
+        plant_ss, _, dac = build_plant_model(cfg)
+        on_disk = None
+        if open_sq is None:               # then the disk (cosim.open_loop_cache): the same plant run before
+            on_disk = open_loop_cache.key(cfg, plant_fmu_path(cfg, plant_ss))
+            open_sq = open_loop_cache.load(on_disk, result.periods)
         if open_sq is None:
-            plant_ss, _, dac = build_plant_model(cfg)
             plant = make_plant(cfg, plant_ss, dac)
             try:
                 open_sq = open_loop(plant, dac, reference_function(cfg), result.periods, progress)
-                if len(_OPEN_LOOPS) >= _OPEN_LOOPS_KEPT:
-                    _OPEN_LOOPS.pop(next(iter(_OPEN_LOOPS)))
-                _OPEN_LOOPS[key] = open_sq
+                open_loop_cache.store(on_disk, result.periods, open_sq)
             except FmuError as err:
                 result.extra["open_loop_error"] = f"the open-loop run failed: {err}"
             finally:
                 plant.close()
+        if open_sq is not None:
+            if len(_OPEN_LOOPS) >= _OPEN_LOOPS_KEPT:
+                _OPEN_LOOPS.pop(next(iter(_OPEN_LOOPS)))
+            _OPEN_LOOPS[key] = open_sq
     result.verdict, result.message, facts = judge(result.error_sq, open_sq, cfg["sim.period"],
                                                   reference_sq(cfg, result.periods))
     if result.verdict == "poor":

@@ -12,6 +12,18 @@ import os
 import pytest
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# the verdict's open-loop cache (cosim.open_loop_cache) of this session only: a run of the suite neither reads what
+# an earlier run or the user's runs left in build/open_loop, nor leaves anything there
+_OPEN_LOOP_CACHE = None
+if "COSIM_OPEN_LOOP_CACHE" not in os.environ:
+    import tempfile
+    _OPEN_LOOP_CACHE = os.environ["COSIM_OPEN_LOOP_CACHE"] = tempfile.mkdtemp(prefix="cosim-test-open-loop-")
+
+
+def pytest_unconfigure(config):
+    if _OPEN_LOOP_CACHE:
+        import shutil
+        shutil.rmtree(_OPEN_LOOP_CACHE, ignore_errors=True)
 
 
 @pytest.fixture

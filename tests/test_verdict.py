@@ -142,3 +142,44 @@ def test_mu_max_is_where_zero_stops_being_the_solution():
         L = lipschitz(Phi)
         assert not np.any(fista(Phi, alpha, 1.001 * mu_max, 3000, L, groups=groups))
         assert np.any(fista(Phi, alpha, 0.99 * mu_max, 3000, L, groups=groups))
+
+
+def test_the_open_loop_is_cached_on_disk_and_the_verdict_is_the_same(tmp_path, monkeypatch):
+    """A second run of a configuration takes its open loop from the disk (cosim.open_loop_cache) and is judged the
+    same to the bit; the key follows the plant and the FMU's bytes, not the controller; an entry serves shorter
+    runs; a corrupt entry is computed again."""
+    from cosim import open_loop_cache, verdict
+    from cosim.assemble import build_plant_model, plant_fmu_path
+    import shutil
+    from pathlib import Path
+    monkeypatch.setenv("COSIM_OPEN_LOOP_CACHE", str(tmp_path / "cache"))
+    base = {"sim.periods": 12}
+    cfg = resolve("paper", overrides=base)
+    verdict._OPEN_LOOPS.clear()
+    first = run(cfg)
+    entries = list((tmp_path / "cache").glob("*.json"))
+    assert len(entries) == 1
+    verdict._OPEN_LOOPS.clear()
+    calls = []
+    monkeypatch.setattr(verdict, "open_loop", lambda *a, **k: calls.append(a) or [])
+    again = run(cfg)
+    assert not calls and again.verdict == first.verdict and again.message == first.message
+    assert again.extra["control"] == first.extra["control"]
+    plant_ss = build_plant_model(cfg)[0]
+    name = open_loop_cache.key(cfg, plant_fmu_path(cfg, plant_ss))
+    assert name == entries[0].stem
+    assert open_loop_cache.key(cfg.replace(**{"control.mu": 0.01}), plant_fmu_path(cfg, plant_ss)) == name
+    assert open_loop_cache.key(cfg.replace(**{"plant.x0": [0.1, 0.0]}), plant_fmu_path(cfg, plant_ss)) != name
+    built = plant_fmu_path(cfg, plant_ss)
+    copy = tmp_path / "copy.fmu"                     # the same bytes elsewhere: the same entry
+    shutil.copy(built, copy)
+    assert open_loop_cache.key(cfg, copy) == name
+    copy.write_bytes(Path(built).read_bytes() + b"\0")
+    assert open_loop_cache.key(cfg, copy) != name
+    # as plant.fmu the built-in plant's file runs without (A, b, c, d, x0) set: not the same open loop
+    assert open_loop_cache.key(cfg.replace(**{"plant.fmu": str(built)}), built) != name
+    assert open_loop_cache.load(name, 5) == open_loop_cache.load(name, 12)[:5] and open_loop_cache.load(name, 13) is None
+    entries[0].write_text("{not json")
+    assert open_loop_cache.load(name, 12) is None
+    monkeypatch.setenv("COSIM_OPEN_LOOP_CACHE", "off")
+    assert open_loop_cache.cache_dir() is None and open_loop_cache.load(name, 12) is None

@@ -17,8 +17,10 @@
 4. Receive path (``channel.receive.Receiver``): µs per datagram for the genuine θ[50] frame, signed
    and unsigned, and for hostile datagrams (the attacker's kinds), against ``FrameCodec.parse`` of the
    same bytes alone — what the checks beyond parsing cost, and what a forged datagram costs a node.
-5. Recording and memory: ``cosim run paper`` as a whole process with its rerun recording against the
-   same with ``--no-rerun``, at 101 and 10 000 periods; the peak RSS of the run at both lengths.
+5. The verdict's open loop: ``cosim run paper`` without it, with it from the disk cache, and computed (target
+   ≤ 5 % of the run from the cache).  Recording and memory: ``cosim run paper`` as a whole process with its
+   rerun recording against the same with ``--no-rerun``, at 101 and 10 000 periods; the peak RSS of the run
+   at both lengths.
    Targets: recording ≤ 15 % of the run; RSS at 10 000 periods within 20 % of the 101-period run's.
 6. Sweeps (``cosim.sweep``): runs/s of exact-path paper points (101 periods, channel on) on a warm local
    pool of 1 worker against one of every core, interleaved rounds; the same points on a Dask
@@ -441,6 +443,34 @@ def _cli_run(periods: int, out: str, record: bool) -> tuple[float, int, dict]:
         return wall, rss, json.load(f)
 
 
+def bench_open_loop(rounds: int, periods: int = 2000):
+    """The verdict's open loop as a share of ``cosim run paper --no-rerun`` (whole processes, interleaved):
+    sim.open_loop = false against the open loop from the disk cache (``cosim.open_loop_cache``, a warm entry)
+    and against it computed (the cache off).  Target: ≤ 5 % of the run."""
+    import os
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        common = ["run", "paper", "--quiet", "--no-rerun", "--out", tmp + "/out", "--set", f"sim.periods={periods}"]
+        env = dict(os.environ)
+        os.environ["COSIM_OPEN_LOOP_CACHE"] = tmp + "/cache"
+        try:
+            _timed_cosim(common)                      # the entry the cached rounds read
+            off, cached, computed = [], [], []
+            for _ in range(rounds):
+                off.append(_timed_cosim(common + ["--set", "sim.open_loop=false"])[0])
+                cached.append(_timed_cosim(common)[0])
+                os.environ["COSIM_OPEN_LOOP_CACHE"] = "off"
+                computed.append(_timed_cosim(common)[0])
+                os.environ["COSIM_OPEN_LOOP_CACHE"] = tmp + "/cache"
+        finally:
+            os.environ.clear()
+            os.environ.update(env)
+    o, c, n = (float(np.median(v)) for v in (off, cached, computed))
+    print(f"open loop for the verdict  {c:8.2f} s `cosim run paper` ({periods} periods) with it from the disk cache → "
+          f"without it {o:.2f} s: +{(c / o - 1) * 100:.1f} % (target ≤ 5 %); computed (cache off) {n:.2f} s: "
+          f"+{(n / o - 1) * 100:.1f} %; median of {rounds} interleaved rounds")
+
+
 def bench_recording(rounds: int, long_periods: int):
     """The CLI run with its rerun recording against the same run with --no-rerun, whole processes,
     interleaved A B A B …, at the paper's 101 periods and at ``long_periods``; the run process's peak
@@ -690,6 +720,7 @@ def main():
     bench_me_against_cs(1 if args.quick else 2, 1 if args.quick else 3)
     bench_codec(50 if args.quick else 500)
     bench_receive(50 if args.quick else 500)
+    bench_open_loop(2 if args.quick else 5, 200 if args.quick else 2000)
     bench_recording(2 if args.quick else 5, 1000 if args.quick else 10_000)
     bench_sweep(20 if args.quick else 60, 2 if args.quick else 3)
     bench_reproduce(1 if args.quick else 3, quick=args.quick)
