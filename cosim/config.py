@@ -185,8 +185,16 @@ class Config:
         return out
 
     def replace(self, **changes) -> "Config":
-        """A copy with keys changed (``replace(**{"control.method": "l2"})``), validated."""
-        return resolve(overrides={**self.values, **changes}, source=self.source)
+        """A copy with keys changed (``replace(**{"control.method": "l2"})``), validated: the changed keys
+        checked, then the cross-key rules (the others were checked when this configuration was made, and a
+        key's check gives a checked value back unchanged) — what ``resolve`` of every value would give, at a
+        fraction of its cost (a study derives thousands of configurations)."""
+        values = dict(self.values)
+        for key, value in changes.items():
+            check_known(key)
+            values[key] = (SCHEMA.get(key) or _dynamic_key(key)).check(key, value)
+        _cross_checks(values)
+        return Config(values, source=self.source)
 
     @property
     def n_coeffs(self) -> int:

@@ -239,3 +239,15 @@ def test_a_budget_below_an_empty_packet_is_a_configuration_error():
         resolve(overrides={"channel.budget_bits": 24, "channel.index_coding": "bitmap"})
     resolve(overrides={"channel.budget_bits": 24, "channel.index_coding": "auto"})          # auto sends nothing
     resolve(overrides={"channel.budget_bits": 24, "channel.index_coding": "bitmap", "channel.enabled": False})
+
+
+def test_replace_is_resolve_of_every_value():
+    """``Config.replace`` checks only the changed keys: the same values, in the same order, as resolving all."""
+    from cosim.config import SCHEMA, resolve
+    base = resolve("paper", overrides={"plant.parameters.k": 3.0, "sim.period": "pi"})
+    changes = {"control.method": "l2", "sim.steps_per_period": 400, "plant.parameters.d": 1.5, "sim.period": "2*pi"}
+    fast = base.replace(**changes)
+    slow = resolve(overrides={**base.values, **changes}, source=base.source)
+    assert fast.values == slow.values and list(fast.values) == list(slow.values) and fast.source == slow.source
+    for key, spec in SCHEMA.items():            # every key's check is idempotent: what the fast path relies on
+        assert spec.check(key, base.values[key]) == base.values[key], key
