@@ -35,8 +35,18 @@ class L2LoopMap:
                                    cfg["control.samples"], grid or cfg["basis.grid"])[1]
         self.G, self.H = model.G(times), model.H(times)
         self.A_T, self.Gamma_T = model.A_T, model.Gamma_T
+        # GᵀG = V Λ Vᵀ once: then K₂(μ₂) H = V diag(w / (μ₂ + wλ)) Vᵀ Gᵀ H for every μ₂, and
+        # F(μ₂) = A_T − (Γ_T V) diag(·) (Vᵀ Gᵀ H) costs O(nN) instead of an N × N solve (a scan takes ~114)
+        lam, V = np.linalg.eigh(self.G.T @ self.G)
+        self._lam = np.maximum(lam, 0.0)              # GᵀG is positive semidefinite; rounding may dip below 0
+        self._P, self._Q = self.Gamma_T @ V, V.T @ (self.G.T @ self.H)
 
     def F(self, mu2: float) -> np.ndarray:
+        d = self.weight / (mu2 + self.weight * self._lam)
+        return self.A_T - self._P @ (d[:, None] * self._Q)
+
+    def F_by_solve(self, mu2: float) -> np.ndarray:
+        """F(μ₂) through the controller's own gain (``l2_gain``): the reference ``F`` is checked against."""
         K2 = l2_gain(self.G, mu2, self.weight)
         return self.A_T - self.Gamma_T @ (K2 @ self.H)
 

@@ -104,3 +104,12 @@ def test_l2_optimum_matches_direct_computation():
         if res.verdict == "ok" and loop.spectral_radius(mu2) < 1:
             rms[mu2] = res.rms
     assert rep.cells["preset"]["1b"].values["argmin"] == min(rms, key=rms.get)
+
+
+@pytest.mark.parametrize("overrides", [{}, {"basis.grid": "closed"}, {"control.cost_scale": "integral"}])
+def test_the_loop_map_by_eigenvalues_is_the_controllers_gain(overrides):
+    """L2LoopMap.F (GᵀG's eigenvalues once, O(nN) per μ₂) against F through l2_gain's solve, over the scan's range."""
+    loop = L2LoopMap(resolve("paper", overrides={"plant.model": "exact", **overrides}))
+    for mu2 in np.logspace(-8, 2, 11):
+        F, ref = loop.F(mu2), loop.F_by_solve(mu2)
+        assert np.max(np.abs(F - ref)) <= 1e-9 * max(1.0, np.max(np.abs(ref))), mu2
