@@ -40,6 +40,7 @@ import ctypes
 import numpy as np
 
 from .cvode import Cvode, CvodeError
+from .me_exponential import DISCARD, KnotExponential
 from .errors import FmuError
 from .interface import DacOutput, PeriodTrace
 from .native.me import fourier_of, me_kernel
@@ -80,7 +81,6 @@ class MeMaster:
         # 'auto', the C kernel, continuous states and no event indicators (their roots need CVODE)
         self.exponential = None
         if plant.solver == "auto" and self.kernel is not None and n and not nz:
-            from .me_exponential import KnotExponential
             self.exponential = KnotExponential(self)
         # the input of the interval being integrated: u(t) = value + slope (t − start), or a smooth function
         self.value, self.slope, self.start, self.smooth = 0.0, 0.0, 0.0, None
@@ -252,15 +252,22 @@ def _exponential_pieces(me: "MeMaster", expo, pieces, t0: float, times: list[flo
         a, b, inp = pieces[i]
         t, h = t0 + a, b - a
         v, s = inp["value"], inp["slope"]
-        if f0 is None or u_prev is None or abs(v - u_prev) > 4 * np.finfo(float).eps * max(abs(v), 1.0):
-            f0 = expo.f(t, x, v)          # a ZOH jump (or the first knot): f at the new input
-        fresh = expo.J is None
-        if fresh:
-            expo.jacobian(t, x, v)
-        done = expo.step(t, h, x, v, s, f0, completed)
-        if done is None and not fresh:    # once more from J and b at this point, then CVODE
-            expo.jacobian(t, x, v)
+        done = None
+        try:
+            if f0 is None or u_prev is None or abs(v - u_prev) > 4 * np.finfo(float).eps * max(abs(v), 1.0):
+                f0 = expo.f(t, x, v)      # a ZOH jump (or the first knot): f at the new input
+            fresh = expo.J is None
+            if fresh:
+                expo.jacobian(t, x, v)
             done = expo.step(t, h, x, v, s, f0, completed)
+            if done is None and not fresh:    # once more from J and b at this point, then CVODE
+                expo.jacobian(t, x, v)
+                done = expo.step(t, h, x, v, s, f0, completed)
+        except Exception as err:  # noqa: BLE001 - fmpy's FMICallException: a discard hands the interval to CVODE
+            if getattr(err, "status", None) != DISCARD:
+                raise
+            expo.kernel.d.status = 0
+            expo.J = None
         stop_j = j
         end = t0 + b
         while stop_j < len(times) and times[stop_j] <= end + 1e-12 * max(1.0, abs(end)):

@@ -20,9 +20,10 @@ is measured on every step (the evaluation the output read needs anyway).  δ(t�
 δ'(tᵢ) = 0 too, so δ grows like t²; an explicit time dependence makes it grow like t.  The local error
 e(h) = ∫ e^{J(h−σ)} δ(σ) dσ is estimated as h‖δ‖/2 (the linear case's bound, conservative for the quadratic) and
 must pass CVODE's own test: ‖e / (rtol |x| + atol)‖_RMS ≤ 1, at ``plant.rtol`` / ``plant.atol``.  A step that
-fails is retried once with J and b taken afresh at (tᵢ, xᵢ); if it fails again the model is too nonlinear for
-one step per knot at that tolerance, the interval goes to CVODE (``fmu_me``) and so do the next periods,
-for a back-off that doubles at each such failure.
+fails (or ends where the FMU discards the evaluation) is retried once with J and b taken afresh at (tᵢ, xᵢ); if
+it fails again — the model is too nonlinear for one step per knot at that tolerance, or J's differences land where
+the FMU discards — the interval goes to CVODE (``fmu_me``) and so do the next periods, for a back-off that
+doubles at each such failure.
 
 J and b are central differences (2n + 2 evaluations, truncation-free for an affine f, rounding ≈ ε^{2/3}),
 kept while the steps pass: an LTI model pays them once.
@@ -36,6 +37,8 @@ from scipy.linalg import expm
 _DQ = np.finfo(float).eps ** (1 / 3)
 #: a step size within this relative distance of a cached one uses its φ matrices
 _SAME_H = 1e-12
+#: fmi2Discard = fmi3Discard: the FMU cannot evaluate there; a step ending there is rejected, as CVODE would
+DISCARD = 2
 
 
 class KnotExponential:
@@ -98,7 +101,14 @@ class KnotExponential:
         fails; the FMU is left at the step's end."""
         P1, P2b = self.phis(h)
         x_end = x + P1 @ f0 + P2b * s
-        f_end = self.f(t + h, x_end, v + s * h, want_y=True, completed=want_completed)
+        try:
+            f_end = self.f(t + h, x_end, v + s * h, want_y=True, completed=want_completed)
+        except Exception as err:  # noqa: BLE001 - fmpy's FMICallException; discard means "try a smaller step"
+            if getattr(err, "status", None) == DISCARD:
+                self.kernel.d.status = 0
+                self.rejected += 1
+                return None
+            raise
         defect = f_end - (f0 + self.J @ (x_end - x) + self.b * (s * h))
         r = (0.5 * h) * defect / (self.rtol * np.maximum(np.abs(x_end), np.abs(x)) + self.atol)
         if not float(r @ r) <= self.n:            # RMS ≤ 1; also False for NaN

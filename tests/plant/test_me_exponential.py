@@ -122,3 +122,31 @@ def test_the_c_batches_of_knots_are_the_python_steps(tmp_path):
     y_py, _, stats_py = _me(path, dac, thetas, extra=np.array([T - dac.step / 2]))
     assert stats_c == stats_py
     assert np.max(np.abs(y_c - y_py)) <= 1e-14 * np.max(np.abs(y_py))
+
+
+def test_a_discard_is_a_rejected_step_not_a_failure():
+    """fmi2Discard at a step's end ("try a smaller step") rejects the step, in Python and in the C batches, as
+    CVODE treats it; the next step goes on."""
+    from types import SimpleNamespace
+
+    from cosim.plant.me_exponential import KnotExponential
+    from cosim.plant.native.me import MeKernel, kernel_library
+
+    from .test_me_native import FakeFmu
+    lib, reason = kernel_library()
+    assert lib is not None, reason
+    discard = set()                                    # the fake FMU's derivative call numbers that discard
+    fmu = FakeFmu(derivative_status=lambda t, call: 2 if call in discard else 0)
+    kernel = MeKernel(lib, fmu, False, 1, 0, 1, 2, completed=False)
+    expo = KnotExponential(SimpleNamespace(kernel=kernel, n=1, plant=SimpleNamespace(rtol=1e-10, atol=1e-12)))
+    x0 = np.zeros(1)
+    expo.jacobian(0.0, x0, 1.0)                        # J and b: 2n + 2 = 4 calls
+    f0 = expo.f(0.0, x0, 1.0)
+    discard.add(fmu.calls + 1)
+    assert expo.step(0.0, 0.1, x0, 1.0, 0.0, f0, False) is None and expo.rejected == 1     # its end discards
+    x1, _, _ = expo.step(0.0, 0.1, x0, 1.0, 0.0, f0, False)                               # again: passes
+    assert abs(x1[0] - (1 - np.exp(-0.1))) < 1e-12
+    values, slopes = np.ones(4), np.zeros(4)
+    discard.add(fmu.calls + 2)                         # the second knot's end in the batch below (f0 is given)
+    k, why, x, f, u, ys = expo.knots(0, 4, 0.0, 0.1, values, slopes, x0, f0, 1.0, False)
+    assert (k, why) == (1, 1) and kernel.d.status == 0 and abs(x[0] - x1[0]) < 1e-15

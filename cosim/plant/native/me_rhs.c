@@ -182,7 +182,7 @@ static int f_at(cosim_me *d, double t, const double *x, double u, double *dx, in
  * completedIntegratorStep);  accepted iff sum((tau/2 * defect / (rtol max(|x_end|, |x|) + atol))^2) <= n, defect =
  * f_end - (f0 + J (x_end - x) + b s tau).  x, f0 (f0_valid: f0 = f(t, x, u_prev)) and u_prev are carried in and
  * out; y_out[k] is y at the end of the k-th knot done.  Returns the knots done; *why: 0 all, 1 the next was
- * rejected (x, f0 as at its start), 2 completedIntegratorStep asked for an event, 3 terminate, -1 an FMI failure
+ * rejected, or the FMU discarded its end point (x, f0 as at its start), 2 completedIntegratorStep asked for an event, 3 terminate, -1 an FMI failure
  * (status, call).  work: 3 n doubles. */
 int cosim_me_knots(cosim_me *d, int first, int count, double t0, double tau, const double *values,
                    const double *slopes, const double *P1, const double *P2b, const double *J, const double *b,
@@ -203,7 +203,9 @@ int cosim_me_knots(cosim_me *d, int first, int count, double t0, double tau, con
             for (int c = 0; c < n; c++) acc += P1[r * n + c] * f0[c];
             x_end[r] = x[r] + acc + P2b[r] * s;
         }
-        if (f_at(d, t + tau, x_end, v + s * tau, f_end, 1, want_completed)) { *why = -1; return k; }
+        int st = f_at(d, t + tau, x_end, v + s * tau, f_end, 1, want_completed);
+        if (st == 2) { d->status = 0; *why = 1; return k; }     /* discard: "try a smaller step" = a rejection */
+        if (st) { *why = -1; return k; }
         for (int r = 0; r < n; r++) dxs[r] = x_end[r] - x[r];
         double sum = 0.0;
         for (int r = 0; r < n; r++) {
