@@ -255,6 +255,8 @@ def bench_me_against_cs(periods: int = 2, rounds: int = 3):
     from cosim.model.dac import Dac
     from cosim.plant.fmu import FmuPlant
     from cosim.plant.interface import DacOutput
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))     # the repository: tests.plant.exported_fmus
     from tests.plant.exported_fmus import LINEAR_MODELS, build_linear
     T, L = 2 * np.pi, 808
     dac = Dac(Basis(T, 50, "real"), "zoh", L)
