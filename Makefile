@@ -8,8 +8,10 @@ OUT    ?= out/paper
 # one BLAS thread unless the caller asks for more (tools/portability.py runs the suite with 2 as well)
 OPENBLAS_NUM_THREADS ?= 1
 # pytest-xdist workers (tests/conftest.py groups them: a file each, the wall-clock tests one at a time):
-# one more than 2 cores, since the HIL tests mostly wait on the wall clock
-TEST_WORKERS ?= 3
+# one per core: the wall-clock tests (HIL, one at a time on one worker) then share the machine with one CPU-bound
+# worker, not two — with 3 their 75 ms latency margin was crossed in 4 of 5 suite runs on a noisy 2-core VM (0 of 1
+# with 2, which took 6:05 against 5:49)
+TEST_WORKERS ?= 2
 
 .PHONY: run test test-all bench fmu clean
 
