@@ -149,24 +149,25 @@ def period_progress(total: int, quiet: bool, desc: str = "closed loop"):
     return Bar(total=total, unit="period", desc=desc, leave=False)
 
 
-def study_command(name: str, help: str, writes: str, quick: str, what: str, unit: str, units: str, study: str):
+def study_command(name: str, help: str, writes: str, quick: str, what: str, unit: str, units: str, study: str,
+                  report: str | None = None):
     """The ``register`` of a study command on the engine (``cosim capacity``, ``cosim ppc``): ``--out DIR``
     (default docs) for the files ``writes`` names, ``--quick`` (a smoke test: ``quick``), the engine's flags for
     ``what`` and ``--quiet``; the command runs ``study``'s (a module name, imported when the command runs)
-    ``run_study(engine, quick=, progress=)`` under a progress bar over its ``unit``\\ s, then its
-    ``write_all(rows, out, command)`` with the command line that regenerates the files, and prints one line
-    (``cosim NAME: N UNITS in S s; wrote ...``)."""
+    ``run_study(engine, quick=, progress=)`` under a progress bar over its ``unit``\\ s, then ``report``'s (a
+    module name; default ``study``) ``write_all(rows, out, command)`` with the command line that regenerates the
+    files, and prints one line (``cosim NAME: N UNITS in S s; wrote ...``)."""
     def register(subparsers) -> None:
         p = subparsers.add_parser(name, help=help)
         p.add_argument("--out", metavar="DIR", default="docs", help=f"writes {writes} (default docs)")
         p.add_argument("--quick", action="store_true", help=f"a smoke test: {quick}")
         add_engine_args(p, what)
         p.add_argument("--quiet", action="store_true", help="no progress bar")
-        p.set_defaults(func=lambda args: run_study_command(args, name, unit, units, study))
+        p.set_defaults(func=lambda args: run_study_command(args, name, unit, units, study, report or study))
     return register
 
 
-def run_study_command(args: argparse.Namespace, name: str, unit: str, units: str, study: str) -> int:
+def run_study_command(args: argparse.Namespace, name: str, unit: str, units: str, study: str, report: str) -> int:
     """What ``study_command``'s command does."""
     import importlib
     import time
@@ -181,7 +182,7 @@ def run_study_command(args: argparse.Namespace, name: str, unit: str, units: str
     finally:
         if bar is not None:
             bar.close()
-    paths = module.write_all(rows, args.out, command)
+    paths = importlib.import_module(report).write_all(rows, args.out, command)
     print(f"cosim {name}: {len(rows)} {units} in {time.perf_counter() - t0:.0f} s; wrote "
           + ", ".join(str(p) for p in paths.values()))
     return 0

@@ -13,4 +13,5 @@ register = study_command(
     "ppc", help="packetized predictive control: RMS and bits against loss, horizon and trigger threshold "
     "(docs/ppc.md)", writes="DIR/ppc.csv, DIR/ppc.md, DIR/ppc.png, DIR/ppc_trigger.png, DIR/ppc_unstable.png",
     quick="H = 1 and 2, two losses, one burst length, two seeds, 20 periods", what="the study's runs",
-    unit="run", units="runs", study="cosim.studies.ppc")
+    unit="run", units="runs", study="cosim.studies.ppc.grid",
+    report="cosim.studies.ppc.report")
