@@ -1,5 +1,5 @@
-"""The verdict's open loop (``cosim.verdict.open_loop``: ‖e_k‖² with u = 0) cached on disk, so a configuration run
-again does not run its plant twice.
+"""The verdict's open loop (``cosim.verdict.open_loop``: ‖e_k‖² with u = 0) kept in this process and on disk, so a
+study's runs of one plant, and a configuration run again, do not run their plant twice.
 
 An open loop depends on the plant (the FMU's bytes, not its path; every ``plant.*`` key), the DAC, the basis, the
 reference, T and L — not on the controller, the channel or the seed — and on the code that computes it.  The key
@@ -8,10 +8,10 @@ sources that shape a plant's response (``cosim/plant``, ``cosim/model``, ``cosim
 ``cosim/assemble.py``), so an edit to any of them is a new key and a verdict is never judged on a stale open loop.
 
 Entries are JSON ({"periods": P, "error_sq": [...]}, floats written by ``repr`` and read back to the bit) in
-``<repo>/build/open_loop/`` beside the built FMUs, written whole (``cosim.atomic``).  An entry of P periods
-serves any run of up to P periods (the open loop of fewer periods is its prefix; one that stopped early at a
-non-finite error serves every length).  A corrupt or unreadable entry counts as missing.  ``COSIM_OPEN_LOOP_CACHE
-= off`` turns the cache off; a directory in it moves it.
+``<repo>/build/open_loop/`` beside the built FMUs, written whole (``cosim.atomic``), and the last ``KEPT`` in memory.
+An entry of P periods serves any run of up to P periods (the open loop of fewer periods is its prefix; one that
+stopped early at a non-finite error serves every length).  A corrupt or unreadable entry counts as missing.
+``COSIM_OPEN_LOOP_CACHE = off`` turns the disk off (memory stays); a directory in it moves it.
 """
 from __future__ import annotations
 
@@ -65,8 +65,29 @@ def key(cfg, fmu_path: str | Path | None) -> str:
     return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
 
 
+#: entries of this process by name: (periods computed, ‖e_k‖²), the last ``KEPT``
+_MEMORY: dict[str, tuple[int, list[float]]] = {}
+KEPT = 64
+
+
+def _serve(computed: int, errors: list[float], periods: int) -> list[float] | None:
+    if computed >= periods or len(errors) < computed:     # a prefix, or it stopped early (not finite)
+        return errors[:periods]
+    return None
+
+
+def _remember(name: str, computed: int, errors: list[float]) -> None:
+    if name not in _MEMORY and len(_MEMORY) >= KEPT:
+        _MEMORY.pop(next(iter(_MEMORY)))
+    _MEMORY[name] = (computed, errors)
+
+
 def load(name: str, periods: int) -> list[float] | None:
-    """The first ``periods`` open-loop errors of entry ``name``, or None."""
+    """The first ``periods`` open-loop errors of entry ``name`` (from memory, else from disk), or None."""
+    if name in _MEMORY:
+        served = _serve(*_MEMORY[name], periods)
+        if served is not None:
+            return served
     where = cache_dir()
     if where is None:
         return None
@@ -75,14 +96,16 @@ def load(name: str, periods: int) -> list[float] | None:
         computed, errors = int(entry["periods"]), [float(v) for v in entry["error_sq"]]
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    if computed >= periods or len(errors) < computed:     # a prefix, or it stopped early (not finite)
-        return errors[:periods]
-    return None
+    served = _serve(computed, errors, periods)
+    if served is not None:
+        _remember(name, computed, errors)
+    return served
 
 
 def store(name: str, periods: int, error_sq: list[float]) -> None:
-    """Keep ``error_sq`` (the open loop of ``periods`` periods) as entry ``name``; a cache that cannot be written
-    is left alone (the run does not depend on it)."""
+    """Keep ``error_sq`` (the open loop of ``periods`` periods) as entry ``name``, in memory and on disk; a disk
+    that cannot be written is left alone (the run does not depend on it)."""
+    _remember(name, periods, list(error_sq))
     where = cache_dir()
     if where is None:
         return

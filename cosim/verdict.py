@@ -23,6 +23,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .control.diagnosis import GAP, LADDER
 from .model.metrics import PeriodError, rms
 from .plant.interface import DacOutput
 
@@ -66,27 +67,6 @@ def growth(error_sq: list[float]) -> float | None:
     return late / early if early > 0 else (np.inf if late > 0 else 1.0)
 
 
-#: open loops already run in this process, by what they depend on (``_open_loop_key``): a study's many runs
-#: of one plant and reference share one
-_OPEN_LOOPS: dict[str, list[float]] = {}
-_OPEN_LOOPS_KEPT = 64
-
-
-def _open_loop_key(cfg, periods: int) -> str:
-    """The open loop depends on the plant (and its FMU file), the DAC, the period grid and r; not on the
-    controller, the channel or the seed."""
-    import json
-    from pathlib import Path
-    fmu = cfg["plant.fmu"]
-    stamp = None
-    if fmu and Path(fmu).is_file():
-        st = Path(fmu).stat()
-        stamp = [str(Path(fmu).resolve()), st.st_size, st.st_mtime_ns]
-    parts = {name: cfg.section(name) for name in ("plant", "dac", "reference")}
-    parts.update(T=cfg["sim.period"], L=cfg["sim.steps_per_period"], N=cfg.n_coeffs, periods=periods, file=stamp)
-    return json.dumps(parts, sort_keys=True, default=str)
-
-
 def judge_run(result, progress: Callable[[int, int], None] | None = None,
               diagnose: Callable[[], dict] | None = None) -> None:
     """The verdict of a completed ``Result`` with verdict 'ok' (the single-process loop and ``cosim hil``):
@@ -98,27 +78,19 @@ def judge_run(result, progress: Callable[[int, int], None] | None = None,
     from .plant.errors import FmuError
     cfg = result.config
     open_sq = None
-    if cfg["sim.open_loop"]:
-        key = _open_loop_key(cfg, result.periods)
-        open_sq = _OPEN_LOOPS.get(key)
+    if cfg["sim.open_loop"]:              # run once per plant, DAC, grid and r (cosim.open_loop_cache)
         plant_ss, _, dac = build_plant_model(cfg)
-        on_disk = None
-        if open_sq is None:               # then the disk (cosim.open_loop_cache): the same plant run before
-            on_disk = open_loop_cache.key(cfg, plant_fmu_path(cfg, plant_ss))
-            open_sq = open_loop_cache.load(on_disk, result.periods)
+        name = open_loop_cache.key(cfg, plant_fmu_path(cfg, plant_ss))
+        open_sq = open_loop_cache.load(name, result.periods)
         if open_sq is None:
             plant = make_plant(cfg, plant_ss, dac)
             try:
                 open_sq = open_loop(plant, dac, reference_function(cfg), result.periods, progress)
-                open_loop_cache.store(on_disk, result.periods, open_sq)
+                open_loop_cache.store(name, result.periods, open_sq)
             except FmuError as err:
                 result.extra["open_loop_error"] = f"the open-loop run failed: {err}"
             finally:
                 plant.close()
-        if open_sq is not None:
-            if len(_OPEN_LOOPS) >= _OPEN_LOOPS_KEPT:
-                _OPEN_LOOPS.pop(next(iter(_OPEN_LOOPS)))
-            _OPEN_LOOPS[key] = open_sq
     result.verdict, result.message, facts = judge(result.error_sq, open_sq, cfg["sim.period"],
                                                   reference_sq(cfg, result.periods))
     if result.verdict == "poor":
@@ -150,11 +122,12 @@ def poor_hints(result, diagnosis: dict | None = None) -> list[str]:
     hints = []
     if method == "l1" and d.get("gap") is not None:
         its, gap, needed = d["iterations"], d["gap"], d["iterations_needed"]
-        if gap > 1e-2:
+        if gap > GAP:
             hints.append(f"FISTA stops far from its problem's optimum: after control.iterations = {its} the objective "
                          f"is {gap:.1%} above it (measured at period {d['period']}); "
-                         + (f"control.iterations = {needed} brings it within 1 %" if needed else
-                            "even 2000 iterations do not bring it within 1 %: the problem is badly conditioned"))
+                         + (f"control.iterations = {needed} brings it within {GAP * 100:g} %" if needed else
+                            f"even {LADDER[-1]} iterations do not bring it within {GAP * 100:g} %: the problem is "
+                            "badly conditioned"))
         else:
             hints.append(f"FISTA converges (objective {gap:.2%} above the optimum after {its} iterations): the "
                          "iterations are not the cause")

@@ -93,14 +93,14 @@ def test_the_verdict_words_in_the_readme_are_the_code_s_thresholds():
 def test_runs_of_one_plant_share_one_open_loop():
     """The open loop depends on plant, DAC, grid and r — not on the controller or seed — so a study's runs
     compute it once; a different initial state is a different open loop."""
-    from cosim import verdict
-    verdict._OPEN_LOOPS.clear()
+    from cosim import open_loop_cache
+    open_loop_cache._MEMORY.clear()
     a = run(resolve(overrides={**EXACT, "control.mu": 0.002}))
     b = run(resolve(overrides={**EXACT, "control.mu": 0.02, "sim.seed": 3}))
-    assert len(verdict._OPEN_LOOPS) == 1
+    assert len(open_loop_cache._MEMORY) == 1
     assert a.extra["control"]["open_loop_rms"] == b.extra["control"]["open_loop_rms"]
     c = run(resolve(overrides={**EXACT, "plant.x0": [1.0, 0.0]}))
-    assert len(verdict._OPEN_LOOPS) == 2 and c.extra["control"]["open_loop_rms"] != a.extra["control"]["open_loop_rms"]
+    assert len(open_loop_cache._MEMORY) == 2 and c.extra["control"]["open_loop_rms"] != a.extra["control"]["open_loop_rms"]
 
 
 # the two-mass plant of tests.plant.exported_fmus (y = p2): 10 FISTA iterations stop far from the optimum on it
@@ -155,11 +155,11 @@ def test_the_open_loop_is_cached_on_disk_and_the_verdict_is_the_same(tmp_path, m
     monkeypatch.setenv("COSIM_OPEN_LOOP_CACHE", str(tmp_path / "cache"))
     base = {"sim.periods": 12}
     cfg = resolve("paper", overrides=base)
-    verdict._OPEN_LOOPS.clear()
+    open_loop_cache._MEMORY.clear()
     first = run(cfg)
     entries = list((tmp_path / "cache").glob("*.json"))
     assert len(entries) == 1
-    verdict._OPEN_LOOPS.clear()
+    open_loop_cache._MEMORY.clear()                  # not this process's memory: the disk
     calls = []
     monkeypatch.setattr(verdict, "open_loop", lambda *a, **k: calls.append(a) or [])
     again = run(cfg)
@@ -179,6 +179,7 @@ def test_the_open_loop_is_cached_on_disk_and_the_verdict_is_the_same(tmp_path, m
     # as plant.fmu the built-in plant's file runs without (A, b, c, d, x0) set: not the same open loop
     assert open_loop_cache.key(cfg.replace(**{"plant.fmu": str(built)}), built) != name
     assert open_loop_cache.load(name, 5) == open_loop_cache.load(name, 12)[:5] and open_loop_cache.load(name, 13) is None
+    open_loop_cache._MEMORY.clear()                  # the disk's entry again, not this process's memory
     entries[0].write_text("{not json")
     assert open_loop_cache.load(name, 12) is None
     monkeypatch.setenv("COSIM_OPEN_LOOP_CACHE", "off")
