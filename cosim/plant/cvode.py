@@ -25,7 +25,7 @@ import numpy as np
 #: CVODE's return flag for a root of the event indicators
 _ROOT_RETURN = 2
 #: fmi2Discard = fmi3Discard: the FMU cannot evaluate here, the solver should try a smaller step
-_DISCARD = 2
+DISCARD = 2
 
 
 class CvodeError(RuntimeError):
@@ -139,7 +139,7 @@ class Cvode:
                     rhs(t, data(y), data(ydot))
                 except Exception as e:  # noqa: BLE001 - an FMI failure in a callback stops CVODE, not Python
                     self.callback_error = e
-                    return 1 if getattr(e, "status", None) == _DISCARD else -1    # discard: a smaller step
+                    return 1 if getattr(e, "status", None) == DISCARD else -1    # discard: a smaller step
                 return 0
 
         def g(t, y, gout, _):

@@ -39,8 +39,8 @@ import ctypes
 
 import numpy as np
 
-from .cvode import Cvode, CvodeError
-from .me_exponential import DISCARD, KnotExponential
+from .cvode import DISCARD, Cvode, CvodeError
+from .me_exponential import KnotExponential
 from .errors import FmuError
 from .interface import DacOutput, PeriodTrace
 from .native.me import fourier_of, me_kernel

@@ -349,10 +349,7 @@ def _step_dependence(plant: FmuPlant, rdac: Dac, a: float, x_zero, method: str, 
 
 def _change(coarse: _Run, refined: _Run) -> float:
     """The relative change of a probe's end state and output between two steps (inf if not finite)."""
-    v, w = np.append(coarse.x1, coarse.y), np.append(refined.x1, refined.y)
-    with np.errstate(all="ignore"):      # scaled first: the norm of values near 1e200 would overflow
-        scale = max(float(np.max(np.abs(w))), 1e-300)
-        dependence = float(np.linalg.norm((v - w) / scale) / max(np.linalg.norm(w / scale), 1e-300))
+    dependence = _rel(np.append(coarse.x1, coarse.y), np.append(refined.x1, refined.y))
     return dependence if np.isfinite(dependence) else np.inf
 
 

@@ -33,12 +33,12 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
+from .cvode import DISCARD
+
 #: ε^{1/3}: the central difference's increment, relative
 _DQ = np.finfo(float).eps ** (1 / 3)
 #: a step size within this relative distance of a cached one uses its φ matrices
 _SAME_H = 1e-12
-#: fmi2Discard = fmi3Discard: the FMU cannot evaluate there; a step ending there is rejected, as CVODE would
-DISCARD = 2
 
 
 class KnotExponential:
@@ -104,7 +104,7 @@ class KnotExponential:
         try:
             f_end = self.f(t + h, x_end, v + s * h, want_y=True, completed=want_completed)
         except Exception as err:  # noqa: BLE001 - fmpy's FMICallException; discard means "try a smaller step"
-            if getattr(err, "status", None) == DISCARD:
+            if getattr(err, "status", None) == DISCARD:     # rejected, as CVODE rejects it
                 self.kernel.d.status = 0
                 self.rejected += 1
                 return None
