@@ -17,6 +17,7 @@ and keeps every period completed before the failure.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -27,7 +28,7 @@ from .assemble import build_plant_model, control_settings, controller_model, mak
 from .model.basis import Basis, real_coordinates
 from .model.dac import Dac
 from .config import Config
-from .control.controller import ControlSettings, Controller, group_sizes
+from .control.controller import ControlSettings, Controller, group_count
 from .network.ideal import Channel
 from .results import KEEP, Result, Timing
 from .plant.errors import FmuError, UnfitModelError
@@ -35,12 +36,18 @@ from .control.diagnosis import l1_diagnosis
 from .verdict import judge_run
 from .plant.actuator import Actuator
 from .model.metrics import PeriodError, nonzeros
+from .model.reference import PeriodSamples
 
 
 def diverged(k: int, x_next: np.ndarray, e: np.ndarray, bound: float) -> str | None:
     """Why period k ended the run as unstable, or None: the state not finite, the output not finite (named as
     such: a NaN or inf y with a finite state is the plant's output, not a diverging loop's state), or ‖x[k+1]‖
-    over the bound."""
+    over the bound.  The common case costs two dot products: x·x and e·e are finite exactly when every entry is
+    (barring an overflow of the squares, which takes the full checks below), and ‖x‖ is √(x·x) as
+    ``np.linalg.norm`` computes it, so the bound is compared to the same number."""
+    sq, esq = float(x_next @ x_next), float(e @ e)
+    if math.isfinite(sq) and math.isfinite(esq) and math.sqrt(sq) <= bound:
+        return None
     if not np.all(np.isfinite(x_next)):
         return f"diverged in period k={k}: the state is no longer finite"
     if not np.all(np.isfinite(e)):
@@ -111,7 +118,7 @@ class LoopProcess:
         controller = self.controller
         L, T = dac.steps_per_period, basis.period
         period_error = PeriodError(dac, setup.model.feedthrough)
-        grid = dac.knot_times
+        reference_knots = PeriodSamples(reference, T, dac.knot_times)      # r(kT + iτ), i = 0..L
         bound = cfg["sim.divergence_bound"]
         count = cfg["metrics.nonzero_count"]
         compute = cfg["control.compute_s"]
@@ -172,7 +179,7 @@ class LoopProcess:
                 controller.observe_delay(actuator.actuation_delay_s)
                 trace = plant.advance(k, u)
                 x_next = plant.state()
-                e = trace.y - reference(k * T + grid)
+                e = trace.y - reference_knots(k)
                 divergence = diverged(k, x_next, e, bound)
                 if divergence:
                     result.verdict, result.message = "unstable", divergence
@@ -185,8 +192,7 @@ class LoopProcess:
                     result.plan_source.append(actuator.source)
                 result.controller_us.append(controller_us)
                 result.nonzeros.append(nonzeros(theta, count))
-                result.groups.append(int(np.count_nonzero(group_sizes(real_coordinates(theta, basis.kind),
-                                                                      basis.kind))))
+                result.groups.append(group_count(theta, basis.kind))
                 self.last_error_sq = period_error(e, trace.u, trace.u_left, u.switch)
                 result.error_sq.append(self.last_error_sq)
                 x = x_next

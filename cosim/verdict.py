@@ -25,6 +25,7 @@ import numpy as np
 
 from .control.diagnosis import GAP, LADDER
 from .model.metrics import PeriodError, rms
+from .model.reference import PeriodSamples
 from .plant.interface import DacOutput
 
 #: the loop must bring the RMS below this share of the open loop's to count as controlling
@@ -42,13 +43,14 @@ def open_loop(plant, dac, reference: Callable[[np.ndarray], np.ndarray], periods
     L, T = dac.steps_per_period, dac.basis.period
     period_error = PeriodError(dac)          # u = 0 throughout: no jump, whatever the feedthrough
     zero = DacOutput.of(dac, np.zeros(dac.basis.n_coeffs))
+    r = PeriodSamples(reference, T, dac.knot_times)
     out: list[float] = []
     if progress:
         progress(0, periods)
     with np.errstate(all="ignore"):
         for k in range(periods):
             trace = plant.advance(k, zero)
-            e = trace.y - reference(k * T + dac.knot_times)
+            e = trace.y - r(k)
             out.append(period_error(e, trace.u, trace.u_left))
             if progress:
                 progress(k + 1, periods)
@@ -145,9 +147,9 @@ def reference_sq(cfg, periods: int) -> list[float]:
     from .assemble import build_plant_model, reference_function
     from .model.metrics import PeriodError
     _, basis, dac = build_plant_model(cfg)
-    r, T, grid = reference_function(cfg), basis.period, dac.knot_times
+    r = PeriodSamples(reference_function(cfg), basis.period, dac.knot_times)
     quad = PeriodError(dac)
-    return [quad(r(k * T + grid), None, None) for k in range(periods)]
+    return [quad(r(k), None, None) for k in range(periods)]
 
 
 def judge(error_sq: list[float], open_error_sq: list[float] | None, period: float,

@@ -54,9 +54,9 @@ from . import native
 from .fista import fista, lipschitz
 from ..model.delay import DelayedPeriodModel, pre_arrival_map, switch_knot
 from ..model.lti import PeriodModel
+from ..model.reference import PeriodSamples
 
 METHODS = ("l1", "l2", "l2-truncated")
-_REFERENCE_BLOCK = 64
 _DELAY_CACHE = 64          # switch knots whose delayed maps are kept
 
 
@@ -87,6 +87,15 @@ def group_sizes(theta_real: np.ndarray, kind: str) -> np.ndarray:
     if kind == "real":
         return np.abs(theta_real)
     return np.concatenate([[abs(theta_real[0])], np.hypot(theta_real[1::2], theta_real[2::2])])
+
+
+def group_count(theta: np.ndarray, kind: str) -> int:
+    """The nonzero groups of θ given in the basis ``kind`` — ``count_nonzero(group_sizes(real θ))`` without
+    building them: a complex basis's group m is θ_m for m = 0..M (θ₋ₘ is its conjugate), nonzero exactly
+    when its cos/sin pair is; a real basis's groups are its coefficients."""
+    if kind == "complex" and np.iscomplexobj(theta):
+        return int(np.count_nonzero(theta[..., theta.shape[-1] // 2:]))
+    return int(np.count_nonzero(group_sizes(np.asarray(theta, dtype=float), kind)))
 
 
 def truncate_groups(theta_real: np.ndarray, kind: str, keep: int) -> np.ndarray:
@@ -129,6 +138,7 @@ class Controller:
         basis = model.basis
         self._fast: native.L1Period | None = None     # the one-call ℓ1 period (set at the end)
         self._fast_drawn = False
+        self._fast_block = -1                          # the reference block the kernel reads
         self.settings = settings
         self.kind = basis.kind
         self.period = basis.period
@@ -157,8 +167,7 @@ class Controller:
         # The C kernel runs the same iteration ~5x faster; numpy is the reference and the fallback.
         self.solve = native.fista_native if native.available() else fista
         self.last_samples = None
-        self._reference_block = -1
-        self._reference_cache = np.empty((0, basis.n_coeffs))
+        self._reference = PeriodSamples(self.reference, self.period, self.times)
         self.last_l1_groups: int | None = None
         self.delay = DelayCompensation(real_model, settings, self.times, G, H) \
             if settings.delay_compensation != "none" else None
@@ -239,18 +248,14 @@ class Controller:
 
     # -- one period ------------------------------------------------------------------------------
     def reference_samples(self, k: int) -> np.ndarray:
-        """r[k]: the reference at kT + t_n (absolute time from integer k).
-
-        Evaluated for blocks of periods at once: one vectorised call instead of one per period.
-        """
-        block, row = divmod(k, _REFERENCE_BLOCK)
-        if block != self._reference_block:
-            ks = block * _REFERENCE_BLOCK + np.arange(_REFERENCE_BLOCK)
-            self._reference_cache = self.reference(ks[:, None] * self.period + self.times[None, :])
-            self._reference_block = block
-            if self._fast is not None:
-                self._fast.set_reference(self._reference_cache)
-        return self._reference_cache[row]
+        """r[k]: the reference at kT + t_n (absolute time from integer k), from blocks of periods evaluated at
+        once (``PeriodSamples``); the C kernel reads the same block."""
+        ref = self._reference
+        row = ref.load(k)
+        if self._fast is not None and self._fast_block != ref.index:
+            self._fast.set_reference(ref.rows)
+            self._fast_block = ref.index
+        return ref.rows[row]
 
     def draw_samples(self) -> np.ndarray:
         """i(1) < … < i(K): K distinct grid indices, uniform, redrawn every period (``sampler``)."""
@@ -305,9 +310,11 @@ class Controller:
     def step(self, k: int, x: np.ndarray) -> np.ndarray:
         fast = self._fast
         if fast is not None:    # = self.l1(k, x) in the configured basis, in one C call (module docstring)
-            block, row = divmod(k, _REFERENCE_BLOCK)
-            if block != self._reference_block:
-                self.reference_samples(k)
+            ref = self._reference
+            row = ref.load(k)
+            if self._fast_block != ref.index:        # a new block: the kernel reads its rows
+                fast.set_reference(ref.rows)
+                self._fast_block = ref.index
             np.matmul(self.H, x, out=fast.hx)          # H x[k] on all n points; the kernel takes U(·)
             theta = np.empty(fast.theta.size, self._out_dtype)
             L = None

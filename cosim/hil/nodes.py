@@ -74,6 +74,7 @@ from ..loop import diverged
 from ..model.basis import real_coordinates
 from ..model.lti import PeriodModel
 from ..model.metrics import PeriodError, nonzeros
+from ..model.reference import PeriodSamples
 from ..plant.errors import FmuError
 from ..plant.actuator import Actuator
 from ..network.settings import CONTROLLER_ID, SENSOR_ID, codec_config
@@ -202,7 +203,7 @@ class PlantNode:
         cfg, T, Tw, s = self.cfg, self.T, self.Tw, self.time_scale
         L = self.dac.steps_per_period
         period_error = PeriodError(self.dac, self.feedthrough)
-        grid = self.dac.knot_times
+        reference_knots = PeriodSamples(self.reference, T, self.dac.knot_times)
         bound = cfg["sim.divergence_bound"]
         verdict, message = "ok", ""
         quiet_periods, peer_lost = 0, False
@@ -262,7 +263,7 @@ class PlantNode:
                     trace = self.plant.advance(k, dac_output)
                     x_next = self.plant.state()
                     advance_s = time.monotonic() - t_adv
-                    e = trace.y - self.reference(k * T + grid)
+                    e = trace.y - reference_knots(k)
                     divergence = diverged(k, x_next, e, bound)
                     if divergence:
                         verdict, message = "unstable", divergence

@@ -25,6 +25,7 @@ import numpy as np
 
 BASIS_KINDS = ("complex", "real")
 _INV_SQRT2 = 1.0 / np.sqrt(2.0)
+_SQRT2 = float(np.sqrt(2.0))
 GRID_KINDS = ("closed", "open")
 
 
@@ -85,8 +86,8 @@ def complex_to_real(theta: np.ndarray) -> np.ndarray:
     pos = theta[..., M:]
     out = np.empty(theta.shape, dtype=float)
     out[..., 0] = pos[..., 0].real
-    out[..., 1::2] = np.sqrt(2.0) * pos[..., 1:].real
-    out[..., 2::2] = -np.sqrt(2.0) * pos[..., 1:].imag
+    np.multiply(pos[..., 1:].real, _SQRT2, out=out[..., 1::2])       # √2·Re, −√2·Im: the products exactly
+    np.multiply(pos[..., 1:].imag, -_SQRT2, out=out[..., 2::2])
     return out
 
 

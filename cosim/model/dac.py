@@ -55,8 +55,10 @@ class Dac:
         knots = self.knot_matrix @ theta_real
         values = knots[:-1]
         if self.kind == "zoh":
-            return values, np.zeros_like(values)
-        return values, np.diff(knots) / self.step
+            return values, np.zeros(values.shape)
+        slopes = np.subtract(knots[1:], values)              # np.diff's own subtraction, without its overhead
+        slopes /= self.step
+        return values, slopes
 
     def segment_of(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(i, δ) with t = iτ + δ, δ ∈ (0, τ]: a knot belongs to the segment it ends (left limit).

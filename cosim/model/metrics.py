@@ -105,6 +105,8 @@ class PeriodError:
 def nonzeros(theta: np.ndarray, convention: str = "parts") -> int:
     """‖θ‖₀ under the stated convention (module docstring)."""
     if convention == "parts" and np.iscomplexobj(theta):
+        if theta.dtype == np.complex128 and theta.flags.c_contiguous:    # (Re, Im) pairs: one count
+            return int(np.count_nonzero(theta.view(np.float64)))
         return int(np.count_nonzero(theta.real) + np.count_nonzero(theta.imag))
     if convention in ("parts", "complex"):
         return int(np.count_nonzero(theta))

@@ -64,8 +64,8 @@ class Actuator:
 
         ``theta_hat`` (in the basis ``kind``) None — nothing arrived in the period: θ_pre for all of it.
         """
-        pre = self.pre_arrival()
         if theta_hat is None or arrival_s is None:
+            pre = self.pre_arrival()
             self.switch = None
             if self.rule != "hold":
                 self.played = self._in_basis(pre)
@@ -73,8 +73,9 @@ class Actuator:
             return DacOutput.of(self.dac, pre)
         theta_real = real_coordinates(theta_hat, self.kind)
         j = switch_knot(arrival_s, self.dac.step, self.dac.steps_per_period)
+        pre = self.pre_arrival() if j > 0 else None        # θ̂ from knot 0: no pre-arrival command plays
         self.switch, self.playing, self.played = j, theta_real, theta_hat
-        return DacOutput.switched(self.dac, theta_real, j, pre)
+        return DacOutput.of(self.dac, theta_real) if pre is None else DacOutput.switched(self.dac, theta_real, j, pre)
 
     def program_plan(self, k: int, plan_hat: np.ndarray | None, arrival_s: float | None) -> DacOutput:
         """Period k's DAC output under a plan buffer (module docstring): the new plan Θ[k] (H rows in the basis

@@ -376,6 +376,16 @@ class FmuPlant:
         f, c = self.fmu, self.fmu.component
         self.u_buf = (ctypes.c_double * 1)()
         self.y_buf = (ctypes.c_double * 1)()
+        n_vr, n = len(self.states), self.n_states
+        vr_x = (ctypes.c_uint32 * max(n_vr, 1))(*[v.valueReference for v in self.states])
+        self.x_buf = np.zeros(n)           # x[k] as the states' getter writes it (``state`` copies it out)
+        x_at = self.x_buf.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+        if n == 0:                         # a static plant: no state to read
+            self.get_x = lambda: None
+        elif self.fmi3:
+            self.get_x = lambda: f.fmi3GetFloat64(c, vr_x, n_vr, x_at, n)
+        else:
+            self.get_x = lambda: f.fmi2GetReal(c, vr_x, n_vr, x_at)
         vr_u = (ctypes.c_uint32 * 1)(self.u_var.valueReference)
         vr_y = (ctypes.c_uint32 * 1)(self.y_var.valueReference)
         if self.fmi3:
@@ -408,20 +418,24 @@ class FmuPlant:
     # -- the plant node ---------------------------------------------------------------------------
     def state(self) -> np.ndarray:
         """Sensor S: x[k] read from the state variables."""
-        vrs = [v.valueReference for v in self.states]
-        with self._guard("reading the states"):
-            if self.fmi3:
-                return np.array(self.fmu.getFloat64(vrs, nValues=self.n_states), dtype=float)
-            return np.array(self.fmu.getReal(vrs), dtype=float)
+        from fmpy.fmi1 import FMICallException
+        try:
+            self.get_x()                   # into x_buf (``_bind_fast_calls``), status checked by fmpy
+        except FMICallException as e:
+            raise FmuError(e.function, status_name(e.status), self.k, self.log, hint="reading the states") from None
+        return self.x_buf.copy()
 
     def advance(self, k: int, u: DacOutput, extra_times: np.ndarray | None = None) -> PeriodTrace:
         """Run period k under the DAC output; y, u on the L+1 communication points (and at
         ``extra_times`` ∈ [0, T] relative to the period start, if given)."""
+        from fmpy.fmi1 import FMICallException
         self.k = k
-        with self._guard():
+        try:                               # ``_guard`` without a context manager's cost per period
             if self.interface == "cs":
                 return advance_cs(self, k, u, extra_times)
             return advance_me(self, k, u, extra_times)
+        except FMICallException as e:
+            raise FmuError(e.function, status_name(e.status), self.k, self.log) from None
 
     def _free(self):
         if self.fmu is None:

@@ -30,8 +30,9 @@ class DacOutput:
 
     @classmethod
     def of(cls, dac: Dac, theta_real: np.ndarray) -> "DacOutput":
-        values, slopes = dac.segments(np.asarray(theta_real, dtype=float))
-        return cls(np.asarray(theta_real, dtype=float), values, slopes, dac)
+        theta_real = np.asarray(theta_real, dtype=float)
+        values, slopes = dac.segments(theta_real)
+        return cls(theta_real, values, slopes, dac)
 
     @classmethod
     def switched(cls, dac: Dac, theta_real: np.ndarray, switch: int, pre_real: np.ndarray) -> "DacOutput":
@@ -76,7 +77,8 @@ class DacOutput:
                 right[j] = self.dac.input_at(self.theta_real, self.dac.knot_times[j:j + 1])[0]
             return right, left
         end = self.values[-1] + self.slopes[-1] * self.dac.step            # u(T⁻)
-        right = np.append(self.values, end)
+        right = np.empty(L + 1)
+        right[:L], right[L] = self.values, end
         if self.dac.kind == "zoh":
             left = np.concatenate(([self.values[0]], self.values))
             left[-1] = end

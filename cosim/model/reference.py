@@ -1,0 +1,40 @@
+"""The reference r(t) sampled period by period: r(kT + t_n) for fixed offsets t_n within the period.
+
+Every consumer asks for the same row shape each period — the controller on its sample grid t_n (paper eq. for
+α: r[k] = r(kT + t_n)), the loop, the verdict's open loop and the HIL plant node on the L + 1 DAC knots for
+the error e_k = y − r.  One vectorised evaluation per block of ``BLOCK`` periods replaces one call (a numpy
+sin/cos pass and its overhead, ≈ 5 µs) per period.  Times are kT + t_n from the integer k (never
+accumulated), computed as (k·T) + t_n elementwise, so a row is the per-period call's array to the bit.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+BLOCK = 64                 # periods per evaluation (64 × (L+1) doubles: 400 KB at L = 800)
+
+
+class PeriodSamples:
+    """``samples(k)`` = r(kT + offsets), read-only, from blocks of ``BLOCK`` periods evaluated at once."""
+
+    def __init__(self, r: Callable[[np.ndarray], np.ndarray], period: float, offsets: np.ndarray,
+                 block: int = BLOCK) -> None:
+        self.r, self.period, self.block = r, float(period), int(block)
+        self.offsets = np.asarray(offsets, dtype=float)
+        self.index = -1                              # the block held in ``rows``
+        self.rows = np.empty((0, self.offsets.size))
+
+    def load(self, k: int) -> int:
+        """Hold the block of period k (evaluated if it is not held); its row for k."""
+        index, row = divmod(k, self.block)
+        if index != self.index:
+            ks = index * self.block + np.arange(self.block)
+            rows = np.asarray(self.r(ks[:, None] * self.period + self.offsets[None, :]), dtype=float)
+            rows.flags.writeable = False
+            self.rows, self.index = rows, index
+        return row
+
+    def __call__(self, k: int) -> np.ndarray:
+        row = self.load(k)                           # first: it may replace ``rows``
+        return self.rows[row]
