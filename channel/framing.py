@@ -307,16 +307,16 @@ class FrameCodec:
         """PLANT_STATE frame carrying x (float64, at most 16 entries, finite) and, for event-triggered sending,
         the period ``plan_first`` of the newest plan the plant holds (sent as 1 + it; None: the frame without
         the extension, byte for byte)."""
-        x = np.asarray(x, dtype=np.float64).ravel()
+        xs = np.asarray(x, dtype=np.float64).ravel().tolist()
         if not 0 <= k < 2**32:
             raise ValueError(f"k={k}: must fit uint32")
-        if x.size > MAX_STATES or not np.all(np.isfinite(x)):
-            raise ValueError(f"x: expected at most {MAX_STATES} finite entries, got {x.size}")
+        if len(xs) > MAX_STATES or not all(map(math.isfinite, xs)):
+            raise ValueError(f"x: expected at most {MAX_STATES} finite entries, got {len(xs)}")
         if plan_first is not None and not 0 <= plan_first < 2**32 - 1:
             raise ValueError(f"plan_first={plan_first}: must fit uint32 - 1")
-        padded = x.tolist() + [0.0] * (MAX_STATES - x.size)
+        padded = xs + [0.0] * (MAX_STATES - len(xs))
         return self._pack(_STATE_ID, _STATE_CRC_EXTRA,
-                          _STATE.pack(*padded, k, x.size, 0 if plan_first is None else plan_first + 1))
+                          _STATE.pack(*padded, k, len(xs), 0 if plan_first is None else plan_first + 1))
 
     # ------------------------------------------------------------------------------------------ parse
     def parse(self, datagram: bytes) -> ParsedFrame:

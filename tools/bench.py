@@ -8,7 +8,10 @@
    path's 101-period run, first in a process against repeated (the period maps shared).
 2. Loop time per FMU communication step (the whole closed loop, controller included, divided by
    the number of steps), the period stepped in C and from Python, against a bare fmpy loop (setReal,
-   doStep, getReal) on the same FMU and the C stepping alone.  Target: ≤ 1 µs per step.  Then Model
+   doStep, getReal) on the same FMU and the C stepping alone.  Target: ≤ 1 µs per step.  The fixed cost
+   of a period: the per-period intercept of a line fitted over L = 100 … 1600 to the paper run's ms per
+   period (FMU, channel on, timed over its periods alone), with the channel off, and against the same fit
+   of the period's C calls alone (the FISTA kernel, the CS stepper).  Target: ≤ 0.15 ms.  Then Model
    Exchange per period against fmpy's CVode on the same FMU, and Model Exchange against Co-Simulation on the
    same exported FMUs (a two-mass model, a DC motor; target ≤ 3×), CVODE alone beside.
 3. Sparse codec: encode + frame + parse + decode µs per packet against a naive numpy + pymavlink round
@@ -194,6 +197,70 @@ def bench_loop(periods: int, rounds: int = 5):
     print(f"bare fmpy loop per step    {b:8.2f} µs  (setReal, doStep, getReal) → closed loop (C) / bare {c / b:.2f}")
     print(f"C stepping alone per step  {a:8.2f} µs  (the same FMU calls, no loop around them) → closed loop / C alone "
           f"{c / a:.1f}; median of {rounds} interleaved rounds")
+
+
+def _period_fit(ms_by_L: dict[int, float]) -> tuple[float, float]:
+    """(intercept ms, slope µs per step) of the least-squares line through ms per period against L."""
+    Ls = sorted(ms_by_L)
+    a, b = np.linalg.lstsq(np.vstack([np.ones(len(Ls)), Ls]).T, [ms_by_L[L] for L in Ls], rcond=None)[0]
+    return float(a), float(b) * 1e3
+
+
+def bench_period_cost(periods: int = 400, rounds: int = 3, Ls: tuple[int, ...] = (100, 200, 400, 800, 1600)):
+    """The fixed cost of a period: the paper run (built-in FMU, the channel on: every frame built, parsed and
+    accounted) timed over its periods alone (from period 10 to the last, by the loop's own on_period hook: no
+    set-up, no verdict) at each L, the per-period intercept of a line fitted over L; the same with the channel
+    off; and the period's two C calls alone (``Controller.step``'s FISTA kernel and the CS stepper's
+    ``period``, on the same plant and states), fitted the same way — the C floor.  Interleaved rounds, medians.
+    Target: an intercept ≤ 0.15 ms."""
+    from cosim.config import resolve
+    from cosim.control.controller import Controller
+    from cosim.loop import prepare, run
+    from cosim.model.basis import real_coordinates
+    from cosim.plant.interface import DacOutput
+    skip = 10
+
+    def loop_ms(L: int, channel: bool) -> float:
+        cfg = resolve("paper", overrides={"sim.periods": periods, "sim.open_loop": False,
+                                          "sim.steps_per_period": L, "channel.enabled": channel})
+        stamps: list[float] = []
+        res = run(cfg, setup=prepare(cfg), on_period=lambda k, r: stamps.append(time.perf_counter()))
+        if res.verdict != "ok" or res.extra.get("plant_stepping", "").split()[0] != "C":
+            raise RuntimeError(f"bench period cost at L = {L}: verdict {res.verdict}, {res.extra.get('plant_stepping')}")
+        return (stamps[-1] - stamps[skip]) / (len(stamps) - 1 - skip) * 1e3
+
+    def floor_ms(L: int) -> float:
+        cfg = resolve("paper", overrides={"sim.periods": periods, "sim.open_loop": False, "sim.steps_per_period": L})
+        setup = prepare(cfg)
+        xs = run(cfg.replace(**{"plant.model": "exact"}), keep="vectors").x           # the run's states
+        def controller():
+            return Controller(setup.model, setup.settings, setup.reference, cfg["sim.seed"])
+        plant, dac, tau = setup.plant, setup.dac, setup.dac.step
+        u = DacOutput.of(dac, real_coordinates(controller().step(0, xs[0]), setup.basis.kind))   # a θ of the run
+        ctrl, t0 = controller(), 0.0
+        for k in range(periods):
+            if k == skip:
+                t0 = time.perf_counter()
+            ctrl.step(k, xs[k % len(xs)])
+            plant.stepper.period(k, L, tau, u.values, u.slopes, True)
+        ms = (time.perf_counter() - t0) / (periods - skip) * 1e3
+        plant.close()
+        return ms
+
+    on, off, floor = {L: [] for L in Ls}, {L: [] for L in Ls}, {L: [] for L in Ls}
+    for _ in range(rounds):
+        for L in Ls:
+            on[L].append(loop_ms(L, True))
+            off[L].append(loop_ms(L, False))
+            floor[L].append(floor_ms(L))
+    (a, b), (a_off, b_off), (a0, b0) = (_period_fit({L: float(np.median(v[L])) for L in Ls}) for v in (on, off, floor))
+    per = ", ".join(f"{float(np.median(on[L])):.3f}" for L in Ls)
+    print(f"fixed cost of a period     {a:8.3f} ms + {b:.3f} µs per FMU step (target ≤ 0.15 ms): the paper run, FMU, "
+          f"channel on, over its periods alone; ms per period at L = {', '.join(map(str, Ls))}: {per}")
+    print(f"  channel off              {a_off:8.3f} ms + {b_off:.3f} µs per step → the emulated network "
+          f"{(a - a_off) * 1e3:.0f} µs per period")
+    print(f"  the C calls alone        {a0:8.3f} ms + {b0:.3f} µs per step (the FISTA kernel and the CS stepper) → "
+          f"the period's fixed cost is {a / a0:.1f}× its C floor; {periods} periods, median of {rounds} interleaved rounds")
 
 
 def bench_me(periods: int = 10, rounds: int = 3):
@@ -718,6 +785,7 @@ def main():
     bench_controller(repeats)
     bench_exact_setup(2 if args.quick else 5)
     bench_loop(10 if args.quick else 101)
+    bench_period_cost(60 if args.quick else 400, 1 if args.quick else 3)
     bench_me(2 if args.quick else 10)
     bench_me_against_cs(1 if args.quick else 2, 1 if args.quick else 3)
     bench_codec(50 if args.quick else 500)
