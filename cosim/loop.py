@@ -118,7 +118,7 @@ class LoopProcess:
         controller = self.controller
         L, T = dac.steps_per_period, basis.period
         period_error = PeriodError(dac, setup.model.feedthrough)
-        reference_knots = PeriodSamples(reference, T, dac.knot_times)      # r(kT + iτ), i = 0..L
+        reference_knots = PeriodSamples(reference, T, dac.knot_times, periods=cfg["sim.periods"])   # r(kT + iτ)
         bound = cfg["sim.divergence_bound"]
         count = cfg["metrics.nonzero_count"]
         compute = cfg["control.compute_s"]

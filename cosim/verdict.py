@@ -43,7 +43,7 @@ def open_loop(plant, dac, reference: Callable[[np.ndarray], np.ndarray], periods
     L, T = dac.steps_per_period, dac.basis.period
     period_error = PeriodError(dac)          # u = 0 throughout: no jump, whatever the feedthrough
     zero = DacOutput.of(dac, np.zeros(dac.basis.n_coeffs))
-    r = PeriodSamples(reference, T, dac.knot_times)
+    r = PeriodSamples(reference, T, dac.knot_times, periods=periods)
     out: list[float] = []
     if progress:
         progress(0, periods)
@@ -142,14 +142,30 @@ def poor_hints(result, diagnosis: dict | None = None) -> list[str]:
     return hints
 
 
+#: ‖r_k‖² by (r's keys, T, L, hold kind): the same reference for every run of a sweep or a study, kept in a process
+_REFERENCE_SQ: dict[tuple, list[float]] = {}
+_REFERENCE_SQ_KEYS = 16
+
+
 def reference_sq(cfg, periods: int) -> list[float]:
-    """‖r_k‖² = ∫ r² over each period, with the loop's own quadrature on the knots (r is smooth)."""
+    """‖r_k‖² = ∫ r² over each period, with the loop's own quadrature on the knots (r is smooth).  Depends only on
+    r, T, L and whether the DAC holds (ZOH splits the quadrature at every knot), so it is computed once per
+    process for those and the longest run asked for serves every shorter one."""
     from .assemble import build_plant_model, reference_function
     from .model.metrics import PeriodError
-    _, basis, dac = build_plant_model(cfg)
-    r = PeriodSamples(reference_function(cfg), basis.period, dac.knot_times)
-    quad = PeriodError(dac)
-    return [quad(r(k), None, None) for k in range(periods)]
+    key = (cfg["reference.offset"], repr(cfg["reference.sin"]), repr(cfg["reference.cos"]), cfg["sim.period"],
+           cfg["sim.steps_per_period"], cfg["dac.kind"] == "zoh")
+    held = _REFERENCE_SQ.get(key)
+    if held is None or len(held) < periods:
+        _, basis, dac = build_plant_model(cfg)
+        r = PeriodSamples(reference_function(cfg), basis.period, dac.knot_times, periods=periods)
+        quad = PeriodError(dac)
+        held = [quad(r(k), None, None) for k in range(periods)]
+        _REFERENCE_SQ.pop(key, None)
+        while len(_REFERENCE_SQ) >= _REFERENCE_SQ_KEYS:
+            del _REFERENCE_SQ[next(iter(_REFERENCE_SQ))]
+        _REFERENCE_SQ[key] = held
+    return held[:periods]
 
 
 def judge(error_sq: list[float], open_error_sq: list[float] | None, period: float,

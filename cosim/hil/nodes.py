@@ -203,7 +203,7 @@ class PlantNode:
         cfg, T, Tw, s = self.cfg, self.T, self.Tw, self.time_scale
         L = self.dac.steps_per_period
         period_error = PeriodError(self.dac, self.feedthrough)
-        reference_knots = PeriodSamples(self.reference, T, self.dac.knot_times)
+        reference_knots = PeriodSamples(self.reference, T, self.dac.knot_times, periods=cfg["sim.periods"])
         bound = cfg["sim.divergence_bound"]
         verdict, message = "ok", ""
         quiet_periods, peer_lost = 0, False

@@ -13,6 +13,7 @@ L = ``steps_per_period`` is also the plant's communication step count per period
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -23,6 +24,14 @@ import numpy as np
 from .basis import Basis
 
 DAC_KINDS = ("ideal", "zoh", "foh")
+
+
+@functools.lru_cache(maxsize=32)
+def _knot_matrix(period: float, harmonics: int, steps: int) -> np.ndarray:
+    times = np.arange(steps + 1) * (period / steps)             # Dac.knot_times
+    out = Basis(period, harmonics, "real").evaluate(times)
+    out.flags.writeable = False
+    return out
 
 
 @dataclass(frozen=True)
@@ -43,8 +52,9 @@ class Dac:
 
     @cached_property
     def knot_matrix(self) -> np.ndarray:
-        """Real (L+1)×N matrix: u_k(iτ) = knot_matrix[i] · θ̂ (real coordinates)."""
-        return Basis(self.basis.period, self.basis.harmonics, "real").evaluate(self.knot_times)
+        """Real (L+1)×N matrix: u_k(iτ) = knot_matrix[i] · θ̂ (real coordinates); read-only, one per (T, M, L)
+        in a process (a sweep builds a DAC per run)."""
+        return _knot_matrix(self.basis.period, self.basis.harmonics, self.steps_per_period)
 
     def segments(self, theta_real: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per communication step i = 0..L−1: the value at the step start and the slope.

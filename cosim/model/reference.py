@@ -19,8 +19,9 @@ class PeriodSamples:
     """``samples(k)`` = r(kT + offsets), read-only, from blocks of ``BLOCK`` periods evaluated at once."""
 
     def __init__(self, r: Callable[[np.ndarray], np.ndarray], period: float, offsets: np.ndarray,
-                 block: int = BLOCK) -> None:
+                 block: int = BLOCK, periods: int | None = None) -> None:
         self.r, self.period, self.block = r, float(period), int(block)
+        self.periods = periods                       # a run's length: no block evaluates periods past it
         self.offsets = np.asarray(offsets, dtype=float)
         self.index = -1                              # the block held in ``rows``
         self.rows = np.empty((0, self.offsets.size))
@@ -28,8 +29,10 @@ class PeriodSamples:
     def load(self, k: int) -> int:
         """Hold the block of period k (evaluated if it is not held); its row for k."""
         index, row = divmod(k, self.block)
-        if index != self.index:
-            ks = index * self.block + np.arange(self.block)
+        if index != self.index or row >= len(self.rows):
+            first = index * self.block
+            count = self.block if self.periods is None else max(min(self.block, self.periods - first), row + 1)
+            ks = first + np.arange(count)
             rows = np.asarray(self.r(ks[:, None] * self.period + self.offsets[None, :]), dtype=float)
             rows.flags.writeable = False
             self.rows, self.index = rows, index
