@@ -1,6 +1,9 @@
 """Benchmarks, each reported next to a baseline measured in the same run on the same machine.
 
-    python tools/bench.py [--quick]
+    python tools/bench.py [--quick] [--out docs/bench.md]
+
+A full run prints every figure and writes them to ``docs/bench.md`` (README links it), headed by the CPU, its
+cores and the date; ``--quick`` is a smoke test of the sections and writes nothing.
 
 1. Controller time per period at paper size (N = 101, K = 33, 10 FISTA iterations, complex basis),
    median µs back to back and inside the paper run, against a plain numpy FISTA that takes the spectral
@@ -777,27 +780,81 @@ def bench_startup(rounds: int):
           f"processes, median of {rounds} interleaved rounds")
 
 
+def machine() -> str:
+    """The CPU, its cores, the OS and the versions the figures were measured with."""
+    import os
+    import platform
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return (f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}; Python "
+            f"{platform.python_version()}, numpy {np.__version__}")
+
+
+class _Tee:
+    """stdout, and a copy of every line for the figures file."""
+
+    def __init__(self, out):
+        self.out, self.lines = out, []
+
+    def write(self, text: str) -> int:
+        self.lines.append(text)
+        return self.out.write(text)
+
+    def flush(self) -> None:
+        self.out.flush()
+
+
+def write_figures(path: str, text: str, started: float) -> None:
+    """``path``: the figures of a full run as printed, headed by the machine and the date they were measured on."""
+    import datetime
+    head = (f"# Benchmarks\n\nWritten by `python tools/bench.py` (a full run, {(time.time() - started) / 60:.0f} min) on "
+            f"{datetime.date.today().isoformat()}, on {machine()}. Every figure stands beside a baseline measured in "
+            "the same run (interleaved rounds); each line states its target. Timings move with the machine and its "
+            "load; the ratios move less.\n\n")
+    with open(path, "w") as f:
+        f.write(head + "```\n" + text.rstrip("\n") + "\n```\n")
+
+
 def main():
+    import sys
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="fewer repeats (smoke test)")
+    ap.add_argument("--quick", action="store_true", help="fewer repeats (smoke test); writes no figures file")
+    ap.add_argument("--out", default="docs/bench.md",
+                    help="where a full run writes its figures (default: docs/bench.md, which README links)")
     args = ap.parse_args()
-    repeats = 200 if args.quick else 2000
+    started = time.time()
+    tee = sys.stdout = _Tee(sys.stdout)
+    try:
+        run_all(args.quick)
+    finally:
+        sys.stdout = tee.out
+    if not args.quick:
+        write_figures(args.out, "".join(tee.lines), started)
+        print(f"figures written to {args.out}")
+
+
+def run_all(quick: bool) -> None:
+    repeats = 200 if quick else 2000
     bench_controller(repeats)
-    bench_exact_setup(2 if args.quick else 5)
-    bench_loop(10 if args.quick else 101)
-    bench_period_cost(60 if args.quick else 400, 1 if args.quick else 3)
-    bench_me(2 if args.quick else 10)
-    bench_me_against_cs(1 if args.quick else 2, 1 if args.quick else 3)
-    bench_codec(50 if args.quick else 500)
-    bench_receive(50 if args.quick else 500)
-    bench_open_loop(2 if args.quick else 5, 200 if args.quick else 2000)
-    bench_recording(2 if args.quick else 5, 1000 if args.quick else 10_000)
-    bench_sweep(20 if args.quick else 60, 2 if args.quick else 3)
-    bench_reproduce(1 if args.quick else 3, quick=args.quick)
-    bench_certificate(2 if args.quick else 5)
-    bench_fleet(20 if args.quick else 100, 1 if args.quick else 3)
-    bench_ppc(100 if args.quick else 600)
-    bench_startup(5 if args.quick else 21)
+    bench_exact_setup(2 if quick else 5)
+    bench_loop(10 if quick else 101)
+    bench_period_cost(60 if quick else 400, 1 if quick else 3)
+    bench_me(2 if quick else 10)
+    bench_me_against_cs(1 if quick else 2, 1 if quick else 3)
+    bench_codec(50 if quick else 500)
+    bench_receive(50 if quick else 500)
+    bench_open_loop(2 if quick else 5, 200 if quick else 2000)
+    bench_recording(2 if quick else 5, 1000 if quick else 10_000)
+    bench_sweep(20 if quick else 60, 2 if quick else 3)
+    bench_reproduce(1 if quick else 3, quick=quick)
+    bench_certificate(2 if quick else 5)
+    bench_fleet(20 if quick else 100, 1 if quick else 3)
+    bench_ppc(100 if quick else 600)
+    bench_startup(5 if quick else 21)
 
 
 if __name__ == "__main__":
