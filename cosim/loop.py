@@ -279,11 +279,11 @@ def run(cfg: Config, channel: Channel | None = None, progress: Callable[[int], N
         result.message = str(err)
     finally:
         plant.close()
-        attach_solver_warnings(result, plant)
+        attach_integration_report(result, plant)
     return finish(proc, t_start, verdict_progress)
 
 
-def attach_solver_warnings(result: Result, plant) -> None:
+def attach_integration_report(result: Result, plant) -> None:
     """How the run's Model Exchange integration went: the exponential knot steps taken and the intervals handed
     to CVODE (``cosim.plant.me_exponential``), and SUNDIALS' warnings counted by kind, once: in summary.json and
     a report line each (they never reach stderr: ``cosim.plant.cvode``)."""

@@ -1,5 +1,5 @@
 """SUNDIALS' warnings never reach stderr: each integrator logs them to a file of its own, counted by kind at
-close, and a run reports them once (cosim/plant/cvode.py, cosim/loop.py ``attach_solver_warnings``)."""
+close, and a run reports them once (cosim/plant/cvode.py, cosim/loop.py ``attach_integration_report``)."""
 from __future__ import annotations
 
 import os
@@ -32,13 +32,13 @@ def test_a_t_plus_h_equals_t_warning_is_counted_not_printed(tmp_path):
 
 
 def test_a_run_reports_its_solver_warnings_once():
-    from cosim.loop import attach_solver_warnings
+    from cosim.loop import attach_integration_report
     from cosim.results import Result
 
     class Plant:
         solver_warnings = {"Internal t = # and h = # are such that t + h = t on the next step.": 1090, "other #": 2}
     res = Result(config=None)
-    attach_solver_warnings(res, Plant())
+    attach_integration_report(res, Plant())
     assert res.extra["solver_warnings"]["count"] == 1092
     line, = res.extra["report_lines"]
     assert line.startswith("CVODE               1092 warnings in the run (1090× “Internal t = #") and "1 other kinds" in line
