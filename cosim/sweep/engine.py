@@ -10,7 +10,7 @@ Both have one interface, for sweeps and for studies that submit many configurati
 ``fn`` must be picklable by reference (a module-level function) and is called as ``fn(item)`` in a worker
 process.  When ``fn`` raises, or the worker process dies under it, ``map`` raises that error — or, given
 ``on_error(item, error)``, yields what that returns in the item's place and goes on.  At most ``window``
-items are in flight, so a long iterable is consumed lazily.  Leaving the ``with`` block on an exception
+tasks are in flight, so a long iterable is consumed lazily.  Leaving the ``with`` block on an exception
 (Ctrl-C) cancels what is queued and stops the workers at once.
 
 * ``ProcessPool``: ``concurrent.futures.ProcessPoolExecutor`` in the *spawn* context (a fresh interpreter:
@@ -19,19 +19,37 @@ items are in flight, so a long iterable is consumed lazily.  Leaving the ``with`
   restarted and the items that were in flight run again one at a time, so only the item that kills its
   worker alone gets the error (``WorkerDied``).  Workers share this machine's files (``shares_files``).
 * ``DaskEngine``: tasks on an existing cluster (``tcp://HOST:PORT``) or on a ``LocalCluster`` it starts
-  (processes, one thread each).  Workers may not share this machine's disk: ``share(data)`` leaves the
-  bytes with the scheduler and returns a handle to put in the items (``handle.data()`` in the task fetches
-  them).  A task whose worker dies is retried by the scheduler and then fails with ``KilledWorker``.
+  (processes, one thread each).  A task runs a batch of items in turn (``run_batch``): a Dask task costs
+  milliseconds to dispatch, a sweep point tens of them.  The first items go one a task, then a batch is
+  ``batch_size``: about four per worker over the items left (smaller towards the end, so the workers
+  finish together) and at most ``BATCH_S`` of work by the items' measured time.  A batch's items are
+  yielded together when it ends: progress advances a batch at a time, and Ctrl-C loses the finished items
+  of the batches it cancels.  An item that raises is its own error; the others of its batch go on.  A task
+  whose worker dies is retried by the scheduler and then fails with ``KilledWorker``: a batch that fails so
+  (or is lost, or whose result cannot travel back) has its items run again one a task, as if unbatched,
+  and alone on the cluster once the tasks in flight are done (a worker's death also counts against the
+  tasks queued beside it), so only the item that kills its worker gets that error.  Workers may not share
+  this machine's disk: ``share(data)`` leaves the bytes with the scheduler and returns a handle to put in
+  the items (``handle.data()`` in the task fetches them).
 """
 from __future__ import annotations
 
 import os
+import time
 from collections import deque
+from collections.abc import Sized
+from itertools import islice
 from typing import Any, Callable, Iterable, Iterator
 
-#: items in flight per worker (keeps every worker busy while results travel back)
+#: tasks in flight per worker (keeps every worker busy while results travel back)
 WINDOW_PER_WORKER = 2
 CONNECT_TIMEOUT_S = 10
+#: Dask batches: at least this many per worker over the items left (the last ones smaller, so the workers
+#: finish together), each about this many seconds of work at most (progress and Ctrl-C lose no more), and at
+#: most this many items when the items' number is not known
+BATCHES_PER_WORKER = 4
+BATCH_S = 0.5
+MAX_BATCH = 1000
 
 
 class EngineError(RuntimeError):
@@ -220,14 +238,16 @@ class ProcessPool(Engine):
 
 class DaskEngine(Engine):
     """Tasks on a Dask distributed cluster: ``address`` ``tcp://HOST:PORT``, or None for a ``LocalCluster``
-    of ``workers`` processes with one thread each (default: every core)."""
+    of ``workers`` processes with one thread each (default: every core).  A task runs a batch of items
+    (``run_batch``): ``batch`` items, or, by default, as many as ``batch_size`` says."""
 
     shares_files = False
 
-    def __init__(self, address: str | None = None, workers: int | None = None):
+    def __init__(self, address: str | None = None, workers: int | None = None, batch: int | None = None):
         import logging
 
         from distributed import Client, LocalCluster
+        self.batch = batch                   # items a task; None: chosen as the map goes (``batch_size``)
         self.cluster = None
         self._shared: list[str] = []
         try:
@@ -287,27 +307,58 @@ class DaskEngine(Engine):
             self._shared.append(name)
         return SharedBytes(name)
 
+    def _batch_size(self, remaining: int | None, item_s: float | None) -> int:
+        """How many items the next task runs (``batch``, when set; else ``batch_size``)."""
+        return self.batch or batch_size(remaining, self.workers, item_s)
+
     def map(self, fn, items, on_error=None):
         from distributed import as_completed
+        count = len(items) if isinstance(items, Sized) else None
         source = iter(enumerate(items))
+        retry: deque = deque()               # the items of a batch that failed whole: again, one a task, alone
         running = as_completed()
-        index: dict[str, tuple[int, Any]] = {}
+        index: dict[str, tuple[list[tuple[int, Any]], bool]] = {}    # key → its (index, item)s, batched?
+        taken, item_s = 0, None              # items drawn so far; seconds an item took in the latest batch
 
-        def submit() -> bool:
-            nxt = next(source, None)
-            if nxt is None:
-                return False
-            f = self.client.submit(fn, nxt[1], pure=False)
-            index[f.key] = nxt
+        def submit(chunk: list[tuple[int, Any]], batched: bool) -> None:
+            f = self.client.submit(run_batch, fn, [item for _, item in chunk], pure=False) if batched \
+                else self.client.submit(fn, chunk[0][1], pure=False)     # as unbatched: its failure the item's
+            index[f.key] = (chunk, batched)
             running.add(f)
-            return True
+
+        def fill() -> None:
+            nonlocal taken
+            if retry:                        # alone on the cluster, once the others are done: a worker that dies
+                if not index:                # then takes no other task's item with it
+                    submit([retry.popleft()], False)
+                return
+            while len(index) < self.window:
+                chunk = list(islice(source, self._batch_size(None if count is None else count - taken, item_s)))
+                if not chunk:
+                    return
+                taken += len(chunk)
+                submit(chunk, True)
 
         try:
-            for _ in range(self.window):
-                if not submit():
-                    break
+            fill()
             for f in running:
-                i, item = index.pop(f.key)
+                chunk, batched = index.pop(f.key)
+                if batched:
+                    try:
+                        results = f.result() if f.status == "finished" else None
+                    except Exception:        # noqa: BLE001 - its result did not come back: the items run alone
+                        results = None
+                    f.release()
+                    if results is None:      # a worker died under it (KilledWorker), it was lost, or its result
+                        retry.extend(chunk)  # could not travel: its items again, one a task, as unbatched
+                        fill()
+                        continue
+                    item_s = sum(s for _, _, s in results) / len(results)
+                    fill()
+                    for (i, item), (ok, value, _) in zip(chunk, results):
+                        yield i, (value if ok else self._failed(on_error, item, value))
+                    continue
+                (i, item), = chunk
                 if f.status == "finished":
                     value = f.result()
                 elif f.status == "error":       # fn raised, or KilledWorker: its worker died too often
@@ -315,7 +366,7 @@ class DaskEngine(Engine):
                 else:
                     value = self._failed(on_error, item, WorkerDied(f"the task ended {f.status}"))
                 f.release()
-                submit()
+                fill()
                 yield i, value
         finally:
             left = list(getattr(running, "futures", ()))
@@ -332,6 +383,31 @@ class DaskEngine(Engine):
             client.close()
         if cluster is not None:
             cluster.close()
+
+
+def batch_size(remaining: int | None, workers: int, item_s: float | None) -> int:
+    """How many items a Dask task runs: one until an item's time is measured (``item_s``, seconds in its
+    worker), then enough that the ``remaining`` items (None: not known) make ``BATCHES_PER_WORKER`` batches
+    per worker, and no more than ``BATCH_S`` seconds of work."""
+    if item_s is None:
+        return 1
+    by_time = int(BATCH_S / item_s) if item_s > 0 else MAX_BATCH
+    by_share = MAX_BATCH if remaining is None else -(-remaining // (BATCHES_PER_WORKER * workers))
+    return max(1, min(by_time, by_share, MAX_BATCH))
+
+
+def run_batch(fn: Callable[[Any], Any], items: list[Any]) -> list[tuple[bool, Any, float]]:
+    """A Dask task of ``DaskEngine.map``: ``fn`` over ``items`` in turn, for each (True, its value, seconds)
+    or, when ``fn`` raised, (False, the exception, seconds) — one item's error is its own, and the others go
+    on."""
+    out = []
+    for item in items:
+        t0 = time.perf_counter()
+        try:
+            out.append((True, fn(item), time.perf_counter() - t0))
+        except Exception as error:  # noqa: BLE001 - the item's error, given back to map's on_error
+            out.append((False, error, time.perf_counter() - t0))
+    return out
 
 
 class SharedBytes:

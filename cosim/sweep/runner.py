@@ -115,7 +115,8 @@ def run_sweep(points: list[Point], out: str | Path, engine: Engine | Callable[[]
             if progress and todo:
                 progress(0, len(todo))
             if eng is not None:
-                with contextlib.closing(eng.map(run_point, tasks(todo, eng), on_error=crashed_row)) as results:
+                # a list: an engine that batches sizes its batches by how many there are
+                with contextlib.closing(eng.map(run_point, list(tasks(todo, eng)), on_error=crashed_row)) as results:
                     for i, metrics in results:
                         p = todo[i]
                         files = metrics.pop("_files", None)

@@ -1,5 +1,6 @@
 """The engines with real processes: the local pool (spawn, one BLAS thread, a dead worker isolated to its
-item), a Dask ``LocalCluster``, and a real Dask cluster over TCP on 127.0.0.1 — a ``dask scheduler`` and two
+item), a Dask ``LocalCluster`` (its points in batches: the pool's rows in the same order, a point that kills
+its worker crashing alone), and a real Dask cluster over TCP on 127.0.0.1 — a ``dask scheduler`` and two
 ``dask worker`` processes started here — giving the local pool's numbers bit for bit, with a third-party FMU
 shipped to workers that cannot see it, and no process left behind."""
 from __future__ import annotations
@@ -21,10 +22,14 @@ import pytest
 from cosim.cli import main
 from cosim.plant.build import build_plant_fmu
 from cosim.sweep import engine as engine_mod
-from cosim.sweep.engine import DaskEngine, EngineError, ProcessPool, WorkerDied, make_engine
+from cosim.sweep.engine import (BATCH_S, MAX_BATCH, DaskEngine, EngineError, ProcessPool, WorkerDied, batch_size,
+                                make_engine, run_batch)
+from cosim.sweep.point import crashed_row, run_point
+from cosim.sweep.runner import run_sweep, tasks
+from cosim.sweep.spec import expand, read_spec
 
 from . import helpers
-from .helpers import ROOT, SPEC_12, comparable, not_an_fmu, read_table, write_spec
+from .helpers import ROOT, SPEC_12, aborting_fmu, comparable, not_an_fmu, read_table, write_spec
 
 DASK = Path(sys.executable).parent / "dask"
 
@@ -107,6 +112,82 @@ def test_dask_local_gives_the_pools_numbers(tmp_path):
     assert dask["worker"].nunique() == 2 and set(dask["worker"]).isdisjoint(pool["worker"])
     left = {p.pid for p in psutil.Process().children(recursive=True) if not _resource_tracker(p)} - before
     assert _alive(left) == []                      # the pool's and the LocalCluster's processes are gone
+
+
+def test_dask_batches_are_sized_by_the_items_left_the_workers_and_an_items_time():
+    assert batch_size(60, 2, None) == 1                     # nothing measured yet: one item a task
+    assert batch_size(56, 2, 0.03) == 7                      # four batches per worker over what is left
+    assert batch_size(8, 2, 0.03) == 1                       # towards the end, smaller: the workers end together
+    assert batch_size(10_000, 2, 0.03) == int(BATCH_S / 0.03)     # no more than BATCH_S of work
+    assert batch_size(10_000, 2, 30.0) == 1                  # long items: one a task, as unbatched
+    assert batch_size(None, 2, 1e-6) == batch_size(10**9, 2, 0.0) == MAX_BATCH
+    assert run_batch(helpers.fail_on_three, [2, 3, 4])[0][:2] == (True, 2)
+    ok, error, seconds = run_batch(helpers.fail_on_three, [2, 3, 4])[1]
+    assert not ok and isinstance(error, ValueError) and seconds >= 0
+
+
+def _batch_sizes(eng, monkeypatch) -> list[int]:
+    """The items of each task ``eng`` submits from now on (0: one item as its own task, unbatched)."""
+    sizes: list[int] = []
+    submit = eng.client.submit
+
+    def spy(fn, *args, **kwargs):
+        sizes.append(len(args[1]) if fn is run_batch else 0)
+        return submit(fn, *args, **kwargs)
+    monkeypatch.setattr(eng.client, "submit", spy)
+    return sizes
+
+
+def test_batched_dask_gives_the_pools_rows_in_the_same_order(tmp_path, monkeypatch):
+    points = expand(read_spec(write_spec(tmp_path / "s.toml", SPEC_12)))
+    with ProcessPool(2) as pool:
+        assert run_sweep(points, tmp_path / "pool", pool).ran == 12
+        rows = pool.run(run_point, list(tasks(points, pool)), on_error=crashed_row)
+    with DaskEngine(None, 2, batch=5) as eng:
+        sizes = _batch_sizes(eng, monkeypatch)
+        assert run_sweep(points, tmp_path / "dask", eng).ran == 12
+        assert sizes == [5, 5, 2]                            # three tasks for the twelve points
+        batched = eng.run(run_point, list(tasks(points, eng)), on_error=crashed_row)
+        eng.batch = None                                     # sized as the map goes: the same values, in order
+        del sizes[:]
+        assert eng.run(helpers.square, range(60)) == [i * i for i in range(60)] and max(sizes) > 1
+    pd.testing.assert_frame_equal(comparable(read_table(tmp_path / "dask")), comparable(read_table(tmp_path / "pool")),
+                                  check_exact=True)
+
+    def same(r):
+        return {k: v for k, v in r.items() if k not in helpers.VOLATILE}
+    assert [same(r) for r in batched] == [same(r) for r in rows]
+
+
+def test_a_failing_point_inside_a_dask_batch_leaves_its_batch_mates_rows(tmp_path, monkeypatch):
+    """A point that raises is its own error; one whose FMU kills the worker fails its batch, whose points then
+    run one a task, alone (as unbatched): only it is crashed, and its batch-mates' rows are the pool's."""
+    notzip, aborting = not_an_fmu(tmp_path / "notzip.fmu"), aborting_fmu(tmp_path / "abort.fmu")
+    spec = write_spec(tmp_path / "s.toml", f"""
+[base]
+set = {{"plant.model" = "exact", "sim.periods" = 20}}
+[[zip]]
+"plant.model" = ["exact", "exact", "fmu", "fmu", "exact", "exact"]
+"control.method" = ["l1", "l2", "l1", "l1", "l1", "l1"]
+"control.mu2" = [0.0005, 1e-5, 0.0005, 0.0005, 0.0005, 0.0005]
+"plant.fmu" = ["", "", "{notzip}", "{aborting}", "", ""]
+"sim.seed" = [1, 1, 1, 1, 2, 3]
+""")
+    points = expand(read_spec(spec))
+    with DaskEngine(None, 2, batch=4) as eng:
+        sizes = _batch_sizes(eng, monkeypatch)
+        got = eng.run(helpers.fail_on_three, range(8), on_error=lambda item, e: type(e).__name__)
+        assert got == [0, 1, 2, "ValueError", 4, 5, 6, 7] and sizes == [4, 4]     # a raise fails no batch
+        del sizes[:]
+        assert run_sweep(points, tmp_path / "dask", eng).ran == 6
+        assert sizes[:2] == [4, 2] and set(sizes[2:]) == {0} and len(sizes) >= 6    # the dead batch's points
+    with ProcessPool(2) as pool:
+        run_sweep(points, tmp_path / "pool", pool)
+    dask, pool = read_table(tmp_path / "dask"), read_table(tmp_path / "pool")
+    assert dask["verdict"].tolist() == pool["verdict"].tolist() == ["ok", "unstable", "failed", "crashed", "ok", "ok"]
+    assert dask.loc[3, "message"].startswith("KilledWorker: ") and pd.isna(dask.loc[3, "rms"])
+    mates = [0, 1, 2, 4, 5]
+    pd.testing.assert_frame_equal(comparable(dask).loc[mates], comparable(pool).loc[mates], check_exact=True)
 
 
 # -- a real cluster --------------------------------------------------------------------------------------
