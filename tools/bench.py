@@ -24,8 +24,11 @@
    Targets: recording ≤ 15 % of the run; RSS at 10 000 periods within 20 % of the 101-period run's.
 6. Sweeps (``cosim.sweep``): runs/s of exact-path paper points (101 periods, channel on) on a warm local
    pool of 1 worker against one of every core, interleaved rounds; the same points on a Dask
-   ``LocalCluster``; and the per-task cost of each engine on a task that does nothing.
-   Target: ≥ 1.7× the 1-worker rate on 2 cores.
+   ``LocalCluster``; the per-task cost of each engine on a task that does nothing (Dask's also per item in
+   its batches); and ``cosim sweep`` as a whole process on the local pool against ``--dask local``
+   (cluster start included) and a one-point sweep on each (what the command costs beside its runs),
+   interleaved rounds, the two tables the same.
+   Targets: ≥ 1.7× the 1-worker rate on 2 cores; Dask's whole command ≤ 1.2× the pool's.
 7. ``cosim reproduce --out <tmp>`` as a whole process on the default engine (a local pool over every core)
    against ``--workers 1``, interleaved rounds; the two reports must be identical.  Target: ≤ 45 s on 2 cores.
 8. The ℓ1 certificate (``cosim.studies.stability.l1``): the envelope of a 300-period cold-started run along
@@ -527,10 +530,24 @@ def _task_us(engine, n: int) -> float:
     return (time.perf_counter() - t0) / n * 1e6
 
 
+def _cli_sweep(spec: str, out: str, flags: list[str]):
+    """``cosim sweep SPEC --out OUT`` as a whole process: wall s, and its table without the columns that differ
+    from run to run (sorted by point)."""
+    import pandas as pd
+
+    from cosim.sweep.point import VOLATILE
+    wall, _ = _timed_cosim(["sweep", spec, "--out", out, "--quiet", *flags])
+    df = pd.read_parquet(f"{out}/results.parquet").sort_values("point").reset_index(drop=True)
+    return wall, df.drop(columns=[c for c in VOLATILE if c in df.columns])
+
+
 def bench_sweep(points: int, rounds: int):
     """Sweep throughput: 1 worker against every core on the local pool (warm pools, interleaved rounds), the
-    same points on a Dask LocalCluster, and each engine's cost per task.  Target: ≥ 1.7× on 2 cores."""
+    same points on a Dask LocalCluster, each engine's cost per task, and ``cosim sweep`` as a whole process on
+    the pool against ``--dask local`` (interleaved).  Targets: ≥ 1.7× on 2 cores; Dask's whole command ≤ 1.2×
+    the pool's."""
     import os
+    import tempfile
 
     from cosim.sweep.engine import DaskEngine, ProcessPool, local_cores
     from cosim.sweep.runner import tasks
@@ -540,32 +557,57 @@ def bench_sweep(points: int, rounds: int):
     pts = expand(spec)
     load = os.getloadavg()[0]
     one, many = ProcessPool(1), ProcessPool(cores)
-    with one, many:
-        t0 = time.perf_counter()
-        for pool in (one, many):                               # start the workers and fill their caches
-            _sweep_rate(pool, list(tasks(pts[:2 * pool.workers], pool)))
-        start_s = time.perf_counter() - t0
-        r1, rn = [], []
-        for _ in range(rounds):
-            r1.append(_sweep_rate(one, list(tasks(pts, one))))
-            rn.append(_sweep_rate(many, list(tasks(pts, many))))
-        pool_us = _task_us(many, 2000)
+    t0 = time.perf_counter()
+    with DaskEngine(None, cores) as dask:
+        dask_start = time.perf_counter() - t0
+        with one, many:
+            t0 = time.perf_counter()
+            for pool in (one, many):                           # start the workers and fill their caches
+                _sweep_rate(pool, list(tasks(pts[:2 * pool.workers], pool)))
+            start_s = time.perf_counter() - t0
+            _sweep_rate(dask, list(tasks(pts[:2 * cores], dask)))
+            r1, rn, rd = [], [], []
+            for _ in range(rounds):                            # the three interleaved, beside the others' idle workers
+                r1.append(_sweep_rate(one, list(tasks(pts, one))))
+                rn.append(_sweep_rate(many, list(tasks(pts, many))))
+                rd.append(_sweep_rate(dask, list(tasks(pts, dask)))[0])
+            pool_us = _task_us(many, 2000)
+        item_us = _task_us(dask, 500)                          # the engine's own batches
+        batch, dask.batch = getattr(dask, "batch", None), 1    # one item a task: what dispatching one task costs
+        dask_us = _task_us(dask, 500)
+        dask.batch = batch
     (a, wa), (b, wb) = (tuple(float(np.median(x)) for x in zip(*r)) for r in (r1, rn))
+    d = float(np.median(rd))
     print(f"sweep, exact paper points  {a:6.1f} runs/s on 1 worker, {b:6.1f} on {cores} → {b / a:.2f}× (target ≥ 1.7× "
           f"on 2 cores); a run takes {wa * 1e3:.0f} ms in its worker alone, {wb * 1e3:.0f} ms beside {cores - 1} other(s) "
           f"(load average {load:.1f} before); {points} points × {rounds} interleaved rounds, warm pools (starting both "
           f"{start_s:.1f} s)")
-    t0 = time.perf_counter()
-    with DaskEngine(None, cores) as dask:
-        dask_start = time.perf_counter() - t0
-        _sweep_rate(dask, list(tasks(pts[:2 * cores], dask)))
-        d = float(np.median([_sweep_rate(dask, list(tasks(pts, dask)))[0] for _ in range(rounds)]))
-        dask_us = _task_us(dask, 500)
-    print(f"  the same on Dask         {d:6.1f} runs/s on a LocalCluster of {cores} ({d / b:.2f}× the pool; "
-          f"starting it {dask_start:.1f} s)")
+    print(f"  the same on Dask         {d:6.1f} runs/s on a LocalCluster of {cores} ({d / b:.2f}× the pool; round by round "
+          f"{', '.join(f'{y / x:.2f}×' for (x, _), y in zip(rn, rd))}; starting it {dask_start:.1f} s)")
     print(f"  per task doing nothing   {pool_us:8.0f} µs local pool, {dask_us:8.0f} µs Dask LocalCluster "
           f"({dask_us / pool_us:.0f}×): Dask's dispatch is {100 * dask_us * 1e-6 / (wb / cores):.0f} % of an exact "
-          f"paper point's share of the {cores} cores")
+          f"paper point's share of the {cores} cores; {item_us:.0f} µs per item in Dask's batches")
+    load = os.getloadavg()[0]
+    walls: dict[tuple[str, int], list[float]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in (points, 1):                                  # one point: what the command costs beside its runs
+            with open(f"{tmp}/sweep{n}.toml", "w") as f:
+                f.write(f'[base]\nset = {{"plant.model" = "exact"}}\n[axes]\n"sim.seed" = {{range = [1, {n}]}}\n')
+        for i in range(rounds):                                # a fresh table each time: every point runs
+            for n in (points, 1):
+                wp, pool_df = _cli_sweep(f"{tmp}/sweep{n}.toml", f"{tmp}/pool{n}-{i}", [])
+                wd, dask_df = _cli_sweep(f"{tmp}/sweep{n}.toml", f"{tmp}/dask{n}-{i}", ["--dask", "local"])
+                if not pool_df.equals(dask_df):
+                    raise RuntimeError("cosim sweep wrote other rows on Dask than on the local pool")
+                walls.setdefault(("pool", n), []).append(wp)
+                walls.setdefault(("dask", n), []).append(wd)
+    p, q, p1, q1 = (float(np.median(walls[k])) for k in (("pool", points), ("dask", points), ("pool", 1), ("dask", 1)))
+    print(f"  cosim sweep, whole process {p:5.2f} s on the local pool of {cores}, {q:5.2f} s with --dask local "
+          f"(the cluster's start and stop included) → {q / p:.2f}× (target ≤ 1.2×; round by round "
+          f"{', '.join(f'{y / x:.2f}×' for x, y in zip(walls['pool', points], walls['dask', points]))}); the same "
+          f"rows; {points} points, median of {rounds} interleaved rounds (load average {load:.1f} before)")
+    print(f"  of which one point's sweep {p1:5.2f} s on the pool, {q1:5.2f} s on Dask: the {points - 1} other points "
+          f"{p - p1:.2f} s against {q - q1:.2f} s → {(q - q1) / (p - p1):.2f}×")
 
 
 def _cli_reproduce(out: str, flags: list[str]) -> tuple[float, str]:
