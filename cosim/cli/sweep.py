@@ -56,17 +56,25 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 def cmd_sweep(args) -> int:
     from functools import partial
+    from pathlib import Path
 
-    from ..sweep.engine import EngineError, check_choice, make_engine
-    from ..sweep.runner import run_sweep
-    from ..sweep.spec import expand, read_spec
+    from ..sweep.engine import Ahead, EngineError, check_choice, make_engine, start_forkserver
     from ..sweep.table import PARQUET, TableError
     try:
         check_choice(args.dask, args.workers)
     except EngineError as e:
         print(f"cosim sweep: {e}", file=sys.stderr)
         return 2
+    # a new table runs every point: what of the engine can start starts now, beside the sweep's preparation (a
+    # LocalCluster's forkserver at once; the pool's workers once the points are counted), so the first points do
+    # not wait for its workers; a resumed table may have nothing left to run, and its engine starts only if it has
+    fresh = args.dask in (None, "local") and not (Path(args.out) / PARQUET).exists()
+    if fresh and args.dask == "local":
+        start_forkserver()
+    from ..sweep.runner import run_sweep
+    from ..sweep.spec import expand, read_spec
     points = expand(read_spec(args.spec))    # every check before anything is written (SpecError: exit 2)
+    ahead = Ahead(args.dask, args.workers, len(points)) if fresh else None
     bars: list = []                          # the bar starts after the plan line, at the first progress call
 
     def progress(done: int, total: int) -> None:
@@ -81,12 +89,14 @@ def cmd_sweep(args) -> int:
               f"{o.to_run} to run{where}", file=sys.stderr, flush=True)
 
     try:
-        outcome = run_sweep(points, args.out, partial(make_engine, args.dask, args.workers),
+        outcome = run_sweep(points, args.out, ahead or partial(make_engine, args.dask, args.workers),
                             progress=progress, on_plan=plan)
     except (EngineError, TableError) as e:
         print(f"cosim sweep: {e}", file=sys.stderr)
         return 2
     finally:
+        if ahead is not None:                # not taken (the table could not be used): stopped
+            ahead.close()
         if bars and bars[0]:
             bars[0].close()
     counts = ", ".join(f"{v} {n}" for v, n in sorted(outcome.verdicts.items())) or "nothing run"

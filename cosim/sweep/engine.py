@@ -19,7 +19,8 @@ tasks are in flight, so a long iterable is consumed lazily.  Leaving the ``with`
   restarted and the items that were in flight run again one at a time, so only the item that kills its
   worker alone gets the error (``WorkerDied``).  Workers share this machine's files (``shares_files``).
 * ``DaskEngine``: tasks on an existing cluster (``tcp://HOST:PORT``) or on a ``LocalCluster`` it starts
-  (processes, one thread each).  A task runs a batch of items in turn (``run_batch``): a Dask task costs
+  (processes, one thread each, forked from a forkserver that has imported distributed and cosim's point
+  modules once: ``start_forkserver``; ``Ahead`` starts it before the sweep is prepared).  A task runs a batch of items in turn (``run_batch``): a Dask task costs
   milliseconds to dispatch, a sweep point tens of them.  The first items go one a task, then a batch is
   ``batch_size``: about four per worker over the items left (smaller towards the end, so the workers
   finish together) and at most ``BATCH_S`` of work by the items' measured time.  A batch's items are
@@ -143,6 +144,14 @@ class ProcessPool(Engine):
         self._seen.update(getattr(self._pool, "_processes", None) or {})
         return future
 
+    def start(self, tasks: int | None = None) -> "ProcessPool":
+        """Start the worker processes now (as many as ``tasks`` will use, at most ``workers``), each importing what
+        a point needs (``warm``), so that they start while the sweep is still being prepared."""
+        from .worker import warm
+        for _ in range(min(self.workers, tasks or self.workers)):  # the pool adds a process a task, up to its size
+            self._submit(warm, None)
+        return self
+
     def _death(self) -> str:
         """How the pool's dead worker ended (its exit code or signal), best effort."""
         import signal
@@ -246,10 +255,18 @@ class DaskEngine(Engine):
     def __init__(self, address: str | None = None, workers: int | None = None, batch: int | None = None):
         import logging
 
-        from distributed import Client, LocalCluster
         self.batch = batch                   # items a task; None: chosen as the map goes (``batch_size``)
         self.cluster = None
         self._shared: list[str] = []
+        self._config = None                  # the forkserver's dask setting while a LocalCluster runs
+        if address is None and start_forkserver():
+            import dask
+            import distributed.utils
+            self._config = dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"})
+            # distributed's own forkserver set-up would import its optional packages (pandas…) here and name
+            # them as the preload: the server runs already, with its own (a private flag, harmless if gone)
+            distributed.utils._forkserver_preload_set = True
+        from distributed import Client, LocalCluster
         try:
             if address is None:
                 from .worker import sigint_ignored
@@ -376,13 +393,19 @@ class DaskEngine(Engine):
     def close(self, abort: bool = False) -> None:
         client, cluster = getattr(self, "client", None), self.cluster
         self.client, self.cluster = None, None
-        if client is not None:
-            from distributed import Variable
-            for name in getattr(self, "_shared", ()):
-                Variable(name, client=client).delete()
-            client.close()
-        if cluster is not None:
-            cluster.close()
+        config, self._config = self._config, None
+        try:
+            if client is not None:
+                from distributed import Variable
+                for name in getattr(self, "_shared", ()):
+                    Variable(name, client=client).delete()
+                client.close()
+            if cluster is not None:
+                cluster.close()
+        finally:
+            if config is not None:            # its workers are gone: the forkserver too, and dask's setting
+                stop_forkserver()
+                config.__exit__(None, None, None)
 
 
 def batch_size(remaining: int | None, workers: int, item_s: float | None) -> int:
@@ -439,3 +462,106 @@ def make_engine(dask: str | None = None, workers: int | None = None) -> Engine:
     if dask is None:
         return ProcessPool(workers)
     return DaskEngine(None if dask == "local" else dask, workers)
+
+
+#: what a worker process spawned by a Nanny gets from it before it starts (``distributed.nanny.pre-spawn-environ``'s
+#: defaults and the hash seed it fixes); one forked from the forkserver has them from the forkserver's start
+PRE_SPAWN_ENV = {"MALLOC_TRIM_THRESHOLD_": "65536", "PYTHONHASHSEED": "6640"}
+
+
+def start_forkserver() -> bool:
+    """Start multiprocessing's forkserver (one per interpreter) for a LocalCluster's worker processes, when this
+    platform has one; False if not (they are then spawned).  The server is a fresh interpreter that imports
+    distributed and ``POINT_MODULES`` once, with one BLAS thread, alongside this process; each worker is then a
+    fork of it, so it neither imports them again (≈ 0.5 s a worker, two at once on two cores) nor finalises an
+    interpreter at its end (a fork ends with ``os._exit``).  Call it on the main thread: the server starts with
+    Ctrl-C ignored, as its forks do (the Nanny's spawned workers inherit the same).  Stopped by ``DaskEngine.close``
+    once its workers are gone, else at exit (``stop_forkserver``)."""
+    import multiprocessing
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return False
+    import atexit
+    from multiprocessing import forkserver
+    from pathlib import Path
+
+    from .worker import POINT_MODULES, THREAD_VARIABLES, sigint_ignored
+    if getattr(getattr(forkserver, "_forkserver", None), "_forkserver_pid", None) is not None:
+        return True                          # started already (if it died since, a worker's start restarts it)
+    multiprocessing.get_context("forkserver").set_forkserver_preload(["distributed", *POINT_MODULES])
+    root = str(Path(__file__).resolve().parents[2])     # the server imports this cosim whatever its sys.path
+    env = {**THREAD_VARIABLES, **{k: os.environ.get(k, v) for k, v in PRE_SPAWN_ENV.items()},
+           "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
+    saved = {k: os.environ.get(k) for k in env}
+    with sigint_ignored():
+        os.environ.update(env)
+        try:
+            forkserver.ensure_running()
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+    if not _forkserver_atexit:           # after the command's end_resource_tracker: runs before it
+        atexit.register(stop_forkserver)
+        _forkserver_atexit.append(True)
+    return True
+
+
+_forkserver_atexit: list[bool] = []
+
+
+def stop_forkserver() -> None:
+    """Stop the forkserver, if one runs (its workers gone): it would otherwise end only after this process, and
+    stay in the command's process group a moment (holding the resource tracker's pipe).  At once, even while it
+    is still importing its modules."""
+    import signal
+    import sys
+    forkserver = sys.modules.get("multiprocessing.forkserver")
+    server = getattr(forkserver, "_forkserver", None)
+    pid = getattr(server, "_forkserver_pid", None)
+    if pid is None:
+        return
+    try:
+        os.kill(pid, signal.SIGTERM)
+    except ProcessLookupError:
+        pass
+    try:
+        server._stop()                   # closes its pipe and reaps it (private: CPython 3.8-3.13)
+    except (AttributeError, OSError):
+        pass
+
+
+class Ahead:
+    """What of an engine can start before the sweep needs it, started now, while the sweep is still being
+    prepared: the local pool's worker processes (``dask`` None; ``tasks`` of them at most, each importing what a
+    point needs: ``ProcessPool.start``) or a LocalCluster's forkserver (``dask`` "local": ``start_forkserver``;
+    the cluster itself starts when it is asked for, on this thread — in a thread it would only compete with this
+    one's imports for the interpreter).  Calling it returns the engine, which the caller then owns and closes
+    (``run_sweep`` takes it as its engine function); ``close()`` stops what it started if it never was."""
+
+    def __init__(self, dask: str | None = None, workers: int | None = None, tasks: int | None = None):
+        check_choice(dask, workers)
+        if dask not in (None, "local"):
+            raise ValueError("only the local pool and a LocalCluster start ahead")
+        self._dask, self._workers, self._taken = dask, workers, False
+        self._pool: ProcessPool | None = None
+        if dask is None:
+            self._pool = ProcessPool(workers).start(tasks)
+        else:
+            start_forkserver()
+
+    def __call__(self) -> Engine:
+        self._taken = True
+        if self._dask is not None:
+            return DaskEngine(None, self._workers)
+        pool, self._pool = self._pool, None
+        return pool if pool is not None else ProcessPool(self._workers)
+
+    def close(self) -> None:
+        """Stop what was started if the engine was never taken (at once: nothing ran on it)."""
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.close(abort=True)
+        if self._dask is not None and not self._taken:
+            stop_forkserver()

@@ -8,6 +8,7 @@ heavy; a process that has numpy already (a Dask worker) gets the same through th
 from __future__ import annotations
 
 import contextlib
+import importlib
 import os
 import signal
 import threading
@@ -15,6 +16,11 @@ from typing import Iterator
 
 # ``state``: what ``single_threaded`` found in this process, read by the probe and the tests
 from ..blas import THREAD_VARIABLES, blas_threads, single_threaded, state  # noqa: F401
+
+#: what a worker's first point imports (≈ 0.25 s): a worker started ahead of the sweep imports them while the
+#: sweep is still being prepared (``warm``; a LocalCluster's forkserver, ``cosim.sweep.engine``), not in its first task
+POINT_MODULES = ("cosim.sweep.point", "cosim.config", "cosim.assemble", "cosim.loop", "cosim.network.channel",
+                 "cosim.open_loop_cache")
 
 
 def init_pool_worker(temp_root: str | None = None) -> None:
@@ -28,6 +34,17 @@ def init_pool_worker(temp_root: str | None = None) -> None:
         import tempfile
         tempfile.tempdir = temp_root
         os.environ["TMPDIR"] = temp_root        # and the worker's own child processes
+
+
+def warm(_: object = None) -> None:
+    """One BLAS thread and ``POINT_MODULES`` imported in this worker (a task the local pool runs once in each of
+    its workers when it is started ahead).  A module that fails to import is left to the first point to report."""
+    single_threaded()
+    for name in POINT_MODULES:
+        try:
+            importlib.import_module(name)
+        except Exception:  # noqa: BLE001 - the point that needs it says what is wrong, as its row
+            pass
 
 
 @contextlib.contextmanager

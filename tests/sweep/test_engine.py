@@ -114,6 +114,24 @@ def test_dask_local_gives_the_pools_numbers(tmp_path):
     assert _alive(left) == []                      # the pool's and the LocalCluster's processes are gone
 
 
+@pytest.mark.parametrize("dask", [[], ["--dask", "local"]])
+def test_an_engine_started_ahead_is_stopped_when_the_table_refuses_the_sweep(tmp_path, capsys, dask):
+    """A new table's sweep starts its engine's processes (the pool's workers, a LocalCluster's forkserver) before
+    its table is opened: a directory in use by another sweep still exits 2 with its message, and none is left."""
+    import fcntl
+
+    from cosim.sweep.table import LOCK
+    before = {p.pid for p in psutil.Process().children(recursive=True)}
+    spec = write_spec(tmp_path / "s.toml", SPEC_12)
+    (tmp_path / "out").mkdir()
+    with open(tmp_path / "out" / LOCK, "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)              # as another sweep holds it
+        assert main(["sweep", str(spec), "--out", str(tmp_path / "out"), "--workers", "2", "--quiet", *dask]) == 2
+    assert "is in use by another sweep" in capsys.readouterr().err
+    left = {p.pid for p in psutil.Process().children(recursive=True) if not _resource_tracker(p)} - before
+    assert _alive(left) == []
+
+
 def test_dask_batches_are_sized_by_the_items_left_the_workers_and_an_items_time():
     assert batch_size(60, 2, None) == 1                     # nothing measured yet: one item a task
     assert batch_size(56, 2, 0.03) == 7                      # four batches per worker over what is left
