@@ -18,9 +18,11 @@ def exit_after(code: int) -> None:
     finalization is skipped after the exit handlers have run: such a library (an exporter's embedded Python,
     say) can run its static destructors after the interpreter is gone and crash at exit — seen as a
     segfault or heap corruption after an FMU refused a value — which would replace the exit status the
-    command decided on."""
+    command decided on.  It is skipped too when the command said it has nothing left for it
+    (``cosim.cli.args.NOTHING_LEFT_TO_FINALISE``): then it would only free memory, a quarter of a second."""
     fmu = sys.modules.get("cosim.plant.fmu")       # not imported: no FMU was loaded
-    if fmu is None or not fmu.NATIVE_LOADED:
+    args = sys.modules.get("cosim.cli.args")
+    if (fmu is None or not fmu.NATIVE_LOADED) and not getattr(args, "NOTHING_LEFT_TO_FINALISE", False):
         sys.exit(code)
     import atexit
     import os

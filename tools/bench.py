@@ -492,8 +492,8 @@ def bench_receive(repeats: int):
 
 
 #: ``cosim ARGS`` that reports its own peak RSS on stderr when it ends
-_CLI = ("import resource, sys; from cosim.entry import main; rc = main(sys.argv[1:]); "
-        "print('maxrss_kb', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); sys.exit(rc)")
+_CLI = ("import resource, sys; from cosim.entry import exit_after, main; rc = main(sys.argv[1:]); "
+        "print('maxrss_kb', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); exit_after(rc)")
 
 
 def _timed_cosim(args: list[str]) -> tuple[float, int]:

@@ -15,6 +15,12 @@ from typing import Iterable
 
 from ..config import PRESETS, Config, parse_assignment, resolve
 
+#: set by a command when it returns with every file it wrote closed and every process it started ended
+#: (``cosim sweep``): the entry point then ends the process after its exit handlers without Python's
+#: finalisation (``cosim.entry.exit_after``), which would only free memory: ≈ 0.15 s with numpy and pyarrow
+#: loaded, ≈ 0.25 s more with distributed's
+NOTHING_LEFT_TO_FINALISE = False
+
 
 def add_config_args(p: argparse.ArgumentParser) -> None:
     """``[PRESET | FILE.toml]`` and ``--set KEY=VALUE ...``."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from . import args as cli_args
 from .args import add_engine_args, work_progress
 
 EPILOG = """\
@@ -99,6 +100,8 @@ def cmd_sweep(args) -> int:
             ahead.close()
         if bars and bars[0]:
             bars[0].close()
+        # the table is closed and the engine's processes have ended, whether it ran or was refused
+        cli_args.NOTHING_LEFT_TO_FINALISE = True
     counts = ", ".join(f"{v} {n}" for v, n in sorted(outcome.verdicts.items())) or "nothing run"
     rate = f" ({outcome.ran / outcome.wall_s:.2f} runs/s)" if outcome.ran and outcome.wall_s > 0 else ""
     print(f"cosim sweep {args.spec}: ran {outcome.ran} of {outcome.to_run} in {outcome.wall_s:.1f} s{rate}: {counts}")
