@@ -1,9 +1,17 @@
 """A recording written by a process of its own: ``ProcessSink`` has ``RerunSink``'s methods and ships each
 call, pickled, down a pipe to ``python -m cosim.record.writer``, which imports rerun and applies them.
 
-Why a process: the run's loop is one thread, and importing rerun (≈ 0.3 s) and encoding the batches into
+Why a process: the run's loop is one thread, and importing rerun (≈ 0.4 s) and encoding the batches into
 arrow chunks cost about as much as the paper run itself; in a second process they overlap the loop on
 another core instead of adding to it.  The run side never imports rerun.
+
+What the run waits for: nothing while it runs, and at ``close`` only for the writer to apply what is still
+in the pipe and close the file.  So the writer keeps its own critical path short (``main``): pandas is
+kept out of it (``_NoPandas``: pyarrow imports pandas, ≈ 0.15–0.2 s with pyarrow.compute, the first time
+``pa.array`` sees a numpy array, only to ask whether it is a pandas object, and the sink never hands it
+one); the SDK's first-use costs are paid ahead (``warm_up``) only while no message waits; and once the file
+is closed and the status line printed the process ends at once (``os._exit``), without the interpreter's
+teardown of rerun, pyarrow and numpy (≈ 0.1–0.2 s that the run would wait for in ``close``).
 
 Robustness: the writer closes the file (footer included) when the pipe ends for any reason — the run
 finished, raised, or its process was killed — so the file holds every batch that was sent.  The pipe is
@@ -28,6 +36,8 @@ from typing import Any
 _QUEUE_BYTES = 32 << 20      # pickled batches waiting for the pipe (≈ 1600 paper periods) before the run waits
 _START = "cosim-ncs recording writer"
 _CALLS = frozenset({"signals", "scalars", "bars", "text", "point", "document", "medium", "flush"})
+#: modules the writer means never to load (``_NoPandas``, ``cosim.record.columns``); its status says which it kept out
+KEPT_OUT = ("pandas", "pyarrow.compute")
 
 
 class RecordingError(RuntimeError):
@@ -184,16 +194,33 @@ def _read_pipe(stream, inbox: queue.Queue) -> None:
     inbox.put(None)
 
 
+class _NoPandas:
+    """A ``sys.meta_path`` finder that makes ``import pandas`` fail, for the writer process only.  pyarrow
+    imports pandas on the first ``pa.array`` of a numpy array (its ``_PandasAPIShim``, to ask whether the
+    array is a pandas object, taking ``ImportError`` as "no pandas"), and with pandas come pyarrow.compute
+    and dateutil: ≈ 0.15–0.2 s on the writer's critical path, for nothing, as rerun itself never imports
+    pandas and the sink hands it only numpy arrays, lists and arrow arrays."""
+
+    @staticmethod
+    def find_spec(name: str, path: Any = None, target: Any = None) -> None:
+        if name == "pandas" or name.startswith("pandas."):
+            raise ModuleNotFoundError(f"{name} is not loaded in the recording's writer process", name=name)
+        return None
+
+
 def main() -> int:
     """The writer process: build a ``RerunSink`` from the first message, apply every later one, close the
     file at the end of the pipe, print a JSON status line."""
+    if "pandas" not in sys.modules:
+        sys.meta_path.insert(0, _NoPandas)
     import numpy  # noqa: F401  (what the messages unpickle into: imported before the reader thread, as two
     #                           threads importing it at once deadlock on the module lock)
     inbox: queue.Queue = queue.Queue()
     threading.Thread(target=_read_pipe, args=(sys.stdin.buffer, inbox), daemon=True).start()
     sink, error, n = None, None, 0
     from .sink import RerunSink, warm_up    # rerun's import, before the start message: see ``prestart``
-    warm_up()
+    if inbox.empty():                       # the run has not started recording yet: pay first uses now
+        warm_up()
     try:
         head = inbox.get()
         if head is None:                    # a spare writer that was never used
@@ -222,10 +249,14 @@ def main() -> int:
     import resource
     use = resource.getrusage(resource.RUSAGE_SELF)
     status = {"calls": n, "cpu_s": use.ru_utime + use.ru_stime, "max_rss_kb": use.ru_maxrss,
+              "kept_out": {m: m not in sys.modules for m in KEPT_OUT},
               **(sink.status() if sink else {}), **({"error": error} if error else {})}
     print(json.dumps(status), flush=True)
     return 1 if error else 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)        # the file is closed and the status printed: skip the teardown (module docstring)
