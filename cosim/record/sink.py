@@ -24,7 +24,7 @@ import numpy as np
 import rerun as rr
 
 from .blueprint import COLORS, blueprint
-from .columns import tensor_column
+from .columns import bar_chart_style, tensor_column
 from .metadata import jsonable, versions
 
 SIGNALS = ("y", "r", "u", "e")
@@ -33,10 +33,10 @@ LEVELS = ("DEBUG", "INFO", "WARN", "ERROR")
 
 def warm_up() -> None:
     """Build each archetype and column kind once, writing nothing: the SDK loads parts of itself on first
-    use (≈ 0.1 s), which a writer waiting for its run can pay before the run needs it."""
+    use (a few tens of ms), which a writer waiting for its run's first message can pay before it comes."""
     rr.SeriesLines(colors=COLORS["y"], names="y")
     rr.SeriesPoints(colors=COLORS["events"], names="e", markers="cross", marker_sizes=1.0)
-    rr.BarChart(np.zeros(2), abscissa=np.zeros(2), color=COLORS["theta"])
+    bar_chart_style(np.zeros(2), COLORS["theta"])
     rr.TextDocument("", media_type=rr.MediaType.MARKDOWN)
     rr.TextLog("", level="INFO")
     rr.Scalars(0.0)
@@ -88,9 +88,7 @@ class RerunSink:
         # bar chart x axis (m = −M..M, or real-basis positions) and colour, static; values per period
         abscissa = np.asarray(head["abscissa"], dtype=np.float64)
         for name in ("theta", "theta_hat"):
-            proto = rr.BarChart(np.zeros(abscissa.size), abscissa=abscissa, color=COLORS[name])
-            log(f"coefficients/{name}", [b for b in proto.as_component_batches()
-                                         if not str(b.component_descriptor()).endswith(":values")], static=True)
+            log(f"coefficients/{name}", bar_chart_style(abscissa, COLORS[name]), static=True)
         log("signals/u_left", rr.SeriesPoints(colors=COLORS["u"], names="u left limit (where the DAC jumps)",
                                               markers="circle", marker_sizes=3.0), static=True)
         log("signals/switch", rr.SeriesPoints(colors=COLORS["switch"], names="θ̂[k] takes over",

@@ -256,3 +256,66 @@ def test_writer_failure_is_reported_and_the_run_goes_on(tmp_path):
     assert res.verdict == "ok" and res.periods == 12
     with pytest.raises(RecordingError, match="is_a_dir.rrd"):
         rec.finish(res)
+
+
+def static_components(path, entity):
+    """Component name → value of the static rows of one entity."""
+    out = {}
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path.lstrip("/") == entity and chunk.is_static:
+            batch = chunk.to_record_batch()
+            out.update({n: batch.column(n).to_pylist()[-1] for n in batch.schema.names if ":" in n})
+    return out
+
+
+def sdk_components(archetype):
+    """Component name → value of an SDK archetype, as the file stores them."""
+    return {str(b.component_descriptor()): b.as_arrow_array().to_pylist() for b in archetype.as_component_batches()}
+
+
+def test_static_styles_are_the_sdk_archetypes(paper_run):
+    """The series' and bar charts' styles (colours, names, markers, the bars' abscissa) are logged once,
+    static, and hold what the SDK's own archetypes hold; the bar charts' are built by hand
+    (``cosim.record.columns.bar_chart_style``) and equal ``rr.BarChart``'s components other than values."""
+    from cosim.record.blueprint import COLORS
+    cfg, rec, result, rb = paper_run
+    path = rb["path"]
+    for s in ("y", "r", "u", "e"):
+        assert static_components(path, f"signals/{s}") == sdk_components(rr.SeriesLines(colors=COLORS[s], names=s))
+    assert static_components(path, "signals/u_left") == sdk_components(
+        rr.SeriesPoints(colors=COLORS["u"], names="u left limit (where the DAC jumps)", markers="circle",
+                        marker_sizes=3.0))
+    M = cfg["basis.harmonics"]
+    for name in ("theta", "theta_hat"):
+        want = sdk_components(rr.BarChart(np.zeros(2 * M + 1), abscissa=np.arange(-M, M + 1.0), color=COLORS[name]))
+        del want["BarChart:values"]
+        assert static_components(path, f"coefficients/{name}") == want, name
+        assert rb["entities"][f"coefficients/{name}"]["static_rows"] == 1
+
+
+def test_hand_built_tensors_equal_the_sdk_converter():
+    from cosim.record.blueprint import COLORS
+    from cosim.record.columns import bar_chart_style, tensor_array
+    rows = np.random.default_rng(1).normal(size=(4, 7))
+    array = tensor_array(rows)
+    array.validate(full=True)
+    for i, row in enumerate(rows):
+        sdk = next(b for b in rr.BarChart(row).as_component_batches() if str(b.component_descriptor()).endswith(":values"))
+        assert sdk.as_arrow_array().equals(array.slice(i, 1)), i
+    style = bar_chart_style(np.arange(7.0), COLORS["theta"])
+    sdk = [b for b in rr.BarChart(np.zeros(7), abscissa=np.arange(7.0), color=COLORS["theta"]).as_component_batches()
+           if not str(b.component_descriptor()).endswith(":values")]
+    assert [b.component_descriptor() for b in style] == [b.component_descriptor() for b in sdk]
+    assert all(a.as_arrow_array().equals(b.as_arrow_array()) for a, b in zip(style, sdk))
+
+
+def test_writer_keeps_pandas_and_pyarrow_compute_out(tmp_path):
+    """The writer process never loads pandas or pyarrow.compute (≈ 0.2 s on a recording's critical path;
+    ``cosim.record.writer``), and its file is complete."""
+    cfg = resolve("paper", overrides={"plant.model": "exact", "sim.periods": 12})
+    rec = Recorder(tmp_path / "lean.rrd", cfg, channel=None)
+    rec.finish(run(cfg, on_period=rec.period))
+    status = rec.sink.status()
+    assert status["kept_out"] == {"pandas": True, "pyarrow.compute": True}
+    rb = read_back(tmp_path / "lean.rrd")
+    assert rb["footer"] and rb["entities"]["coefficients/theta"]["rows"] == 12
