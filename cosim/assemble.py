@@ -13,6 +13,7 @@ from .control.controller import ControlSettings
 from .model.basis import Basis
 from .model.dac import Dac
 from .model.lti import PeriodModel, StateSpace
+from .model.reference import reference
 from .network.ideal import Channel, IdealChannel
 from .plant.errors import FmuSetupError, UnfitModelError
 from .plant.exact import ExactPlant
@@ -33,13 +34,7 @@ def reference_function(cfg: Config) -> Callable[[np.ndarray], np.ndarray]:
     offset, sins, coss = cfg["reference.offset"], cfg["reference.sin"], cfg["reference.cos"]
 
     def r(t: np.ndarray) -> np.ndarray:
-        t = np.asarray(t, dtype=float)
-        out = np.full(t.shape, offset)
-        for a, w in sins:
-            out += a * np.sin(w * t)
-        for a, w in coss:
-            out += a * np.cos(w * t)
-        return out
+        return reference(t, offset, sins, coss)
     return r
 
 

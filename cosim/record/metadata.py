@@ -45,6 +45,8 @@ def recording_head(cfg: Any, recording_id: str) -> dict[str, Any]:
             "periods_requested": cfg["sim.periods"], "period_s": T, "steps_per_period": L,
             "basis": f"{kind}, M = {M}, N = {cfg.n_coeffs}", "channel_enabled": cfg["channel.enabled"]}
     return {"T": T, "meta": meta, "config_toml": config_toml(cfg),
+            # r(t) as plain numbers (``cosim.model.reference``): the sink computes signals/r itself
+            "reference": {"offset": cfg["reference.offset"], "sin": cfg["reference.sin"], "cos": cfg["reference.cos"]},
             # bar chart x axis: m = −M..M (complex) or the real-basis position 0..N−1
             "abscissa": (np.arange(-M, M + 1) if kind == "complex" else np.arange(cfg.n_coeffs)).astype(np.float64),
             "nonzeros_label": f"‖θ‖₀ ({cfg['metrics.nonzero_count']})",

@@ -52,9 +52,12 @@ Content (entity paths; timelines ``sim_time`` = simulated seconds, ``period`` = 
 
 Cost: every batch is one ``send_columns`` per entity (signals, per-period scalars, and the bar charts,
 whose TensorData column is built by hand because the SDK's ``BarChart`` converter refuses batches;
-per-period ``rr.log`` is the fallback).  Only link events and the run log use ``rr.log``.
-``flush_every=1`` gives one call per entity per period, at several times the cost.  ``overhead_s`` is
-the time the run's process spent in the recorder.
+per-period ``rr.log`` is the fallback).  Only link events and the run log use ``rr.log``; the styles
+(colours, names, markers, the bars' abscissa) are logged once, static, when the file is opened.
+``flush_every=1`` gives one call per entity per period, at several times the cost.  In the run's process a
+period costs a copy of its logged y and u into the batch's rows and a comparison for u's jumps (≈ 10 µs on
+the paper run); r = r(t) and e = y − r are computed by the sink, in the writer's process, from the
+recording's head.  ``overhead_s`` is the time the run's process spent in the recorder.
 """
 from __future__ import annotations
 
@@ -112,9 +115,11 @@ class Recorder:
         self.kind = cfg["basis.kind"]
         self.signal_idx = signal_indices(self.L, int(cfg["record.points_per_period"]))
         self._t_offsets = self.signal_idx * (self.T / self.L)
+        stride = int(self.signal_idx[1] - self.signal_idx[0]) if len(self.signal_idx) > 1 else 1
+        #: the logged points as a slice where they are one (every s-th and i = L: L divisible by s), else indices
+        self._pick = slice(0, self.L + 1, stride) \
+            if np.array_equal(self.signal_idx, np.arange(0, self.L + 1, stride)) else self.signal_idx
         self.recording_id = recording_id or uuid.uuid4().hex
-        from ..assemble import reference_function
-        self.reference = reference_function(cfg)
         head = recording_head(cfg, self.recording_id)
         if sink is not None:
             self.sink = sink
@@ -128,7 +133,10 @@ class Recorder:
         self._finished = False
         self._buf: dict[str, list[tuple[int, float]]] = {}
         self._metrics: list[tuple] = []                       # (k, ‖θ‖₀, groups, ‖e‖², µs, d_k) per period
-        self._sig: list[tuple[np.ndarray, ...]] = []          # (t, y, u, t_left, u_left) per buffered period
+        self._sig_k: list[int] = []                          # the buffered periods, and their logged y and u
+        self._sig_y: np.ndarray | None = None                # as rows, filled in place (``_signal_row``)
+        self._sig_u: np.ndarray | None = None
+        self._left: list[tuple[np.ndarray, np.ndarray]] = []  # (times, u's left limits) where they differ from u
         self._bars_k: list[int] = []
         self._bars_rows: dict[str, list[np.ndarray]] = {"theta": [], "theta_hat": []}
         self._y0: list[float] = []        # y(kT) per period: where a link event's marker sits
@@ -160,10 +168,15 @@ class Recorder:
         self._buf.setdefault(path, []).append((int(k), float(value)))
 
     def _send_buffer(self) -> None:
-        if self._sig:
-            t, y, u, tl, ul = (np.concatenate([p[j] for p in self._sig]) for j in range(5))
-            self.sink.signals(t, y, self.reference(t), u, left=(tl, ul))
-            self._sig = []
+        if self._sig_k:
+            n = len(self._sig_k)
+            ks = np.array(self._sig_k, dtype=np.int64)
+            t = (ks[:, None] * self.T + self._t_offsets).ravel()
+            left = (np.concatenate([p[0] for p in self._left]), np.concatenate([p[1] for p in self._left])) \
+                if self._left else None
+            # r = None: the sink computes r(t); the rows go as they are, and the next batch gets new ones
+            self.sink.signals(t, self._sig_y[:n].ravel(), None, self._sig_u[:n].ravel(), left=left)
+            self._sig_k, self._sig_y, self._sig_u, self._left = [], None, None, []
         if self._bars_k:
             ks = np.array(self._bars_k, dtype=np.int64)
             for name, rows in self._bars_rows.items():
@@ -201,18 +214,20 @@ class Recorder:
         if channel is not None:
             self.channel = channel
         theta, theta_hat, trace = result.vectors(k)
-        y = np.asarray(trace.y, dtype=float)
-        u = np.asarray(trace.u, dtype=float)
-        u_left = u if trace.u_left is None else np.asarray(trace.u_left, dtype=float)
         delay = result.timing[k].actuation_delay_s if k < len(result.timing) else None
-        jumps = self.signal_idx[u_left[self.signal_idx] != u[self.signal_idx]]
+        i = self._signal_row(k)
+        self._sig_y[i] = trace.y[self._pick]
+        u = self._sig_u[i]
+        u[:] = trace.u[self._pick]
+        u_left = np.asarray(trace.u if trace.u_left is None else trace.u_left, dtype=float)
+        jumps = self.signal_idx[u_left[self._pick] != u]
         if delay is not None and delay > 0:          # the switch knot, sampled or not
             jumps = np.union1d(jumps, [min(int(round(delay / (self.T / self.L))), self.L)])
-        self._sig.append((k * self.T + self._t_offsets, y[self.signal_idx], u[self.signal_idx],
-                          k * self.T + jumps * (self.T / self.L), u_left[jumps]))
+        if len(jumps):
+            self._left.append((k * self.T + jumps * (self.T / self.L), u_left[jumps]))
         while len(self._y0) <= k:
             self._y0.append(0.0)
-        self._y0[k] = float(y[0])
+        self._y0[k] = float(trace.y[0])
         self._bars_k.append(k)
         self._bars_rows["theta"].append(self._bars(theta))
         self._bars_rows["theta_hat"].append(self._bars(theta_hat))
@@ -230,6 +245,19 @@ class Recorder:
         if self._buffered_periods >= self.flush_every:
             self._send_buffer()
         self.overhead_s += time.perf_counter() - t0
+
+    def _signal_row(self, k: int) -> int:
+        """The row of the batch's signal buffers that period k fills (they start at ``flush_every`` rows, at
+        most 64, and double when full)."""
+        i = len(self._sig_k)
+        if self._sig_y is None or i == len(self._sig_y):
+            rows = min(self.flush_every, 64) if self._sig_y is None else 2 * len(self._sig_y)
+            grown = [np.empty((rows, len(self.signal_idx))) for _ in range(2)]
+            if self._sig_y is not None:
+                grown[0][:i], grown[1][:i] = self._sig_y, self._sig_u
+            self._sig_y, self._sig_u = grown
+        self._sig_k.append(k)
+        return i
 
     def _bars(self, theta: np.ndarray) -> np.ndarray:
         theta = np.asarray(theta)

@@ -2,7 +2,8 @@
 ``log`` calls on one ``RecordingStream`` saved to a file.  It is the only module that calls the rerun SDK
 while a run records, and it runs either in the run's process or in a writer process of its own
 (``cosim.record.writer``), so what it takes — the run's ``head`` (``cosim.record.metadata.recording_head``) and the batches —
-are plain picklable values, and it imports none of the configuration or model code.
+are plain picklable values, and it imports none of the configuration code (of the model only
+``cosim.model.reference``, to compute signals/r from the head's numbers).
 
 A fleet (``cosim.record.fleet``) writes one file with a scope per loop: its ``head`` lists the loops'
 heads (``head["loops"]``, each with its ``scope`` — the entity prefix ``loops/<name>`` — and its
@@ -26,6 +27,7 @@ import rerun as rr
 from .blueprint import COLORS, blueprint
 from .columns import bar_chart_style, tensor_column
 from .metadata import jsonable, versions
+from ..model.reference import reference
 
 SIGNALS = ("y", "r", "u", "e")
 LEVELS = ("DEBUG", "INFO", "WARN", "ERROR")
@@ -66,6 +68,8 @@ class RerunSink:
         loops = head.get("loops")
         #: scope → (T, phase_s): the loop's period and where its time 0 sits on the file's sim_time
         self._scopes: dict[str, tuple[float, float]] = {"": (self.T, 0.0)}
+        #: scope → the loop's reference r(t) as plain numbers (``recording_head``)
+        self._references: dict[str, dict[str, Any]] = {"": head.get("reference")}
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id)
         if loops is None:
             self.rec.save(self.path, default_blueprint=blueprint(self.T))
@@ -75,6 +79,7 @@ class RerunSink:
             self.rec.save(self.path, default_blueprint=fleet_blueprint(head))
             for loop in loops:
                 self._scopes[loop["scope"]] = (float(loop["T"]), float(loop["phase_s"]))
+                self._references[loop["scope"]] = loop.get("reference")
                 self._log_static(loop, loop["scope"] + "/")
             self._log_medium_static(head)
         rr.send_recording_name(head["name"], recording=self.rec)
@@ -142,11 +147,15 @@ class RerunSink:
         return [rr.TimeColumn("period", sequence=ks), rr.TimeColumn("sim_time", duration=phase + ks * T)]
 
     # -- batches (``scope``: a fleet's loop, see the module docstring; times are the loop's own)
-    def signals(self, t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray, scope: str = "",
+    def signals(self, t: np.ndarray, y: np.ndarray, r: np.ndarray | None, u: np.ndarray, scope: str = "",
                 left: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """y, r and u (its right limits) at the times t (s), and e = y − r; ``left``: (times, u's left limits)
-        where they differ from u (``PeriodTrace``)."""
+        where they differ from u (``PeriodTrace``).  ``r=None``: r(t) from the head's ``reference``
+        (``cosim.model.reference``), computed here rather than in the run's process."""
         phase = self._scopes[scope][1]
+        if r is None:
+            ref = self._references[scope]
+            r = reference(t, ref["offset"], ref["sin"], ref["cos"])
         idx = [rr.TimeColumn("sim_time", duration=phase + np.asarray(t, dtype=np.float64))]
         series = [("y", idx, y), ("r", idx, r), ("u", idx, u), ("e", idx, y - r)]
         if left is not None and len(left[0]):

@@ -309,6 +309,35 @@ def test_hand_built_tensors_equal_the_sdk_converter():
     assert all(a.as_arrow_array().equals(b.as_arrow_array()) for a, b in zip(style, sdk))
 
 
+def test_reference_error_and_left_limits_round_trip(tmp_path):
+    """signals/r is r(t) of the run's configuration bit for bit (the writer computes it from the recording's
+    head), e = y − r; signals/u_left holds u's left limits where they differ from u at a logged point
+    (every knot of a ZOH DAC whose value changes) and at the knot where a delayed θ̂[k] took over."""
+    from cosim.assemble import reference_function
+    cfg, rec, result, rb = record(tmp_path, **{"dac.kind": "zoh", "channel.rate_bps": 20000})
+    path = rb["path"]
+    T, L, idx = cfg["sim.period"], cfg["sim.steps_per_period"], rec.signal_idx
+    t = np.concatenate([k * T + idx * (T / L) for k in range(result.periods)])
+    got = {s: np.array([v[1][0] for v in column(path, f"signals/{s}", "Scalars:scalars")]) for s in "yre"}
+    # (rows come sorted by time, and the end of period k shares its time with the start of k + 1: compare sorted)
+    assert np.array_equal(np.sort(got["r"]), np.sort(reference_function(cfg)(t)))
+    np.testing.assert_array_equal(got["e"], got["y"] - got["r"])
+    times, values = [], []
+    for k, tr in enumerate(result.traces):
+        jumps = set(idx[tr.u_left[idx] != tr.u[idx]])
+        d = result.timing[k].actuation_delay_s
+        if d is not None and d > 0:
+            jumps.add(min(int(round(d / (T / L))), L))
+        for j in sorted(jumps):
+            times.append(round((k * T + j * (T / L)) * 1e9))
+            values.append(tr.u_left[j])
+    left = column(path, "signals/u_left", "Scalars:scalars")
+    switches = sum(1 for tm in result.timing if tm[3])
+    assert switches > 0 and len(left) > result.periods        # both kinds of jump are there
+    assert [r[0] for r in left] == sorted(times)
+    np.testing.assert_array_equal([r[1][0] for r in left], [v for _, v in sorted(zip(times, values))])
+
+
 def test_writer_keeps_pandas_and_pyarrow_compute_out(tmp_path):
     """The writer process never loads pandas or pyarrow.compute (≈ 0.2 s on a recording's critical path;
     ``cosim.record.writer``), and its file is complete."""
