@@ -80,8 +80,23 @@ def _end_spares() -> None:
 atexit.register(_end_spares)
 
 
+def _frame(item: Any) -> tuple[list, int]:
+    """One message as the pipe carries it, and its size in bytes: the sizes of its out-of-band buffers
+    (pickled), the buffers' memory as it is (the arrays', not copied), then the pickle (protocol 5) that
+    refers to them; ``_read_pipe`` reads it back."""
+    buffers: list[pickle.PickleBuffer] = []
+    data = pickle.dumps(item, protocol=5, buffer_callback=buffers.append)
+    raw = [b.raw() for b in buffers]
+    frame = [pickle.dumps([r.nbytes for r in raw], protocol=5), *raw, data]
+    return frame, sum(len(part) for part in frame)
+
+
 class ProcessSink:
-    """``RerunSink``'s interface, executed in a writer process (see the module docstring)."""
+    """``RerunSink``'s interface, executed in a writer process (see the module docstring).
+
+    A call's arrays are not copied: each message is pickled with protocol 5, the arrays' memory out of
+    band, and the pipe's thread writes that memory into the pipe as it is (``_frame``).  So a caller leaves
+    the arrays it hands over unchanged (``Recorder`` hands over new ones every batch)."""
 
     def __init__(self, path: str | Path, head: dict[str, Any], recording_id: str, strict: bool = False,
                  application_id: str = "cosim-ncs") -> None:
@@ -101,27 +116,30 @@ class ProcessSink:
     def _put(self, item: Any) -> None:
         if self._broken is not None:
             return
-        data = pickle.dumps(item, protocol=pickle.HIGHEST_PROTOCOL)
+        frame, size = _frame(item)
         with self._room:
             self._room.wait_for(lambda: self._queued <= _QUEUE_BYTES or self._broken is not None)
-            self._queued += len(data)
-        self._queue.put(data)
+            self._queued += size
+        self._queue.put((frame, size))
 
     def _pump(self) -> None:
         pipe = self.proc.stdin
         while True:
-            data = self._queue.get()
-            if data is None:
+            item = self._queue.get()
+            if item is None:
                 break
+            frame, size = item
             if self._broken is None:
                 try:
-                    pipe.write(data)
+                    for part in frame:
+                        pipe.write(part)
                     if self._queue.empty():          # nothing behind it: into the pipe now, not the buffer
                         pipe.flush()
                 except (BrokenPipeError, OSError) as err:
                     self._broken = f"the writer process stopped reading ({err})"
+            del frame, item                          # the arrays are the caller's again
             with self._room:
-                self._queued -= len(data)
+                self._queued -= size
                 self._room.notify_all()
         try:
             pipe.close()
@@ -182,13 +200,23 @@ class ProcessSink:
 
 def _read_pipe(stream, inbox: queue.Queue) -> None:
     """Unpickle the messages as they come (from the start, while rerun is still importing), so what the
-    run sent is out of its process at once: a run killed right after sending loses nothing."""
+    run sent is out of its process at once: a run killed right after sending loses nothing.  A message is
+    the frame ``ProcessSink._put`` writes; the pipe ending between two frames is its end, within one a
+    torn message (the run died mid-write)."""
     while True:
         try:
-            inbox.put(pickle.load(stream))
+            sizes = pickle.load(stream)
         except EOFError:
             break
-        except Exception as err:                 # a torn message: the run died mid-write
+        except Exception as err:
+            inbox.put(err)
+            break
+        try:
+            buffers = [stream.read(n) for n in sizes]
+            if any(len(b) < n for b, n in zip(buffers, sizes)):
+                raise EOFError("the pipe ended inside a message's buffers")
+            inbox.put(pickle.load(stream, buffers=buffers))
+        except Exception as err:
             inbox.put(err)
             break
     inbox.put(None)

@@ -348,3 +348,32 @@ def test_writer_keeps_pandas_and_pyarrow_compute_out(tmp_path):
     assert status["kept_out"] == {"pandas": True, "pyarrow.compute": True}
     rb = read_back(tmp_path / "lean.rrd")
     assert rb["footer"] and rb["entities"]["coefficients/theta"]["rows"] == 12
+
+
+def test_pipe_frames_round_trip_and_a_torn_one_is_reported():
+    """The writer's pipe carries each call as a frame whose arrays travel out of band: read back whole,
+    and a frame cut inside its arrays (the run killed mid-write) is reported, what came before kept."""
+    import io
+    import queue
+    from cosim.record.writer import _frame, _read_pipe
+    calls = [("signals", (np.arange(5.0), np.ones(5), None, np.zeros(5)), {"left": None}),
+             ("text", ("run/log", 0, "hello", "INFO"), {}),
+             ("bars", ("coefficients/theta", np.arange(3), np.eye(3)[:, ::-1]), {})]   # not C-contiguous
+    stream = b"".join(bytes(part) for call in calls for part in _frame(call)[0])
+    first = _frame(calls[0])[0]
+    inside_arrays = len(bytes(first[0])) + 20                 # the first frame cut inside its first array
+    assert len(first) == 5 and len(bytes(first[1])) == 40
+    for data, whole in ((stream, True), (stream[:-60], False), (stream[:inside_arrays], False)):
+        inbox: queue.Queue = queue.Queue()
+        _read_pipe(io.BytesIO(data), inbox)
+        got = []
+        while (msg := inbox.get()) is not None:
+            got.append(msg)
+        if whole:
+            assert [m[0] for m in got] == ["signals", "text", "bars"]
+            np.testing.assert_array_equal(got[0][1][0], np.arange(5.0))
+            np.testing.assert_array_equal(got[2][1][2], np.eye(3)[:, ::-1])
+        elif len(data) > inside_arrays:
+            assert [m[0] for m in got[:-1]] == ["signals", "text"] and isinstance(got[-1], Exception)
+        else:
+            assert len(got) == 1 and isinstance(got[0], EOFError)
