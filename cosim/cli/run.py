@@ -31,7 +31,7 @@ def cmd_run(args) -> int:
     from ..assemble import make_channel
     from ..loop import prepare, run
     from ..plant.errors import FmuError, UnfitModelError
-    from ..record.files import write_run
+    from ..record.files import write_periods, write_summary
     from ..record.writer import RecordingError
     cfg = config_from_args(args)
     if not args.no_rerun:
@@ -68,16 +68,16 @@ def cmd_run(args) -> int:
         result = run(cfg, channel=channel, progress=progress.update_to if progress else None,
                      on_period=recorder.period if recorder else None, setup=setup, keep="scalars",
                      verdict_progress=open_loop)
-        if recorder:
-            recorder.finish(result, channel)
-    except RecordingError as err:      # the run completed; only its recording could not be written
-        recording_failed = err
-    finally:
+        if recorder:                   # hand it all over: the writer closes run.rrd while this process goes on
+            recorder.finish(result, channel, wait=False)
+    except BaseException:              # the run stopped: the file keeps what was recorded, closed now
         if recorder:
             try:
                 recorder.close()
-            except RecordingError as err:
-                recording_failed = err
+            except RecordingError:
+                pass
+        raise
+    finally:
         for bar in (progress, open_loop):
             if bar:
                 bar.close()
@@ -111,12 +111,18 @@ def cmd_run(args) -> int:
         known = f", G error vs (A, b, c, d) {ident['G_error']:.2g}" if ident.get("G_error") is not None else ""
         print(f"  identified model    G, H probed from the FMU ({ident['probes']} probe periods): superposition "
               f"residual {ident['superposition']:.2g}, scaling residual {ident['scaling']:.2g}{known}")
+    periods_csv = write_periods(result, out)
+    if recorder:
+        try:
+            recorder.close()           # run.rrd complete (the summary below says what it cost)
+        except RecordingError as err:  # the run completed; only its recording could not be written
+            recording_failed = err
     if recorder and not recording_failed:
         result.extra["recording"] = {"path": str(out / "run.rrd"), "bytes": (out / "run.rrd").stat().st_size,
                                      "signal_points_per_period": len(recorder.signal_idx),
                                      "run_process_s": recorder.overhead_s,
                                      "writer": recorder.sink.status()}
-    paths = write_run(result, out)
+    paths = {"summary": write_summary(result, out), "periods": periods_csv}
     if recording_failed:
         print(f"  warning: {recording_failed}", file=sys.stderr)
     elif recorder:

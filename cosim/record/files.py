@@ -46,16 +46,28 @@ def period_rows(result: Result) -> Iterator[list]:
 
 def write_run(result: Result, out_dir: Path) -> dict[str, Path]:
     """Write summary.json and periods.csv into ``out_dir`` (created); returns the paths."""
+    return {"summary": write_summary(result, out_dir), "periods": write_periods(result, out_dir)}
+
+
+def write_summary(result: Result, out_dir: Path) -> Path:
+    """``out_dir/summary.json`` (the directory created)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = result.summary()
     summary.pop("period_columns", None)
-    paths = {"summary": out_dir / "summary.json", "periods": out_dir / "periods.csv"}
-    atomic_write(paths["summary"], json.dumps(summary, indent=2, default=_jsonable) + "\n")
-    with replacing(paths["periods"]) as tmp, tmp.open("w", newline="") as f:
+    path = out_dir / "summary.json"
+    atomic_write(path, json.dumps(summary, indent=2, default=_jsonable) + "\n")
+    return path
+
+
+def write_periods(result: Result, out_dir: Path) -> Path:
+    """``out_dir/periods.csv`` (the directory created)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "periods.csv"
+    with replacing(path) as tmp, tmp.open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(period_columns(result))
         writer.writerows(period_rows(result))
-    return paths
+    return path
 
 
 def _jsonable(v):

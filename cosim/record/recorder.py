@@ -322,8 +322,11 @@ class Recorder:
                 self._event(result, k, f"period k={k}: θ[{k}] not applied ({st}); dropout policy played", "WARN")
 
     # -- the end
-    def finish(self, result: Any, channel: Any = None) -> None:
-        """Summary, verdict and the remaining link events; flushes and closes the file."""
+    def finish(self, result: Any, channel: Any = None, wait: bool = True) -> None:
+        """Summary, verdict and the remaining link events; flushes and closes the file.  ``wait=False``
+        hands all of it over and ends a writer process's pipe without waiting for the file to be closed:
+        the caller writes its own files meanwhile, then calls :meth:`close`, which waits (and raises
+        ``RecordingError`` if the writer failed)."""
         if self._finished:
             return
         t0 = time.perf_counter()
@@ -343,7 +346,10 @@ class Recorder:
             self._finished = True
         finally:
             self.overhead_s += time.perf_counter() - t0
-            self.close()
+            if wait:
+                self.close()
+            elif hasattr(self.sink, "end"):
+                self.sink.end()
 
     def _summary_markdown(self, result: Any) -> str:
         s = {k: v for k, v in result.summary().items() if k not in ("config", "period_columns", "report_lines")}

@@ -109,7 +109,7 @@ class ProcessSink:
         self._thread = threading.Thread(target=self._pump, name="recording-pipe", daemon=True)
         self._thread.start()
         self._status: dict[str, Any] = {}
-        self._closed = False
+        self._closed = self._ended = False
         self._put((_START, str(self.path), head, recording_id, bool(strict), application_id))
 
     # -- the pipe
@@ -168,12 +168,19 @@ class ProcessSink:
             return self._room.wait_for(lambda: self._queued == 0 or self._broken is not None, timeout_s) \
                 and self._broken is None
 
+    def end(self) -> None:
+        """End the pipe after what was sent: the writer then closes the file on its own.  Returns at once;
+        ``close`` waits for it."""
+        if not self._ended:
+            self._ended = True
+            self._queue.put(None)
+
     def close(self, timeout_s: float = 120.0) -> None:
         """End the pipe, wait for the writer to close the file; raises ``RecordingError`` if it failed."""
         if self._closed:
             return
         self._closed = True
-        self._queue.put(None)
+        self.end()
         self._thread.join()
         try:
             self.proc.wait(timeout=timeout_s)

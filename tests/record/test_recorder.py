@@ -377,3 +377,18 @@ def test_pipe_frames_round_trip_and_a_torn_one_is_reported():
             assert [m[0] for m in got[:-1]] == ["signals", "text"] and isinstance(got[-1], Exception)
         else:
             assert len(got) == 1 and isinstance(got[0], EOFError)
+
+
+def test_finish_without_waiting_then_close(tmp_path):
+    """``finish(wait=False)`` hands everything over and returns; ``close`` then waits for the complete file
+    (``cosim run`` writes periods.csv in between)."""
+    cfg = resolve("paper", overrides={"plant.model": "exact", "sim.periods": 12})
+    rec = Recorder(tmp_path / "later.rrd", cfg)
+    res = run(cfg, on_period=rec.period)
+    rec.finish(res, wait=False)
+    assert rec.sink.status() == {}                    # the writer has not reported yet
+    rec.close()
+    assert rec.bulk_bars
+    rb = read_back(tmp_path / "later.rrd")
+    assert rb["footer"] and "verdict: **ok**" in rb["texts"]["run/summary"]
+    assert rb["entities"]["coefficients/theta"]["rows"] == 12
