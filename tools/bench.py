@@ -473,17 +473,22 @@ def bench_open_loop(rounds: int, periods: int = 2000):
           f"+{(n / o - 1) * 100:.1f} %; median of {rounds} interleaved rounds")
 
 
-def bench_recording(rounds: int, long_periods: int):
+def bench_recording(rounds: int, long_periods: int = 2000, rss_periods: int | None = 10_000):
     """The CLI run with its rerun recording against the same run with --no-rerun, whole processes,
-    interleaved A B A B …, at the paper's 101 periods and at ``long_periods``; the run process's peak
-    RSS (and the writer's) at both lengths.  Targets: recording ≤ 15 % of the run at both lengths;
-    peak RSS at ``long_periods`` within 20 % of the 101-period run's."""
+    interleaved A B A B …, at the paper's 101 periods and at ``long_periods`` (``rounds`` each), and one round
+    of each at ``rss_periods`` for the peak RSS of the run process (and the writer's) against the 101-period
+    run's.  Targets (issue 30): recording ≤ 30 % of the run at 101 periods and ≤ 15 % at 2000, with a free
+    core; peak RSS at ``rss_periods`` within 20 % of the 101-period run's."""
+    import os
     import tempfile
+    target = {101: 30}
     with tempfile.TemporaryDirectory() as tmp:
         _cli_run(101, f"{tmp}/warm", True)                 # build caches, page cache
         rss = {}
-        for periods, n in ((101, rounds), (long_periods, max(2, rounds // 2))):
+        lengths = [(101, rounds), (long_periods, rounds)] + ([(rss_periods, 1)] if rss_periods else [])
+        for periods, n in lengths:
             on, off = [], []
+            load = os.getloadavg()[0]
             for i in range(n):
                 w, r, s = _cli_run(periods, f"{tmp}/on", True)
                 on.append(w)
@@ -492,12 +497,16 @@ def bench_recording(rounds: int, long_periods: int):
                 off.append(w0)
             a, b = float(np.median(on)), float(np.median(off))
             rss[periods] = (r, r0, rec["writer"].get("max_rss_kb"))
+            kept = ", ".join(m for m, out in rec["writer"].get("kept_out", {}).items() if not out)
             print(f"cosim run, {periods:5d} periods  {a:7.2f} s with run.rrd, {b:7.2f} s without → recording "
-                  f"costs {100 * (a - b) / b:5.1f} % (target ≤ 15 %); {rec['bytes'] / periods / 1e3:.1f} KB per "
-                  f"period ({rec['signal_points_per_period']} signal points); writer process {rec['writer']['cpu_s']:.2f}"
-                  f" s CPU on the other core; median of {n} interleaved rounds")
-        (r1, r01, w1), (r2, r02, w2) = rss[101], rss[long_periods]
-        print(f"peak RSS of the run process  {r1 / 1024:.0f} MB at 101 periods → {r2 / 1024:.0f} MB at {long_periods} "
+                  f"costs {100 * (a - b) / b:5.1f} % (target ≤ {target.get(periods, 15)} %); "
+                  f"{rec['bytes'] / periods / 1e3:.1f} KB per period ({rec['signal_points_per_period']} signal "
+                  f"points); run process {rec['run_process_s']:.2f} s in the recorder, writer process "
+                  f"{rec['writer']['cpu_s']:.2f} s CPU on the other core{f' (loaded {kept})' if kept else ''}; "
+                  f"median of {n} interleaved round{'s' if n > 1 else ''}, load average {load:.1f} before")
+        long = rss_periods or long_periods
+        (r1, r01, w1), (r2, r02, w2) = rss[101], rss[long]
+        print(f"peak RSS of the run process  {r1 / 1024:.0f} MB at 101 periods → {r2 / 1024:.0f} MB at {long} "
               f"({100 * (r2 - r1) / r1:+.0f} %; without recording {r01 / 1024:.0f} → {r02 / 1024:.0f} MB, "
               f"{100 * (r02 - r01) / r01:+.0f} %; target within 20 %); writer process {w1 / 1024:.0f} → {w2 / 1024:.0f} MB "
               f"({100 * (w2 - w1) / w1:+.0f} %)")
@@ -723,7 +732,7 @@ def main():
     bench_codec(50 if args.quick else 500)
     bench_receive(50 if args.quick else 500)
     bench_open_loop(2 if args.quick else 5, 200 if args.quick else 2000)
-    bench_recording(2 if args.quick else 5, 1000 if args.quick else 10_000)
+    bench_recording(2 if args.quick else 5, 2000, 1000 if args.quick else 10_000)
     bench_sweep(20 if args.quick else 60, 2 if args.quick else 3)
     bench_reproduce(1 if args.quick else 3, quick=args.quick)
     bench_certificate(2 if args.quick else 5)
