@@ -133,12 +133,9 @@ class Recorder:
         self._finished = False
         self._buf: dict[str, list[tuple[int, float]]] = {}
         self._metrics: list[tuple] = []                       # (k, ‖θ‖₀, groups, ‖e‖², µs, d_k) per period
-        self._sig_k: list[int] = []                          # the buffered periods, and their logged y and u
-        self._sig_y: np.ndarray | None = None                # as rows, filled in place (``_signal_row``)
-        self._sig_u: np.ndarray | None = None
+        self._rows_k: list[int] = []                         # the buffered periods, and per period a row of
+        self._rows: dict[str, np.ndarray] = {}               # the logged y and u, and the bars (``_row``)
         self._left: list[tuple[np.ndarray, np.ndarray]] = []  # (times, u's left limits) where they differ from u
-        self._bars_k: list[int] = []
-        self._bars_rows: dict[str, list[np.ndarray]] = {"theta": [], "theta_hat": []}
         self._y0: list[float] = []        # y(kT) per period: where a link event's marker sits
         self._buffered_periods = 0
         self._last_k = -1
@@ -168,21 +165,17 @@ class Recorder:
         self._buf.setdefault(path, []).append((int(k), float(value)))
 
     def _send_buffer(self) -> None:
-        if self._sig_k:
-            n = len(self._sig_k)
-            ks = np.array(self._sig_k, dtype=np.int64)
+        if self._rows_k:
+            n, rows = len(self._rows_k), self._rows
+            ks = np.array(self._rows_k, dtype=np.int64)
             t = (ks[:, None] * self.T + self._t_offsets).ravel()
             left = (np.concatenate([p[0] for p in self._left]), np.concatenate([p[1] for p in self._left])) \
                 if self._left else None
             # r = None: the sink computes r(t); the rows go as they are, and the next batch gets new ones
-            self.sink.signals(t, self._sig_y[:n].ravel(), None, self._sig_u[:n].ravel(), left=left)
-            self._sig_k, self._sig_y, self._sig_u, self._left = [], None, None, []
-        if self._bars_k:
-            ks = np.array(self._bars_k, dtype=np.int64)
-            for name, rows in self._bars_rows.items():
-                self.sink.bars(f"coefficients/{name}", ks, np.vstack(rows))
-            self._bars_k = []
-            self._bars_rows = {"theta": [], "theta_hat": []}
+            self.sink.signals(t, rows["y"][:n].ravel(), None, rows["u"][:n].ravel(), left=left)
+            for name in ("theta", "theta_hat"):
+                self.sink.bars(f"coefficients/{name}", ks, rows[name][:n])
+            self._rows_k, self._rows, self._left = [], {}, []
         if self._metrics:                 # the per-period metrics, one column each (NaN: not in that period)
             m = np.array(self._metrics, dtype=np.float64)
             ks = m[:, 0].astype(np.int64)
@@ -215,10 +208,13 @@ class Recorder:
             self.channel = channel
         theta, theta_hat, trace = result.vectors(k)
         delay = result.timing[k].actuation_delay_s if k < len(result.timing) else None
-        i = self._signal_row(k)
-        self._sig_y[i] = trace.y[self._pick]
-        u = self._sig_u[i]
+        i = self._row(k, len(theta))
+        rows = self._rows
+        rows["y"][i] = trace.y[self._pick]
+        u = rows["u"][i]
         u[:] = trace.u[self._pick]
+        self._bar_row(theta, rows["theta"][i])
+        self._bar_row(theta_hat, rows["theta_hat"][i])
         u_left = np.asarray(trace.u if trace.u_left is None else trace.u_left, dtype=float)
         jumps = self.signal_idx[u_left[self._pick] != u]
         if delay is not None and delay > 0:          # the switch knot, sampled or not
@@ -228,9 +224,6 @@ class Recorder:
         while len(self._y0) <= k:
             self._y0.append(0.0)
         self._y0[k] = float(trace.y[0])
-        self._bars_k.append(k)
-        self._bars_rows["theta"].append(self._bars(theta))
-        self._bars_rows["theta_hat"].append(self._bars(theta_hat))
         us = result.controller_us[k] if k < len(result.controller_us) else math.nan
         self._metrics.append((k, result.nonzeros[k], result.groups[k], result.error_sq[k], us,
                               math.nan if delay is None else delay))
@@ -246,23 +239,28 @@ class Recorder:
             self._send_buffer()
         self.overhead_s += time.perf_counter() - t0
 
-    def _signal_row(self, k: int) -> int:
-        """The row of the batch's signal buffers that period k fills (they start at ``flush_every`` rows, at
-        most 64, and double when full)."""
-        i = len(self._sig_k)
-        if self._sig_y is None or i == len(self._sig_y):
-            rows = min(self.flush_every, 64) if self._sig_y is None else 2 * len(self._sig_y)
-            grown = [np.empty((rows, len(self.signal_idx))) for _ in range(2)]
-            if self._sig_y is not None:
-                grown[0][:i], grown[1][:i] = self._sig_y, self._sig_u
-            self._sig_y, self._sig_u = grown
-        self._sig_k.append(k)
+    def _row(self, k: int, n_coeffs: int) -> int:
+        """The row of the batch's buffers that period k fills: y and u at the logged points, θ and θ̂ as
+        bars (they start at ``flush_every`` rows, at most 64, and double when full)."""
+        i, rows = len(self._rows_k), self._rows
+        if not rows or i == len(rows["y"]):
+            n = min(self.flush_every, 64) if not rows else 2 * i
+            width = {"y": len(self.signal_idx), "u": len(self.signal_idx), "theta": n_coeffs, "theta_hat": n_coeffs}
+            grown = {name: np.empty((n, w)) for name, w in width.items()}
+            for name, old in rows.items():
+                grown[name][:i] = old
+            self._rows = grown
+        self._rows_k.append(k)
         return i
 
-    def _bars(self, theta: np.ndarray) -> np.ndarray:
+    def _bar_row(self, theta: np.ndarray, row: np.ndarray) -> None:
+        """θ as its bar chart into ``row``: |θ_m| on the complex basis (or for complex values), else the real
+        coefficients."""
         theta = np.asarray(theta)
-        return np.abs(theta).astype(np.float64) if np.iscomplexobj(theta) or self.kind == "complex" \
-            else theta.astype(np.float64)
+        if np.iscomplexobj(theta) or self.kind == "complex":
+            np.abs(theta, out=row)
+        else:
+            row[:] = theta
 
     # -- link accounting and events
     def _link(self, result: Any, upto: int, final: bool = False) -> None:
