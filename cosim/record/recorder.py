@@ -52,9 +52,12 @@ Content (entity paths; timelines ``sim_time`` = simulated seconds, ``period`` = 
 
 Cost: every batch is one ``send_columns`` per entity (signals, per-period scalars, and the bar charts,
 whose TensorData column is built by hand because the SDK's ``BarChart`` converter refuses batches;
-per-period ``rr.log`` is the fallback).  Only link events and the run log use ``rr.log``.
-``flush_every=1`` gives one call per entity per period, at several times the cost.  ``overhead_s`` is
-the time the run's process spent in the recorder.
+per-period ``rr.log`` is the fallback).  Only link events and the run log use ``rr.log``; the styles
+(colours, names, markers, the bars' abscissa) are logged once, static, when the file is opened.
+``flush_every=1`` gives one call per entity per period, at several times the cost.  In the run's process a
+period costs a copy of its logged y and u into the batch's rows and a comparison for u's jumps (≈ 10 µs on
+the paper run); r = r(t) and e = y − r are computed by the sink, in the writer's process, from the
+recording's head.  ``overhead_s`` is the time the run's process spent in the recorder.
 """
 from __future__ import annotations
 
@@ -112,9 +115,11 @@ class Recorder:
         self.kind = cfg["basis.kind"]
         self.signal_idx = signal_indices(self.L, int(cfg["record.points_per_period"]))
         self._t_offsets = self.signal_idx * (self.T / self.L)
+        stride = int(self.signal_idx[1] - self.signal_idx[0]) if len(self.signal_idx) > 1 else 1
+        #: the logged points as a slice where they are one (every s-th and i = L: L divisible by s), else indices
+        self._pick = slice(0, self.L + 1, stride) \
+            if np.array_equal(self.signal_idx, np.arange(0, self.L + 1, stride)) else self.signal_idx
         self.recording_id = recording_id or uuid.uuid4().hex
-        from ..assemble import reference_function
-        self.reference = reference_function(cfg)
         head = recording_head(cfg, self.recording_id)
         if sink is not None:
             self.sink = sink
@@ -128,9 +133,9 @@ class Recorder:
         self._finished = False
         self._buf: dict[str, list[tuple[int, float]]] = {}
         self._metrics: list[tuple] = []                       # (k, ‖θ‖₀, groups, ‖e‖², µs, d_k) per period
-        self._sig: list[tuple[np.ndarray, ...]] = []          # (t, y, u, t_left, u_left) per buffered period
-        self._bars_k: list[int] = []
-        self._bars_rows: dict[str, list[np.ndarray]] = {"theta": [], "theta_hat": []}
+        self._rows_k: list[int] = []                         # the buffered periods, and per period a row of
+        self._rows: dict[str, np.ndarray] = {}               # the logged y and u, and the bars (``_row``)
+        self._left: list[tuple[np.ndarray, np.ndarray]] = []  # (times, u's left limits) where they differ from u
         self._y0: list[float] = []        # y(kT) per period: where a link event's marker sits
         self._buffered_periods = 0
         self._last_k = -1
@@ -160,16 +165,17 @@ class Recorder:
         self._buf.setdefault(path, []).append((int(k), float(value)))
 
     def _send_buffer(self) -> None:
-        if self._sig:
-            t, y, u, tl, ul = (np.concatenate([p[j] for p in self._sig]) for j in range(5))
-            self.sink.signals(t, y, self.reference(t), u, left=(tl, ul))
-            self._sig = []
-        if self._bars_k:
-            ks = np.array(self._bars_k, dtype=np.int64)
-            for name, rows in self._bars_rows.items():
-                self.sink.bars(f"coefficients/{name}", ks, np.vstack(rows))
-            self._bars_k = []
-            self._bars_rows = {"theta": [], "theta_hat": []}
+        if self._rows_k:
+            n, rows = len(self._rows_k), self._rows
+            ks = np.array(self._rows_k, dtype=np.int64)
+            t = (ks[:, None] * self.T + self._t_offsets).ravel()
+            left = (np.concatenate([p[0] for p in self._left]), np.concatenate([p[1] for p in self._left])) \
+                if self._left else None
+            # r = None: the sink computes r(t); the rows go as they are, and the next batch gets new ones
+            self.sink.signals(t, rows["y"][:n].ravel(), None, rows["u"][:n].ravel(), left=left)
+            for name in ("theta", "theta_hat"):
+                self.sink.bars(f"coefficients/{name}", ks, rows[name][:n])
+            self._rows_k, self._rows, self._left = [], {}, []
         if self._metrics:                 # the per-period metrics, one column each (NaN: not in that period)
             m = np.array(self._metrics, dtype=np.float64)
             ks = m[:, 0].astype(np.int64)
@@ -201,21 +207,23 @@ class Recorder:
         if channel is not None:
             self.channel = channel
         theta, theta_hat, trace = result.vectors(k)
-        y = np.asarray(trace.y, dtype=float)
-        u = np.asarray(trace.u, dtype=float)
-        u_left = u if trace.u_left is None else np.asarray(trace.u_left, dtype=float)
         delay = result.timing[k].actuation_delay_s if k < len(result.timing) else None
-        jumps = self.signal_idx[u_left[self.signal_idx] != u[self.signal_idx]]
+        i = self._row(k, len(theta))
+        rows = self._rows
+        rows["y"][i] = trace.y[self._pick]
+        u = rows["u"][i]
+        u[:] = trace.u[self._pick]
+        self._bar_row(theta, rows["theta"][i])
+        self._bar_row(theta_hat, rows["theta_hat"][i])
+        u_left = np.asarray(trace.u if trace.u_left is None else trace.u_left, dtype=float)
+        jumps = self.signal_idx[u_left[self._pick] != u]
         if delay is not None and delay > 0:          # the switch knot, sampled or not
             jumps = np.union1d(jumps, [min(int(round(delay / (self.T / self.L))), self.L)])
-        self._sig.append((k * self.T + self._t_offsets, y[self.signal_idx], u[self.signal_idx],
-                          k * self.T + jumps * (self.T / self.L), u_left[jumps]))
+        if len(jumps):
+            self._left.append((k * self.T + jumps * (self.T / self.L), u_left[jumps]))
         while len(self._y0) <= k:
             self._y0.append(0.0)
-        self._y0[k] = float(y[0])
-        self._bars_k.append(k)
-        self._bars_rows["theta"].append(self._bars(theta))
-        self._bars_rows["theta_hat"].append(self._bars(theta_hat))
+        self._y0[k] = float(trace.y[0])
         us = result.controller_us[k] if k < len(result.controller_us) else math.nan
         self._metrics.append((k, result.nonzeros[k], result.groups[k], result.error_sq[k], us,
                               math.nan if delay is None else delay))
@@ -231,10 +239,28 @@ class Recorder:
             self._send_buffer()
         self.overhead_s += time.perf_counter() - t0
 
-    def _bars(self, theta: np.ndarray) -> np.ndarray:
+    def _row(self, k: int, n_coeffs: int) -> int:
+        """The row of the batch's buffers that period k fills: y and u at the logged points, θ and θ̂ as
+        bars (they start at ``flush_every`` rows, at most 64, and double when full)."""
+        i, rows = len(self._rows_k), self._rows
+        if not rows or i == len(rows["y"]):
+            n = min(self.flush_every, 64) if not rows else 2 * i
+            width = {"y": len(self.signal_idx), "u": len(self.signal_idx), "theta": n_coeffs, "theta_hat": n_coeffs}
+            grown = {name: np.empty((n, w)) for name, w in width.items()}
+            for name, old in rows.items():
+                grown[name][:i] = old
+            self._rows = grown
+        self._rows_k.append(k)
+        return i
+
+    def _bar_row(self, theta: np.ndarray, row: np.ndarray) -> None:
+        """θ as its bar chart into ``row``: |θ_m| on the complex basis (or for complex values), else the real
+        coefficients."""
         theta = np.asarray(theta)
-        return np.abs(theta).astype(np.float64) if np.iscomplexobj(theta) or self.kind == "complex" \
-            else theta.astype(np.float64)
+        if np.iscomplexobj(theta) or self.kind == "complex":
+            np.abs(theta, out=row)
+        else:
+            row[:] = theta
 
     # -- link accounting and events
     def _link(self, result: Any, upto: int, final: bool = False) -> None:
@@ -294,8 +320,11 @@ class Recorder:
                 self._event(result, k, f"period k={k}: θ[{k}] not applied ({st}); dropout policy played", "WARN")
 
     # -- the end
-    def finish(self, result: Any, channel: Any = None) -> None:
-        """Summary, verdict and the remaining link events; flushes and closes the file."""
+    def finish(self, result: Any, channel: Any = None, wait: bool = True) -> None:
+        """Summary, verdict and the remaining link events; flushes and closes the file.  ``wait=False``
+        hands all of it over and ends a writer process's pipe without waiting for the file to be closed:
+        the caller writes its own files meanwhile, then calls :meth:`close`, which waits (and raises
+        ``RecordingError`` if the writer failed)."""
         if self._finished:
             return
         t0 = time.perf_counter()
@@ -315,7 +344,10 @@ class Recorder:
             self._finished = True
         finally:
             self.overhead_s += time.perf_counter() - t0
-            self.close()
+            if wait:
+                self.close()
+            elif hasattr(self.sink, "end"):
+                self.sink.end()
 
     def _summary_markdown(self, result: Any) -> str:
         s = {k: v for k, v in result.summary().items() if k not in ("config", "period_columns", "report_lines")}

@@ -1,9 +1,17 @@
 """A recording written by a process of its own: ``ProcessSink`` has ``RerunSink``'s methods and ships each
 call, pickled, down a pipe to ``python -m cosim.record.writer``, which imports rerun and applies them.
 
-Why a process: the run's loop is one thread, and importing rerun (≈ 0.3 s) and encoding the batches into
+Why a process: the run's loop is one thread, and importing rerun (≈ 0.4 s) and encoding the batches into
 arrow chunks cost about as much as the paper run itself; in a second process they overlap the loop on
 another core instead of adding to it.  The run side never imports rerun.
+
+What the run waits for: nothing while it runs, and at ``close`` only for the writer to apply what is still
+in the pipe and close the file.  So the writer keeps its own critical path short (``main``): pandas is
+kept out of it (``_NoPandas``: pyarrow imports pandas, ≈ 0.15–0.2 s with pyarrow.compute, the first time
+``pa.array`` sees a numpy array, only to ask whether it is a pandas object, and the sink never hands it
+one); the SDK's first-use costs are paid ahead (``warm_up``) only while no message waits; and once the file
+is closed and the status line printed the process ends at once (``os._exit``), without the interpreter's
+teardown of rerun, pyarrow and numpy (≈ 0.1–0.2 s that the run would wait for in ``close``).
 
 Robustness: the writer closes the file (footer included) when the pipe ends for any reason — the run
 finished, raised, or its process was killed — so the file holds every batch that was sent.  The pipe is
@@ -28,6 +36,8 @@ from typing import Any
 _QUEUE_BYTES = 32 << 20      # pickled batches waiting for the pipe (≈ 1600 paper periods) before the run waits
 _START = "cosim-ncs recording writer"
 _CALLS = frozenset({"signals", "scalars", "bars", "text", "point", "document", "medium", "flush"})
+#: modules the writer means never to load (``_NoPandas``, ``cosim.record.columns``); its status says which it kept out
+KEPT_OUT = ("pandas", "pyarrow.compute")
 
 
 class RecordingError(RuntimeError):
@@ -70,8 +80,23 @@ def _end_spares() -> None:
 atexit.register(_end_spares)
 
 
+def _frame(item: Any) -> tuple[list, int]:
+    """One message as the pipe carries it, and its size in bytes: the sizes of its out-of-band buffers
+    (pickled), the buffers' memory as it is (the arrays', not copied), then the pickle (protocol 5) that
+    refers to them; ``_read_pipe`` reads it back."""
+    buffers: list[pickle.PickleBuffer] = []
+    data = pickle.dumps(item, protocol=5, buffer_callback=buffers.append)
+    raw = [b.raw() for b in buffers]
+    frame = [pickle.dumps([r.nbytes for r in raw], protocol=5), *raw, data]
+    return frame, sum(len(part) for part in frame)
+
+
 class ProcessSink:
-    """``RerunSink``'s interface, executed in a writer process (see the module docstring)."""
+    """``RerunSink``'s interface, executed in a writer process (see the module docstring).
+
+    A call's arrays are not copied: each message is pickled with protocol 5, the arrays' memory out of
+    band, and the pipe's thread writes that memory into the pipe as it is (``_frame``).  So a caller leaves
+    the arrays it hands over unchanged (``Recorder`` hands over new ones every batch)."""
 
     def __init__(self, path: str | Path, head: dict[str, Any], recording_id: str, strict: bool = False,
                  application_id: str = "cosim-ncs") -> None:
@@ -84,34 +109,37 @@ class ProcessSink:
         self._thread = threading.Thread(target=self._pump, name="recording-pipe", daemon=True)
         self._thread.start()
         self._status: dict[str, Any] = {}
-        self._closed = False
+        self._closed = self._ended = False
         self._put((_START, str(self.path), head, recording_id, bool(strict), application_id))
 
     # -- the pipe
     def _put(self, item: Any) -> None:
         if self._broken is not None:
             return
-        data = pickle.dumps(item, protocol=pickle.HIGHEST_PROTOCOL)
+        frame, size = _frame(item)
         with self._room:
             self._room.wait_for(lambda: self._queued <= _QUEUE_BYTES or self._broken is not None)
-            self._queued += len(data)
-        self._queue.put(data)
+            self._queued += size
+        self._queue.put((frame, size))
 
     def _pump(self) -> None:
         pipe = self.proc.stdin
         while True:
-            data = self._queue.get()
-            if data is None:
+            item = self._queue.get()
+            if item is None:
                 break
+            frame, size = item
             if self._broken is None:
                 try:
-                    pipe.write(data)
+                    for part in frame:
+                        pipe.write(part)
                     if self._queue.empty():          # nothing behind it: into the pipe now, not the buffer
                         pipe.flush()
                 except (BrokenPipeError, OSError) as err:
                     self._broken = f"the writer process stopped reading ({err})"
+            del frame, item                          # the arrays are the caller's again
             with self._room:
-                self._queued -= len(data)
+                self._queued -= size
                 self._room.notify_all()
         try:
             pipe.close()
@@ -140,12 +168,19 @@ class ProcessSink:
             return self._room.wait_for(lambda: self._queued == 0 or self._broken is not None, timeout_s) \
                 and self._broken is None
 
+    def end(self) -> None:
+        """End the pipe after what was sent: the writer then closes the file on its own.  Returns at once;
+        ``close`` waits for it."""
+        if not self._ended:
+            self._ended = True
+            self._queue.put(None)
+
     def close(self, timeout_s: float = 120.0) -> None:
         """End the pipe, wait for the writer to close the file; raises ``RecordingError`` if it failed."""
         if self._closed:
             return
         self._closed = True
-        self._queue.put(None)
+        self.end()
         self._thread.join()
         try:
             self.proc.wait(timeout=timeout_s)
@@ -172,28 +207,55 @@ class ProcessSink:
 
 def _read_pipe(stream, inbox: queue.Queue) -> None:
     """Unpickle the messages as they come (from the start, while rerun is still importing), so what the
-    run sent is out of its process at once: a run killed right after sending loses nothing."""
+    run sent is out of its process at once: a run killed right after sending loses nothing.  A message is
+    the frame ``ProcessSink._put`` writes; the pipe ending between two frames is its end, within one a
+    torn message (the run died mid-write)."""
     while True:
         try:
-            inbox.put(pickle.load(stream))
+            sizes = pickle.load(stream)
         except EOFError:
             break
-        except Exception as err:                 # a torn message: the run died mid-write
+        except Exception as err:
+            inbox.put(err)
+            break
+        try:
+            buffers = [stream.read(n) for n in sizes]
+            if any(len(b) < n for b, n in zip(buffers, sizes)):
+                raise EOFError("the pipe ended inside a message's buffers")
+            inbox.put(pickle.load(stream, buffers=buffers))
+        except Exception as err:
             inbox.put(err)
             break
     inbox.put(None)
 
 
+class _NoPandas:
+    """A ``sys.meta_path`` finder that makes ``import pandas`` fail, for the writer process only.  pyarrow
+    imports pandas on the first ``pa.array`` of a numpy array (its ``_PandasAPIShim``, to ask whether the
+    array is a pandas object, taking ``ImportError`` as "no pandas"), and with pandas come pyarrow.compute
+    and dateutil: ≈ 0.15–0.2 s on the writer's critical path, for nothing, as rerun itself never imports
+    pandas and the sink hands it only numpy arrays, lists and arrow arrays."""
+
+    @staticmethod
+    def find_spec(name: str, path: Any = None, target: Any = None) -> None:
+        if name == "pandas" or name.startswith("pandas."):
+            raise ModuleNotFoundError(f"{name} is not loaded in the recording's writer process", name=name)
+        return None
+
+
 def main() -> int:
     """The writer process: build a ``RerunSink`` from the first message, apply every later one, close the
     file at the end of the pipe, print a JSON status line."""
+    if "pandas" not in sys.modules:
+        sys.meta_path.insert(0, _NoPandas)
     import numpy  # noqa: F401  (what the messages unpickle into: imported before the reader thread, as two
     #                           threads importing it at once deadlock on the module lock)
     inbox: queue.Queue = queue.Queue()
     threading.Thread(target=_read_pipe, args=(sys.stdin.buffer, inbox), daemon=True).start()
     sink, error, n = None, None, 0
     from .sink import RerunSink, warm_up    # rerun's import, before the start message: see ``prestart``
-    warm_up()
+    if inbox.empty():                       # the run has not started recording yet: pay first uses now
+        warm_up()
     try:
         head = inbox.get()
         if head is None:                    # a spare writer that was never used
@@ -222,10 +284,14 @@ def main() -> int:
     import resource
     use = resource.getrusage(resource.RUSAGE_SELF)
     status = {"calls": n, "cpu_s": use.ru_utime + use.ru_stime, "max_rss_kb": use.ru_maxrss,
+              "kept_out": {m: m not in sys.modules for m in KEPT_OUT},
               **(sink.status() if sink else {}), **({"error": error} if error else {})}
     print(json.dumps(status), flush=True)
     return 1 if error else 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)        # the file is closed and the status printed: skip the teardown (module docstring)

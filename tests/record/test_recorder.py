@@ -256,3 +256,139 @@ def test_writer_failure_is_reported_and_the_run_goes_on(tmp_path):
     assert res.verdict == "ok" and res.periods == 12
     with pytest.raises(RecordingError, match="is_a_dir.rrd"):
         rec.finish(res)
+
+
+def static_components(path, entity):
+    """Component name → value of the static rows of one entity."""
+    out = {}
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path.lstrip("/") == entity and chunk.is_static:
+            batch = chunk.to_record_batch()
+            out.update({n: batch.column(n).to_pylist()[-1] for n in batch.schema.names if ":" in n})
+    return out
+
+
+def sdk_components(archetype):
+    """Component name → value of an SDK archetype, as the file stores them."""
+    return {str(b.component_descriptor()): b.as_arrow_array().to_pylist() for b in archetype.as_component_batches()}
+
+
+def test_static_styles_are_the_sdk_archetypes(paper_run):
+    """The series' and bar charts' styles (colours, names, markers, the bars' abscissa) are logged once,
+    static, and hold what the SDK's own archetypes hold; the bar charts' are built by hand
+    (``cosim.record.columns.bar_chart_style``) and equal ``rr.BarChart``'s components other than values."""
+    from cosim.record.blueprint import COLORS
+    cfg, rec, result, rb = paper_run
+    path = rb["path"]
+    for s in ("y", "r", "u", "e"):
+        assert static_components(path, f"signals/{s}") == sdk_components(rr.SeriesLines(colors=COLORS[s], names=s))
+    assert static_components(path, "signals/u_left") == sdk_components(
+        rr.SeriesPoints(colors=COLORS["u"], names="u left limit (where the DAC jumps)", markers="circle",
+                        marker_sizes=3.0))
+    M = cfg["basis.harmonics"]
+    for name in ("theta", "theta_hat"):
+        want = sdk_components(rr.BarChart(np.zeros(2 * M + 1), abscissa=np.arange(-M, M + 1.0), color=COLORS[name]))
+        del want["BarChart:values"]
+        assert static_components(path, f"coefficients/{name}") == want, name
+        assert rb["entities"][f"coefficients/{name}"]["static_rows"] == 1
+
+
+def test_hand_built_tensors_equal_the_sdk_converter():
+    from cosim.record.blueprint import COLORS
+    from cosim.record.columns import bar_chart_style, tensor_array
+    rows = np.random.default_rng(1).normal(size=(4, 7))
+    array = tensor_array(rows)
+    array.validate(full=True)
+    for i, row in enumerate(rows):
+        sdk = next(b for b in rr.BarChart(row).as_component_batches() if str(b.component_descriptor()).endswith(":values"))
+        assert sdk.as_arrow_array().equals(array.slice(i, 1)), i
+    style = bar_chart_style(np.arange(7.0), COLORS["theta"])
+    sdk = [b for b in rr.BarChart(np.zeros(7), abscissa=np.arange(7.0), color=COLORS["theta"]).as_component_batches()
+           if not str(b.component_descriptor()).endswith(":values")]
+    assert [b.component_descriptor() for b in style] == [b.component_descriptor() for b in sdk]
+    assert all(a.as_arrow_array().equals(b.as_arrow_array()) for a, b in zip(style, sdk))
+
+
+def test_reference_error_and_left_limits_round_trip(tmp_path):
+    """signals/r is r(t) of the run's configuration bit for bit (the writer computes it from the recording's
+    head), e = y − r; signals/u_left holds u's left limits where they differ from u at a logged point
+    (every knot of a ZOH DAC whose value changes) and at the knot where a delayed θ̂[k] took over."""
+    from cosim.assemble import reference_function
+    cfg, rec, result, rb = record(tmp_path, **{"dac.kind": "zoh", "channel.rate_bps": 20000})
+    path = rb["path"]
+    T, L, idx = cfg["sim.period"], cfg["sim.steps_per_period"], rec.signal_idx
+    t = np.concatenate([k * T + idx * (T / L) for k in range(result.periods)])
+    got = {s: np.array([v[1][0] for v in column(path, f"signals/{s}", "Scalars:scalars")]) for s in "yre"}
+    # (rows come sorted by time, and the end of period k shares its time with the start of k + 1: compare sorted)
+    assert np.array_equal(np.sort(got["r"]), np.sort(reference_function(cfg)(t)))
+    np.testing.assert_array_equal(got["e"], got["y"] - got["r"])
+    times, values = [], []
+    for k, tr in enumerate(result.traces):
+        jumps = set(idx[tr.u_left[idx] != tr.u[idx]])
+        d = result.timing[k].actuation_delay_s
+        if d is not None and d > 0:
+            jumps.add(min(int(round(d / (T / L))), L))
+        for j in sorted(jumps):
+            times.append(round((k * T + j * (T / L)) * 1e9))
+            values.append(tr.u_left[j])
+    left = column(path, "signals/u_left", "Scalars:scalars")
+    switches = sum(1 for tm in result.timing if tm[3])
+    assert switches > 0 and len(left) > result.periods        # both kinds of jump are there
+    assert [r[0] for r in left] == sorted(times)
+    np.testing.assert_array_equal([r[1][0] for r in left], [v for _, v in sorted(zip(times, values))])
+
+
+def test_writer_keeps_pandas_and_pyarrow_compute_out(tmp_path):
+    """The writer process never loads pandas or pyarrow.compute (≈ 0.2 s on a recording's critical path;
+    ``cosim.record.writer``), and its file is complete."""
+    cfg = resolve("paper", overrides={"plant.model": "exact", "sim.periods": 12})
+    rec = Recorder(tmp_path / "lean.rrd", cfg, channel=None)
+    rec.finish(run(cfg, on_period=rec.period))
+    status = rec.sink.status()
+    assert status["kept_out"] == {"pandas": True, "pyarrow.compute": True}
+    rb = read_back(tmp_path / "lean.rrd")
+    assert rb["footer"] and rb["entities"]["coefficients/theta"]["rows"] == 12
+
+
+def test_pipe_frames_round_trip_and_a_torn_one_is_reported():
+    """The writer's pipe carries each call as a frame whose arrays travel out of band: read back whole,
+    and a frame cut inside its arrays (the run killed mid-write) is reported, what came before kept."""
+    import io
+    import queue
+    from cosim.record.writer import _frame, _read_pipe
+    calls = [("signals", (np.arange(5.0), np.ones(5), None, np.zeros(5)), {"left": None}),
+             ("text", ("run/log", 0, "hello", "INFO"), {}),
+             ("bars", ("coefficients/theta", np.arange(3), np.eye(3)[:, ::-1]), {})]   # not C-contiguous
+    stream = b"".join(bytes(part) for call in calls for part in _frame(call)[0])
+    first = _frame(calls[0])[0]
+    inside_arrays = len(bytes(first[0])) + 20                 # the first frame cut inside its first array
+    assert len(first) == 5 and len(bytes(first[1])) == 40
+    for data, whole in ((stream, True), (stream[:-60], False), (stream[:inside_arrays], False)):
+        inbox: queue.Queue = queue.Queue()
+        _read_pipe(io.BytesIO(data), inbox)
+        got = []
+        while (msg := inbox.get()) is not None:
+            got.append(msg)
+        if whole:
+            assert [m[0] for m in got] == ["signals", "text", "bars"]
+            np.testing.assert_array_equal(got[0][1][0], np.arange(5.0))
+            np.testing.assert_array_equal(got[2][1][2], np.eye(3)[:, ::-1])
+        elif len(data) > inside_arrays:
+            assert [m[0] for m in got[:-1]] == ["signals", "text"] and isinstance(got[-1], Exception)
+        else:
+            assert len(got) == 1 and isinstance(got[0], EOFError)
+
+
+def test_finish_without_waiting_then_close(tmp_path):
+    """``finish(wait=False)`` hands everything over and returns; ``close`` then waits for the complete file
+    (``cosim run`` writes periods.csv in between)."""
+    cfg = resolve("paper", overrides={"plant.model": "exact", "sim.periods": 12})
+    rec = Recorder(tmp_path / "later.rrd", cfg)
+    res = run(cfg, on_period=rec.period)
+    rec.finish(res, wait=False)
+    assert rec.sink.status() == {}                    # the writer has not reported yet
+    rec.close()
+    assert rec.bulk_bars
+    rb = read_back(tmp_path / "later.rrd")
+    assert rb["footer"] and "verdict: **ok**" in rb["texts"]["run/summary"]
+    assert rb["entities"]["coefficients/theta"]["rows"] == 12
