@@ -222,3 +222,13 @@ def test_the_bits_of_theta_50_are_what_cosim_frame_explain_prints(capsys):
 def test_the_exit_statuses_are_the_code_s():
     from cosim.exits import EXIT_HELP
     says(EXIT_HELP)
+
+
+def test_the_benchmark_paragraph_names_the_machine_of_the_figures_it_links():
+    """README links docs/bench.md (written by a full ``tools/bench.py`` run) instead of quoting figures, and the
+    machine it names is the one at the head of that file."""
+    text = (ROOT / "docs" / "bench.md").read_text()
+    head = re.search(r"on (\d{4}-\d\d-\d\d), on ([^,]+), (\d+) cores", text)
+    assert head, "docs/bench.md has no head naming its date and machine"
+    says(f"[docs/bench.md](docs/bench.md), measured on {head.group(2)} ({head.group(3)} cores) on {head.group(1)}")
+    assert "```" in text and "fixed cost of a period" in text and "figures written" not in text

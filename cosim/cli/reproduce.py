@@ -20,8 +20,6 @@ from .args import add_config_args, add_engine_args, config_from_args, engine_fro
 
 
 def cmd_reproduce(args) -> int:
-    from ..studies.reproduce.claims import PAPER, build_report
-    from ..studies.reproduce.report import render
     cmd = "cosim reproduce"
     if args.out != REPRODUCE_OUT:
         cmd += f" --out {args.out}"
@@ -40,11 +38,16 @@ def cmd_reproduce(args) -> int:
     t0 = time.perf_counter()
     try:
         with engine_from_args(args) as engine:
+            if hasattr(engine, "start"):             # the local pool's workers import while the claims are imported
+                engine.start()                       # and planned here (≈ 1 s each, on the other core)
+            from ..studies.reproduce.claims import build_report
             rep = build_report(base, step_base, seeds=args.seeds, quick=args.quick, quiet=args.quiet, command=cmd,
                                engine=engine)
     except KeyboardInterrupt:
         print("cosim reproduce: interrupted; nothing written", file=sys.stderr)
         return 130
+    from ..studies.reproduce.claims import PAPER
+    from ..studies.reproduce.report import render
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(render(rep))

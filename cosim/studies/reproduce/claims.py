@@ -118,10 +118,11 @@ def reference_coefficients(cfg: Config, n_quad: int = 4096) -> np.ndarray:
     return np.where(abs(c) > tol, c, 0.0)
 
 
-def crossing(cfg: Config) -> tuple[list[float], float, float]:
-    """(crossings of ρ(F) = 1, ρ at 0.0004, ρ at 0.0005) for the configuration's grid and scaling."""
+def crossing(cfg: Config, loop=None) -> tuple[list[float], float, float]:
+    """(crossings of ρ(F) = 1, ρ at 0.0004, ρ at 0.0005) for the configuration's grid and scaling (``loop``: its
+    ``L2LoopMap``, if made already)."""
     from ..stability.l2 import L2LoopMap, critical_mu2
-    loop = L2LoopMap(cfg)
+    loop = loop or L2LoopMap(cfg)
     return critical_mu2(loop), loop.spectral_radius(MU2_UNSTABLE_PROBE), loop.spectral_radius(MU2_PAPER)
 
 
@@ -139,7 +140,9 @@ def requests(cfg: Config, step_cfg: Config, seeds: Sequence[int], mus: Sequence[
     return [(c, "plain") for c in plain] + [(c, v) for v in ("trunc-history", "trunc-shadow") for c in seeded]
 
 
-def evaluate(cache: RunCache, cfg: Config, step_cfg: Config, seeds: Sequence[int], mus: Sequence[float]) -> dict[str, Cell]:
+def evaluate(cache: RunCache, cfg: Config, step_cfg: Config, seeds: Sequence[int], mus: Sequence[float],
+             loop=None) -> dict[str, Cell]:
+    """Every claim's cell under one reading (``loop``: the reading's ``L2LoopMap``, if made already)."""
     conv = cfg["metrics.nonzero_count"]
     S = slots(cfg)
     cells: dict[str, Cell] = {}
@@ -165,7 +168,7 @@ def evaluate(cache: RunCache, cfg: Config, step_cfg: Config, seeds: Sequence[int
     # 1b. optimal μ₂ of the L2 loop (deterministic: no random sampling)
     l2s = [cache.get(l2_loop(cfg, m)) for m in mus]
     from ..stability.l2 import L2LoopMap
-    loop = L2LoopMap(cfg)
+    loop = loop or L2LoopMap(cfg)
     stable = [r.completed and loop.spectral_radius(float(m)) < 1.0 for m, r in zip(mus, l2s)]
     rms2 = np.array([r.rms if st else np.inf for r, st in zip(l2s, stable)])
     j = int(np.argmin(rms2))
@@ -190,7 +193,7 @@ def evaluate(cache: RunCache, cfg: Config, step_cfg: Config, seeds: Sequence[int
                       {"nonzeros": n_ref, "positions": where.tolist()})
 
     # 4. the L2 stability boundary
-    cross, rho_probe, rho_paper = crossing(cfg)
+    cross, rho_probe, rho_paper = crossing(cfg, loop)           # the map of 1b: one per reading
     l2_probe = cache.get(l2_loop(cfg, MU2_UNSTABLE_PROBE))
     l2_paper = cache.get(l2_loop(cfg, MU2_PAPER))
     near = len(cross) == 1 and abs(cross[0] / MU2_PAPER - 1.0) <= CROSSING_TOL
@@ -322,16 +325,28 @@ def build_report(base: Config, step_base: Config, seeds: int = REPRODUCE_SEEDS, 
     """The report of every claim under every reading.  Its closed-loop runs are planned first and run on
     ``engine`` when one is given (``RunCache.fill``; the command makes it), else one at a time here as the
     claims ask for them: the same report either way."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ..stability.l2 import L2LoopMap
     t0 = time.perf_counter()
     p = plan_report(base, step_base, seeds, quick)
     cells, configs, extra = {}, {}, {}
-    with planned_runs(p.requests, "reproduce", quiet, engine) as cache:
-        for (name, _), (_, cfg, step) in zip(p.readings, p.sections):
-            configs[name] = cfg
-            cells[name] = evaluate(cache, cfg, step, p.seeds, p.mus)
-        if p.fmu_check:
-            extra["fmu"] = _fmu_cross_check(cache, base)
-        product = [(ov, evaluate(cache, cfg, step, p.seeds, p.mus)) for ov, cfg, step in p.sections[len(p.readings):]]
+    # The readings' L2 loop maps need no run: made in a thread of this process while the engine's workers run
+    # (this process only waits on them then), not after the runs on one core.  Without an engine, as they come.
+    ahead = ThreadPoolExecutor(1) if engine is not None else None
+    maps = [ahead.submit(L2LoopMap, cfg) if ahead else None for _, cfg, _ in p.sections]
+    try:
+        with planned_runs(p.requests, "reproduce", quiet, engine) as cache:
+            for (name, _), (_, cfg, step), m in zip(p.readings, p.sections, maps):
+                configs[name] = cfg
+                cells[name] = evaluate(cache, cfg, step, p.seeds, p.mus, m and m.result())
+            if p.fmu_check:
+                extra["fmu"] = _fmu_cross_check(cache, base)
+            product = [(ov, evaluate(cache, cfg, step, p.seeds, p.mus, m and m.result()))
+                       for (ov, cfg, step), m in zip(p.sections[len(p.readings):], maps[len(p.readings):])]
+    finally:
+        if ahead is not None:
+            ahead.shutdown(cancel_futures=True)
     return Report([n for n, _ in p.readings], cells, configs, p.seeds, p.mus, cache.runs,
                   time.perf_counter() - t0, command, extra, product, {n: dict(ov) for n, ov in p.readings})
 
