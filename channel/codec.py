@@ -410,8 +410,12 @@ def header_error(p, n_coeffs: int, basis: str, cfg: CodecConfig, horizon: int = 
     if not 0 <= s <= n:
         return CodecError("n_support", f"{s} is not in 0..n = {n}")
     idx = index_bits(p.index_coding, n, s)
-    values = tuple(2 * s - c for c in range(min(s, horizon) + 1)) if basis == "complex" and s else (s,)
-    if p.data_bits not in {idx + v * b for v in values}:
+    # V values of b bits after the index code: real V = s; complex V = 2s − c, c (θ₀'s of the rows sent, whose Im
+    # is not sent) in 0..min(s, H) — a range, so the check is arithmetic (b ≥ 2 here)
+    low, high = (2 * s - min(s, horizon), 2 * s) if basis == "complex" and s else (s, s)
+    v, rest = divmod(p.data_bits - idx, b)
+    if rest or not low <= v <= high:
+        values = range(high, low - 1, -1)
         return CodecError("data_bits", f"{p.data_bits}, a {p.index_coding} packet of s = {s} needs "
                           + " or ".join(str(idx + v * b) for v in values))
     if cfg.budget_bits is not None and p.data_bits > cfg.budget_bits:

@@ -70,6 +70,16 @@ def _outcome(kind: str, reason: str | None, d) -> str:
     return outcome_text(kind, reason, d.duplicate, d.corrupted)
 
 
+def _norm(d: np.ndarray) -> float:
+    """‖d‖₂ of a vector or a plan (flattened) as ``np.linalg.norm`` computes it — √(Re·Re + Im·Im) for complex, √(d·d)
+    for real, the same operations — without its dispatch (a µs a period)."""
+    d = d.ravel()
+    if d.dtype.kind == "c":
+        re, im = d.real, d.imag
+        return math.sqrt(float(re.dot(re) + im.dot(im)))
+    return math.sqrt(float(d.dot(d)))
+
+
 def _check_deadline(name: str, value: float, period_s: float) -> float:
     value = float(value)
     if not (math.isfinite(value) and 0.0 <= value <= period_s):
@@ -237,7 +247,7 @@ class NetworkChannel:
                 rec.status = "incomplete"
             rec.dropout = rec.status != "not_sent"     # not sending on purpose is not a dropout
             return Arrival(None, None)
-        rec.quant_error = float(np.linalg.norm(theta_hat - theta))
+        rec.quant_error = _norm(theta_hat - theta)
         rec.arrival_s = arrived - t_k
         return Arrival(theta_hat.copy(), rec.arrival_s)
 
