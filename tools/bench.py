@@ -36,7 +36,8 @@ cores and the date; ``--quick`` is a smoke test of the sections and writes nothi
    interleaved rounds, the two tables the same.
    Targets: ≥ 1.7× the 1-worker rate on 2 cores; Dask's whole command ≤ 1.2× the pool's.
 7. ``cosim reproduce --out <tmp>`` as a whole process on the default engine (a local pool over every core)
-   against ``--workers 1``, interleaved rounds; the two reports must be identical.  Target: ≤ 45 s on 2 cores.
+   against ``--workers 1``, interleaved rounds; the two reports must be identical.  Targets: ≥ 1.7× the
+   1-worker run and ≤ 45 s on 2 cores.
 8. The ℓ1 certificate (``cosim.studies.stability.l1``): the envelope of a 300-period cold-started run along
    its draws (T = 10 and 100 iterations) and the worst-case small-gain margin, against the run it bounds
    (the exact path, θ̂ = θ), interleaved rounds: what proving a run costs next to running it.
@@ -698,7 +699,7 @@ def _cli_reproduce(out: str, flags: list[str]) -> tuple[float, str]:
 
 def bench_reproduce(rounds: int, quick: bool = False):
     """``cosim reproduce`` on every core (the default) against ``--workers 1``, whole processes, interleaved
-    A B A B …; ``quick``: the ``--quick`` report (a smoke test of the bench).  Target: ≤ 45 s on 2 cores."""
+    A B A B …; ``quick``: the ``--quick`` report (a smoke test of the bench).  Targets: ≥ 1.7× and ≤ 45 s on 2 cores."""
     import os
     import tempfile
 
@@ -717,7 +718,7 @@ def bench_reproduce(rounds: int, quick: bool = False):
             many.append(wn)
     a, b = float(np.median(one)), float(np.median(many))
     print(f"cosim reproduce{' --quick' if quick else ''}  {b:6.1f} s on {local_cores()} workers (the default), "
-          f"{a:6.1f} s on 1 → {a / b:.2f}× (target ≤ 45 s on 2 cores); the same report; whole processes, median of "
+          f"{a:6.1f} s on 1 → {a / b:.2f}× (targets ≥ 1.7× and ≤ 45 s on 2 cores); the same report; whole processes, median of "
           f"{rounds} interleaved round(s) (load average {load:.1f} before)")
 
 
