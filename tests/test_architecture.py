@@ -20,7 +20,7 @@ DOC = ROOT / "docs" / "architecture.md"
 #: package or module → layer; a module belongs to the longest prefix that names it.
 LAYERS: dict[str, int] = {
     "channel": 0,
-    "cosim.model": 1, "cosim.cbuild": 1, "cosim.atomic": 1, "cosim.blas": 1,
+    "cosim.model": 1, "cosim.cbuild": 1, "cosim.children": 1, "cosim.atomic": 1, "cosim.blas": 1,
     "cosim.control": 2, "cosim.plant": 2, "cosim.network": 2,
     "cosim.config": 3, "cosim.config_values": 3, "cosim.assemble": 3, "cosim.loop": 3, "cosim.fleet": 3, "cosim.results": 3, "cosim.verdict": 3, "cosim.exits": 3, "cosim.open_loop_cache": 3,
     "cosim.record": 3,

@@ -58,6 +58,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..children import environment, python
 from ..config import SCHEMA, Config, Key
 from ..plant.interface import PeriodTrace
 from ..results import Result, Timing
@@ -151,10 +152,10 @@ def start_node(role: str, sock, common: list[str], args: list[str], key: bytes |
         fds.append(r)
         args = args + ["--signing-key-fd", str(r)]
     try:
-        proc = subprocess.Popen([sys.executable, "-m", "cosim", "node", role, *common, "--listen-fd",
-                                 str(sock.fileno()), *args], pass_fds=fds, stdin=subprocess.PIPE,
+        proc = subprocess.Popen(python("-m", "cosim", "node", role, *common, "--listen-fd",
+                                       str(sock.fileno()), *args), pass_fds=fds, stdin=subprocess.PIPE,
                                 stdout=subprocess.PIPE, stderr=stderr, text=True,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1", "TMPDIR": temp_dir},
+                                env=environment(PYTHONUNBUFFERED="1", TMPDIR=temp_dir),
                                 start_new_session=True)
         proc.temp_dir = temp_dir
         return proc

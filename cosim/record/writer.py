@@ -48,12 +48,10 @@ _spare: list[subprocess.Popen] = []
 
 
 def _spawn() -> subprocess.Popen:
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[2])      # the directory that holds the cosim package
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    from ..children import environment, python
     err = tempfile.TemporaryFile()          # not a pipe: a chatty writer must never block on it
-    proc = subprocess.Popen([sys.executable, "-m", "cosim.record.writer"], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, stderr=err, env=env)
+    proc = subprocess.Popen(python("-m", "cosim.record.writer"), stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=err, env=environment())
     proc.stderr_file = err                  # type: ignore[attr-defined]
     return proc
 

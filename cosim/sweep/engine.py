@@ -482,15 +482,14 @@ def start_forkserver() -> bool:
         return False
     import atexit
     from multiprocessing import forkserver
-    from pathlib import Path
 
     from .worker import POINT_MODULES, THREAD_VARIABLES, sigint_ignored
     if getattr(getattr(forkserver, "_forkserver", None), "_forkserver_pid", None) is not None:
         return True                          # started already (if it died since, a worker's start restarts it)
     multiprocessing.get_context("forkserver").set_forkserver_preload(["distributed", *POINT_MODULES])
-    root = str(Path(__file__).resolve().parents[2])     # the server imports this cosim whatever its sys.path
+    from ..children import python_path                   # the server imports this cosim whatever its sys.path
     env = {**THREAD_VARIABLES, **{k: os.environ.get(k, v) for k, v in PRE_SPAWN_ENV.items()},
-           "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
+           "PYTHONPATH": python_path()}
     saved = {k: os.environ.get(k) for k in env}
     with sigint_ignored():
         os.environ.update(env)
