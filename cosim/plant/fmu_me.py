@@ -346,7 +346,7 @@ def advance_me(plant, k: int, u: DacOutput, extra_times) -> PeriodTrace:
         first, j = 0, 1
         expo = me.exponential
         if (expo is not None and dac.kind != "ideal" and (me.next_event is None or me.next_event > t0 + T)
-                and expo.period_allowed()):
+                and expo.begin_period()):
             first, j = _exponential_pieces(me, expo, pieces, t0, times, record,
                                            np.ascontiguousarray(u.values, dtype=float),
                                            np.ascontiguousarray(u.slopes, dtype=float), tau)

@@ -155,8 +155,9 @@ class KnotExponential:
         return ys
 
     # -- whether to try -----------------------------------------------------------------------------
-    def period_allowed(self) -> bool:
-        """False while a back-off after a failure lasts (counted in periods)."""
+    def begin_period(self) -> bool:
+        """A period begins: whether it may take exponential steps — False while a back-off after a failure
+        lasts, and this call counts that period off it (so ask once per period)."""
         if self.skip:
             self.skip -= 1
             return False
