@@ -116,6 +116,13 @@ class MeMaster:
         self.get_z(self.c, self.z, self.nz)
         return np.signbit(np.frombuffer(self.z, dtype=float, count=self.nz))
 
+    def step_terminated(self, t: float) -> FmuError:
+        """The error of an FMU whose completedIntegratorStep asked to end the simulation at t (the one message of
+        every path that calls it: CVODE's steps, the exponential steps in Python and in C)."""
+        return FmuError("completedIntegratorStep", "terminateSimulation", self.plant.k, self.plant.log,
+                        hint=f"the FMU asked to end the simulation at t = {t:.6g} after an integrator step (an "
+                             "assertion or a terminal condition of the model)")
+
     def event_update(self, t: float, kind: str, enter: bool = True) -> None:
         """The event iteration at t (FMI: Event Mode until the discrete states converge), then a new
         integration from the FMU's states; the FMU must be at (t, x, u) already."""
@@ -201,8 +208,7 @@ class MeMaster:
                 if self.kernel is None and self.plant.needs_completed_step:
                     step_event, terminate = self.f.completedIntegratorStep()
                 if terminate:
-                    raise FmuError("completedIntegratorStep", "terminateSimulation", self.plant.k,
-                                   self.plant.log)
+                    raise self.step_terminated(t)
                 kind = ("state" if crossed is not None else
                         "time" if self.next_event is not None and t >= self.next_event - tol else
                         "step" if step_event else None)
@@ -242,7 +248,7 @@ def _exponential_pieces(me: "MeMaster", expo, pieces, t0: float, times: list[flo
                 record(times[j + offset], float(y))
             i, j = i + k, j + k
             if why == 3:
-                raise FmuError("completedIntegratorStep", "terminateSimulation", me.plant.k, me.plant.log)
+                raise me.step_terminated(t0 + pieces[i - 1][1])
             if why == 2:
                 me.event_update(t0 + pieces[i - 1][1], "step")
                 x, f0 = me.cvode.x[: expo.n].copy(), None
@@ -289,7 +295,7 @@ def _exponential_pieces(me: "MeMaster", expo, pieces, t0: float, times: list[flo
         x, f0, u_prev = x_end, f_end, v + s * h
         d = expo.kernel.d
         if d.terminate:
-            raise FmuError("completedIntegratorStep", "terminateSimulation", me.plant.k, me.plant.log)
+            raise me.step_terminated(end)
         if d.enter:                       # the FMU asked for an event iteration at this step's end
             me.event_update(end, "step")
             x, f0 = me.cvode.x[: expo.n].copy(), None
