@@ -629,7 +629,9 @@ def bench_sweep(points: int, rounds: int):
     import os
     import tempfile
 
-    from cosim.sweep.engine import DaskEngine, ProcessPool, local_cores
+    from cosim.sweep.dask_engine import DaskEngine
+    from cosim.sweep.base import local_cores
+    from cosim.sweep.pool import ProcessPool
     from cosim.sweep.runner import tasks
     from cosim.sweep.spec import expand, spec_from_dict
     cores = local_cores()
@@ -703,7 +705,7 @@ def bench_reproduce(rounds: int, quick: bool = False):
     import os
     import tempfile
 
-    from cosim.sweep.engine import local_cores
+    from cosim.sweep.base import local_cores
     flags = ["--quick"] if quick else []
     load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:

@@ -71,7 +71,7 @@ def one_line_warnings() -> Iterator[None]:
 
 def main(argv: list[str] | None = None) -> int:
     from ..plant.errors import FmuBuildError, FmuError, FmuSetupError
-    from ..sweep.engine import EngineError
+    from ..sweep.base import EngineError
     args = build_parser().parse_args(argv)
     try:
         with one_line_warnings():

@@ -59,7 +59,9 @@ def cmd_sweep(args) -> int:
     from functools import partial
     from pathlib import Path
 
-    from ..sweep.engine import Ahead, EngineError, check_choice, make_engine, start_forkserver
+    from ..sweep.base import EngineError, check_choice
+    from ..sweep.engine import Ahead, make_engine
+    from ..sweep.forkserver import start_forkserver
     from ..sweep.table import PARQUET, TableError
     try:
         check_choice(args.dask, args.workers)

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterator
 
 from ..atomic import write_bytes
-from .engine import Engine
+from .base import Engine
 from .point import ROW_FIELDS, crashed_row, run_point, version_columns
 from .spec import Point
 from .table import FILE_KEYS, HASH_COLUMN, Table, cell, file_digest

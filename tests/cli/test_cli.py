@@ -175,8 +175,8 @@ def test_bad_engine_flags_are_one_line_errors_that_write_nothing(tmp_path, capsy
 
 
 def test_an_unreachable_dask_scheduler_is_a_clear_error(tmp_path, capsys, monkeypatch):
-    from cosim.sweep import engine
-    monkeypatch.setattr(engine, "CONNECT_TIMEOUT_S", 2)
+    from cosim.sweep import dask_engine
+    monkeypatch.setattr(dask_engine, "CONNECT_TIMEOUT_S", 2)
     out = tmp_path / "reproduction.md"
     assert main(["reproduce", "--quick", "--quiet", "--out", str(out), "--dask", "tcp://127.0.0.1:9"]) == 2
     assert "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in capsys.readouterr().err and not out.exists()

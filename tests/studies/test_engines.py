@@ -11,7 +11,7 @@ from cosim.studies import figures
 from cosim.studies.reproduce import claims
 from cosim.studies.reproduce.report import render
 from cosim.studies.runs import Record, RunCache, l1_loop, run_variant
-from cosim.sweep.engine import ProcessPool
+from cosim.sweep.pool import ProcessPool
 
 ROOT = Path(__file__).resolve().parents[2]
 BASE = {"plant.model": "exact", "channel.enabled": False}

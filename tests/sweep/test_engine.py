@@ -21,9 +21,11 @@ import pytest
 
 from cosim.cli import main
 from cosim.plant.build import build_plant_fmu
-from cosim.sweep import engine as engine_mod
-from cosim.sweep.engine import (BATCH_S, MAX_BATCH, DaskEngine, EngineError, ProcessPool, WorkerDied, batch_size,
-                                make_engine, run_batch)
+from cosim.sweep import dask_engine as dask_mod
+from cosim.sweep.dask_engine import BATCH_S, MAX_BATCH, DaskEngine, batch_size, run_batch
+from cosim.sweep.base import EngineError, WorkerDied
+from cosim.sweep.engine import make_engine
+from cosim.sweep.pool import ProcessPool
 from cosim.sweep.point import crashed_row, run_point
 from cosim.sweep.runner import run_sweep, tasks
 from cosim.sweep.spec import expand, read_spec
@@ -94,7 +96,7 @@ def test_engine_choices_are_checked():
 
 
 def test_an_unreachable_scheduler_is_a_clear_error(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(engine_mod, "CONNECT_TIMEOUT_S", 2)
+    monkeypatch.setattr(dask_mod, "CONNECT_TIMEOUT_S", 2)
     spec = write_spec(tmp_path / "s.toml", '[base]\nset = {"plant.model" = "exact"}\n')
     assert main(["sweep", str(spec), "--out", str(tmp_path / "out"), "--dask", "tcp://127.0.0.1:9", "--quiet"]) == 2
     assert "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in capsys.readouterr().err
