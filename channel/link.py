@@ -301,10 +301,7 @@ class Link(FateLedger):
         Send times must be non-decreasing and not before the latest ``deliver_until`` horizon, so that
         nothing can arrive in a past that was already reported.
         """
-        t = float(t)
-        if not (math.isfinite(t) and t >= self._t_last_send and t >= self._horizon):   # in order, else the checks
-            t = checked_send_time(t, self._t_last_send, self._horizon, "send")
-        self._t_last_send = t
+        t = self._t_last_send = checked_send_time(t, self._t_last_send, self._horizon, "send")
         data = bytes(datagram)
         cfg = self.cfg
         u = self._draw()

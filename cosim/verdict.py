@@ -40,7 +40,7 @@ def open_loop(plant, dac, reference: Callable[[np.ndarray], np.ndarray], periods
               progress: Callable[[int, int], None] | None = None) -> list[float]:
     """‖e_k‖² with u = 0 on ``plant`` (a fresh plant node), period by period; stops once not finite.
     ``progress(done, total)`` before the first period and after each."""
-    L, T = dac.steps_per_period, dac.basis.period
+    T = dac.basis.period
     period_error = PeriodError(dac)          # u = 0 throughout: no jump, whatever the feedthrough
     zero = DacOutput.of(dac, np.zeros(dac.basis.n_coeffs))
     r = PeriodSamples(reference, T, dac.knot_times, periods=periods)
@@ -152,7 +152,6 @@ def reference_sq(cfg, periods: int) -> list[float]:
     r, T, L and whether the DAC holds (ZOH splits the quadrature at every knot), so it is computed once per
     process for those and the longest run asked for serves every shorter one."""
     from .assemble import build_plant_model, reference_function
-    from .model.metrics import PeriodError
     key = (cfg["reference.offset"], repr(cfg["reference.sin"]), repr(cfg["reference.cos"]), cfg["sim.period"],
            cfg["sim.steps_per_period"], cfg["dac.kind"] == "zoh")
     held = _REFERENCE_SQ.get(key)

@@ -250,12 +250,17 @@ class Controller:
     def reference_samples(self, k: int) -> np.ndarray:
         """r[k]: the reference at kT + t_n (absolute time from integer k), from blocks of periods evaluated at
         once (``PeriodSamples``); the C kernel reads the same block."""
+        row = self._reference_row(k)
+        return self._reference.rows[row]
+
+    def _reference_row(self, k: int) -> int:
+        """Period k's row in the reference block held (``PeriodSamples.load``), the C kernel given a new block."""
         ref = self._reference
         row = ref.load(k)
         if self._fast is not None and self._fast_block != ref.index:
             self._fast.set_reference(ref.rows)
             self._fast_block = ref.index
-        return ref.rows[row]
+        return row
 
     def draw_samples(self) -> np.ndarray:
         """i(1) < … < i(K): K distinct grid indices, uniform, redrawn every period (``sampler``)."""
@@ -310,11 +315,7 @@ class Controller:
     def step(self, k: int, x: np.ndarray) -> np.ndarray:
         fast = self._fast
         if fast is not None:    # = self.l1(k, x) in the configured basis, in one C call (module docstring)
-            ref = self._reference
-            row = ref.load(k)
-            if self._fast_block != ref.index:        # a new block: the kernel reads its rows
-                fast.set_reference(ref.rows)
-                self._fast_block = ref.index
+            row = self._reference_row(k)
             np.matmul(self.H, x, out=fast.hx)          # H x[k] on all n points; the kernel takes U(·)
             theta = np.empty(fast.theta.size, self._out_dtype)
             L = None

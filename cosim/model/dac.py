@@ -27,9 +27,8 @@ DAC_KINDS = ("ideal", "zoh", "foh")
 
 
 @functools.lru_cache(maxsize=32)
-def _knot_matrix(period: float, harmonics: int, steps: int) -> np.ndarray:
-    times = np.arange(steps + 1) * (period / steps)             # Dac.knot_times
-    out = Basis(period, harmonics, "real").evaluate(times)
+def _knot_matrix(dac: "Dac") -> np.ndarray:
+    out = Basis(dac.basis.period, dac.basis.harmonics, "real").evaluate(dac.knot_times)
     out.flags.writeable = False
     return out
 
@@ -52,9 +51,9 @@ class Dac:
 
     @cached_property
     def knot_matrix(self) -> np.ndarray:
-        """Real (L+1)×N matrix: u_k(iτ) = knot_matrix[i] · θ̂ (real coordinates); read-only, one per (T, M, L)
+        """Real (L+1)×N matrix: u_k(iτ) = knot_matrix[i] · θ̂ (real coordinates); read-only, one per equal DAC
         in a process (a sweep builds a DAC per run)."""
-        return _knot_matrix(self.basis.period, self.basis.harmonics, self.steps_per_period)
+        return _knot_matrix(self)
 
     def segments(self, theta_real: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per communication step i = 0..L−1: the value at the step start and the slope.

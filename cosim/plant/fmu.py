@@ -211,7 +211,11 @@ class FmuPlant:
         try:
             yield
         except FMICallException as e:
-            raise FmuError(e.function, status_name(e.status), self.k, self.log, hint=hint) from None
+            raise self._fmu_error(e, hint) from None
+
+    def _fmu_error(self, e, hint: str = "") -> FmuError:
+        """The ``FmuError`` of fmpy's ``FMICallException`` ``e``: the FMI function, its status, the period, the log."""
+        return FmuError(e.function, status_name(e.status), self.k, self.log, hint=hint)
 
     def call(self, function: str, *args):
         """One FMI call by fmpy's name (``doStep``, ``setReal``, ...), status checked."""
@@ -422,7 +426,7 @@ class FmuPlant:
         try:
             self.get_x()                   # into x_buf (``_bind_fast_calls``), status checked by fmpy
         except FMICallException as e:
-            raise FmuError(e.function, status_name(e.status), self.k, self.log, hint="reading the states") from None
+            raise self._fmu_error(e, "reading the states") from None
         return self.x_buf.copy()
 
     def advance(self, k: int, u: DacOutput, extra_times: np.ndarray | None = None) -> PeriodTrace:
@@ -435,7 +439,7 @@ class FmuPlant:
                 return advance_cs(self, k, u, extra_times)
             return advance_me(self, k, u, extra_times)
         except FMICallException as e:
-            raise FmuError(e.function, status_name(e.status), self.k, self.log) from None
+            raise self._fmu_error(e) from None
 
     def _free(self):
         if self.fmu is None:
